@@ -237,9 +237,9 @@ def test_circle_approach_is_c2_and_starts_at_rest() -> None:
 def test_circle_params_validation() -> None:
     with pytest.raises(ParameterError, match="radius"):
         CircleParams(radius=-0.1)
-    with pytest.raises(ParameterError, match=r"\|center\| - radius must be > 0"):
+    with pytest.raises(ParameterError, match=r"\|center\| - radius must be > \|l1 - l2\|"):
         CircleParams(radius=0.5)
-    with pytest.raises(ParameterError, match=r"\|center\| \+ radius must be < 0.9"):
+    with pytest.raises(ParameterError, match=r"\|center\| \+ radius must be < l1 \+ l2 = 0.9 m"):
         CircleParams(center=(0.6, -0.5))
     with pytest.raises(ParameterError, match="direction"):
         CircleParams(direction="left")
