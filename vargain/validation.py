@@ -94,9 +94,7 @@ def as_vector(name: str, value: Sequence[float] | np.ndarray | float, n: int) ->
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise ParameterError(
-            f"{name} must have {n} entries (one per joint); got shape {arr.shape}"
-        )
+        raise ParameterError(f"{name} must have {n} entries (one per joint); got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
         raise ParameterError(f"{name} must be finite; got {name}={_fmt(arr)}")
     return arr.copy()

@@ -1,0 +1,249 @@
+"""FMI adapter for every control law (one class shared by all controller FMUs).
+
+An FMU script only names the law and the joint count::
+
+    class SofpdController2(ControllerSlave):
+        law_name = "sofpd"
+        n_joints = 2
+
+Variables (structured names, SI units):
+
+* inputs ``q[i]`` (rad), ``dq[i]`` (rad/s), ``qd[i]`` (rad), ``dqd[i]`` (rad/s);
+* outputs ``tau[i]`` (N.m), ``kp[i]``, ``kv[i]`` (the current gains);
+* every field of the law's parameter record as a parameter (see
+  :mod:`vargain.records`), plus ``sample_period`` (s).
+
+Semantics.  The outputs are a *direct feedthrough* of the inputs at the same
+communication point: after the host sets the inputs at t_k, reading ``tau``
+returns the torque the law computes from those inputs (the ModelStructure says
+so).  ``fmi2DoStep(t_k, h)`` then commits the law's internal state (SOF
+buffers, previous position for the backward difference, PID integrator) and
+the torque is held over [t_k, t_k + h).  If the host changes an input again at
+the same instant, the law is re-evaluated from the committed state, so the
+result never depends on how often the host reads the outputs.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from pythonfmu import Fmi2Causality, Fmi2Variability
+from pythonfmu.default_experiment import DefaultExperiment
+
+from vargain.fmi_adapter import VargainSlave, indexed
+from vargain.records import flat_to_record, flatten_record, record_to_flat
+
+_SIGNALS_IN = (
+    ("q", "rad", "measured joint position"),
+    ("dq", "rad/s", "measured joint velocity"),
+    ("qd", "rad", "desired joint position"),
+    ("dqd", "rad/s", "desired joint velocity"),
+)
+_SIGNALS_OUT = (
+    ("tau", "N.m", "commanded joint torque"),
+    ("kp", None, "current proportional gain"),
+    ("kv", None, "current derivative gain"),
+)
+
+
+class ControllerSlave(VargainSlave):
+    """Maps FMI variables onto a :mod:`controller_fmu.laws` core."""
+
+    law_name: ClassVar[str] = ""
+    n_joints: ClassVar[int] = 0
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=0.0025)
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        from controller_fmu.laws import LAWS
+
+        params_cls, _ = LAWS[self.law_name]
+        n = self.n_joints
+        self.description = f"{self.law_name} control law for {n} joints (vargain)"
+        self._template = params_cls.default(n)
+        self._flat: dict[str, Any] = record_to_flat(self._template)
+        self.sample_period = 0.0025
+        self._inputs = {name: np.zeros(n) for name, _, _ in _SIGNALS_IN}
+        self._out_tau = np.zeros(n)
+        self._out_kp = np.zeros(n)
+        self._out_kv = np.zeros(n)
+        self._law: Any = None
+        # _fresh: the outputs belong to the current inputs (no recompute on read).
+        # _sampled: the law has been evaluated at the current communication point.
+        self._fresh = False
+        self._sampled = False
+        self._committed: dict[str, Any] | None = None
+        self._pending_error: str | None = None
+
+        for name, unit, desc in _SIGNALS_IN:
+            for i in range(n):
+                self.add_real(
+                    indexed(name, i),
+                    Fmi2Causality.input,
+                    getter=lambda a=self._inputs[name], i=i: float(a[i]),
+                    setter=lambda v, a=self._inputs[name], i=i: self._set_input(a, i, v),
+                    unit=unit,
+                    description=desc,
+                )
+        gain_units = self._gain_units()
+        for name, unit, desc in _SIGNALS_OUT:
+            unit = gain_units.get(name, unit)
+            for i in range(n):
+                self.add_real(
+                    indexed(name, i),
+                    Fmi2Causality.output,
+                    getter=lambda name=name, i=i: self._output(name, i),
+                    unit=unit,
+                    description=desc,
+                )
+        self.add_real(
+            "sample_period",
+            Fmi2Causality.parameter,
+            getter=lambda: self.sample_period,
+            setter=lambda v: setattr(self, "sample_period", float(v)),
+            unit="s",
+            description="sample period T of the law; doStep sizes must equal it (s)",
+        )
+        for var in flatten_record(self._template):
+            self._add_parameter(var)
+        self.declare_dependencies(
+            [indexed(o, i) for o, _, _ in _SIGNALS_OUT for i in range(n)],
+            [indexed(s, i) for s, _, _ in _SIGNALS_IN for i in range(n)],
+        )
+
+    # ------------------------------------------------------------------ helpers
+    def _gain_units(self) -> dict[str, str | None]:
+        units: dict[str, str | None] = {}
+        for var in flatten_record(self._template):
+            if var.field in ("kp0", "kp", "k_pl", "k_pu") and "kp" not in units:
+                units["kp"] = var.unit
+            if var.field in ("kv0", "kv", "k_vl", "k_vu") and "kv" not in units:
+                units["kv"] = var.unit
+        return units
+
+    def _add_parameter(self, var: Any) -> None:
+        name = var.name
+
+        def getter(name: str = name) -> Any:
+            return self._flat[name]
+
+        def setter(value: Any, name: str = name) -> None:
+            self._flat[name] = value
+            if self._law is not None:
+                self._retune(name)
+
+        if var.kind == "real":
+            self.add_real(
+                name,
+                Fmi2Causality.parameter,
+                getter=getter,
+                setter=setter,
+                unit=var.unit,
+                description=var.description,
+                variability=Fmi2Variability.fixed,
+            )
+        elif var.kind == "integer":
+            self.add_integer(name, getter, setter, description=var.description)
+        elif var.kind == "boolean":
+            self.add_boolean(name, getter, setter, description=var.description)
+        else:
+            self.add_string(name, getter, setter, description=var.description)
+
+    def _set_input(self, array: np.ndarray, i: int, value: float) -> None:
+        array[i] = value
+        self._fresh = False
+        self._sampled = False
+
+    def _retune(self, name: str) -> None:
+        # Parameters are 'fixed': FMI forbids setting them after initialization.
+        self.log_error(f"parameter {name} is fixed and cannot change after initialization")
+
+    # ------------------------------------------------------------------ core
+    def _initialize(self) -> None:
+        from controller_fmu.laws import make_law
+
+        if not (self.sample_period > 0 and np.isfinite(self.sample_period)):
+            raise ValueError(
+                f"sample_period must be finite and > 0; got sample_period={self.sample_period!r}"
+            )
+        params = flat_to_record(self._template, self._flat)
+        self._law = make_law(self.law_name, params)
+        self._law.reset()
+        self._committed = None
+        self._fresh = False
+        self._sampled = False
+
+    def _compute(self) -> None:
+        law = self._law
+        if self._committed is None:
+            self._committed = law.get_state()
+        else:
+            law.set_state(self._committed)
+        ins = self._inputs
+        out = law.step(ins["q"], ins["dq"], ins["qd"], ins["dqd"], self.sample_period)
+        self._out_tau[:] = out.tau
+        self._out_kp[:] = out.kp
+        self._out_kv[:] = out.kv
+        self._fresh = True
+        self._sampled = True
+
+    def _output(self, name: str, i: int) -> float:
+        if self._law is not None and not self._fresh:
+            try:
+                self._compute()
+            except Exception as exc:  # noqa: BLE001 - report at doStep; never raise into the host
+                self._pending_error = str(exc)
+                self._out_tau[:] = np.nan
+                self._fresh = True
+        if name == "tau":
+            return float(self._out_tau[i])
+        if name == "kp":
+            return float(self._out_kp[i])
+        return float(self._out_kv[i])
+
+    def _do_step(self, current_time: float, step_size: float) -> None:
+        error = self._pending_error
+        if error is not None:
+            self._pending_error = None
+            raise ValueError(error)
+        if abs(step_size - self.sample_period) > 1e-9 * self.sample_period:
+            raise ValueError(
+                f"step size {step_size:g} s differs from the law's sample_period "
+                f"{self.sample_period:g} s; set sample_period to the communication step"
+            )
+        if not self._sampled:
+            self._compute()
+        # Commit: the state after this sample becomes the reference state of the
+        # next one.  The outputs stay valid (held) until an input changes; a
+        # doStep without new inputs evaluates the law again (a new sample).
+        self._committed = None
+        self._fresh = True
+        self._sampled = False
+
+    # ------------------------------------------------------------------ FMU state
+    def _get_fmu_state(self) -> dict[str, Any]:
+        return {
+            "flat": dict(self._flat),
+            "sample_period": self.sample_period,
+            "inputs": {k: v.tolist() for k, v in self._inputs.items()},
+            "outputs": [self._out_tau.tolist(), self._out_kp.tolist(), self._out_kv.tolist()],
+            "fresh": self._fresh,
+            "sampled": self._sampled,
+            "committed": self._committed,
+            "law": None if self._law is None else self._law.get_state(),
+        }
+
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        self._flat = dict(state["flat"])
+        self.sample_period = float(state["sample_period"])
+        for k, v in state["inputs"].items():
+            self._inputs[k][:] = v
+        self._out_tau[:], self._out_kp[:], self._out_kv[:] = state["outputs"]
+        if state["law"] is not None:
+            if self._law is None:
+                self._initialize()
+            self._law.set_state(state["law"])
+        self._committed = state["committed"]
+        self._fresh = bool(state["fresh"])
+        self._sampled = bool(state["sampled"])

@@ -1,0 +1,732 @@
+"""A fixed-step co-simulation master on fmpy.
+
+A :class:`SystemSpec` lists components (an FMU file, an instance name and
+parameter values) and declarative connections ``"plant.q[1] -> ctrl.q[1]"``.
+:class:`System` loads every FMU once (extract, read the model description,
+``FMU2Slave``), checks the whole system before anything runs (see
+:func:`check_system`), and steps it with a fixed communication step.
+
+Stepping modes (communication points t_k = t_0 + k h):
+
+``sampled`` (default)
+    At t_k the components are visited in the order of the direct-feedthrough
+    graph (ModelStructure ``Outputs`` dependencies): each one receives its
+    inputs from the outputs its sources have *at t_k* and then its outputs are
+    read.  A controller whose torque depends directly on ``q`` therefore
+    computes τ(t_k) from q(t_k), and the plant integrates over [t_k, t_k+h)
+    with that torque: no extra delay, exactly the real 2.5 ms sampled loop
+    (a Gauss–Seidel sweep in dependency order).  Then every FMU does
+    ``fmi2DoStep(t_k, h)``.
+``jacobi``
+    At t_k every output is read first (the values left by the previous step,
+    i.e. computed from the inputs each FMU had at t_{k-1}), then every input is
+    set, then every FMU steps — the way libcosim and fmpy's SSP master step.
+    A feedthrough controller then acts on q(t_{k-1}): one sample of delay.
+
+Recording: row k of every trace holds the values transferred at t_k (and the
+extra outputs read at t_k), for k = 0 … N; row N is a final transfer at the
+stop time without stepping.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import re
+import time as _time
+import zipfile
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vargain.errors import ConfigurationError, SimulationError
+
+_CONNECTION_RE = re.compile(
+    r"^\s*(?P<sc>[A-Za-z_][\w]*)\.(?P<sv>[^\s]+)\s*->\s*(?P<dc>[A-Za-z_][\w]*)\.(?P<dv>[^\s]+)\s*$"
+)
+MODES = ("sampled", "jacobi")
+
+
+@dataclass(frozen=True)
+class Connection:
+    """``source.variable -> destination.variable``."""
+
+    src: str
+    src_var: str
+    dst: str
+    dst_var: str
+
+    @classmethod
+    def parse(cls, text: str) -> Connection:
+        """Parse ``"plant.q[1] -> ctrl.q[1]"``."""
+        m = _CONNECTION_RE.match(text)
+        if not m:
+            raise ConfigurationError(
+                f"connection must read 'component.variable -> component.variable'; got {text!r}"
+            )
+        return cls(m["sc"], m["sv"], m["dc"], m["dv"])
+
+    def __str__(self) -> str:
+        return f"{self.src}.{self.src_var} -> {self.dst}.{self.dst_var}"
+
+
+@dataclass(frozen=True)
+class Component:
+    """One FMU instance of the system."""
+
+    name: str
+    fmu: Path
+    parameters: dict[str, Any] = field(default_factory=dict)
+    guid: str | None = None
+
+
+@dataclass(frozen=True)
+class SystemSpec:
+    """Components, connections and the fixed-step settings."""
+
+    components: tuple[Component, ...]
+    connections: tuple[Connection, ...]
+    step_size: float = 0.0025
+    mode: str = "sampled"
+    record: tuple[str, ...] = ()  # extra "component.variable" outputs to record
+    divergence_limit: float = 1.0e4  # |signal| above this stops the run
+
+
+@dataclass
+class SimulationResult:
+    """Recorded signals of one run.
+
+    Attributes
+    ----------
+    time : ndarray, shape (N+1,)
+        Communication points, s.
+    names : list of str
+        ``component.variable`` of every recorded signal.
+    units : list of str
+        Unit of each signal ("" when the FMU declares none).
+    values : ndarray, shape (N+1, len(names))
+    completed : bool
+        False when the run stopped early (then ``values`` stops at the fault).
+    error : str or None
+        Diagnosis of the fault, if any.
+    """
+
+    time: np.ndarray
+    names: list[str]
+    units: list[str]
+    values: np.ndarray
+    completed: bool = True
+    error: str | None = None
+    wall_time: float = 0.0
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.values[:, self.names.index(name)]
+
+    def signal(self, component: str, variable: str, n: int) -> np.ndarray:
+        """Stack ``component.variable[1..n]`` as an (N+1, n) array."""
+        cols = [self.names.index(f"{component}.{variable}[{i + 1}]") for i in range(n)]
+        return self.values[:, cols]
+
+    def unit_of(self, name: str) -> str:
+        """Unit of one recorded signal."""
+        return self.units[self.names.index(name)]
+
+
+# ---------------------------------------------------------------------- FMU wrapper
+class LoadedFmu:
+    """One extracted FMU and its instance; hot-path calls go straight to ctypes."""
+
+    def __init__(self, component: Component, unzipdir: str | None = None) -> None:
+        from fmpy import extract, read_model_description
+
+        self.name = component.name
+        self.path = Path(component.fmu)
+        self.component = component
+        self.md = read_model_description(str(self.path), validate=False)
+        self.unzipdir = unzipdir or extract(str(self.path))
+        self.variables = {v.name: v for v in self.md.modelVariables}
+        self.index = {v.name: i + 1 for i, v in enumerate(self.md.modelVariables)}
+        self.feedthrough: dict[str, set[str]] = {}
+        by_index = {i + 1: v for i, v in enumerate(self.md.modelVariables)}
+        for unknown in self.md.outputs:
+            deps = unknown.dependencies
+            if deps is None:  # not declared: FMI says "depends on all knowns"
+                self.feedthrough[unknown.variable.name] = {
+                    v.name for v in self.md.modelVariables if v.causality == "input"
+                }
+            else:
+                self.feedthrough[unknown.variable.name] = {
+                    d.name if hasattr(d, "name") else by_index[int(d)].name for d in deps
+                }
+        self.slave: Any = None
+        self.log: list[tuple[int, str]] = []
+        self.alive = False
+        self.failed = False
+        self._callbacks: Any = None
+
+    # ---------------------------------------------------------------- lifecycle
+    def instantiate(self) -> None:
+        from fmpy.fmi1 import calloc, free
+        from fmpy.fmi2 import (
+            FMU2Slave,
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
+        def logger(env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
+            self.log.append((int(status), message.decode("utf-8", "replace")))
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        self._callbacks = cb
+        self.slave = FMU2Slave(
+            guid=self.md.guid,
+            unzipDirectory=self.unzipdir,
+            modelIdentifier=self.md.coSimulation.modelIdentifier,
+            instanceName=self.name,
+        )
+        try:
+            self.slave.instantiate(callbacks=cb, loggingOn=False)
+        except Exception as exc:  # noqa: BLE001 - fmpy raises a bare Exception here
+            self.slave = None
+            raise SimulationError(
+                f"{self.name}: could not instantiate {self.path.name}: {exc}{self.last_errors()}",
+                component=self.name,
+            ) from None
+        self.alive = True
+        f = self.slave._functions
+        self._get = f["fmi2GetReal"]
+        self._set = f["fmi2SetReal"]
+        self._step = f["fmi2DoStep"]
+        self._c = self.slave.component
+
+    def last_errors(self) -> str:
+        """Log messages with status warning or worse, formatted for a diagnosis."""
+        msgs = [m for s, m in self.log if s >= 1]
+        return ("; FMU log: " + " | ".join(msgs[-5:])) if msgs else ""
+
+    def free(self) -> None:
+        if self.slave is None:
+            return
+        try:
+            if self.alive and not self.failed:
+                self.slave.terminate()
+        except Exception:  # noqa: BLE001, S110 - best effort during teardown
+            pass
+        try:
+            self.slave.freeInstance()
+        except Exception:  # noqa: BLE001, S110
+            pass
+        self.slave = None
+        self.alive = False
+
+    # ---------------------------------------------------------------- values
+    def vr(self, name: str) -> int:
+        return self.variables[name].valueReference
+
+    def set_start_values(self, values: dict[str, Any]) -> None:
+        """Set parameters by name with the right FMI type (before initialization)."""
+        s = self.slave
+        for name, value in values.items():
+            var = self.variables[name]
+            vr = [var.valueReference]
+            if var.type == "Real":
+                s.setReal(vr, [float(value)])
+            elif var.type in ("Integer", "Enumeration"):
+                s.setInteger(vr, [int(value)])
+            elif var.type == "Boolean":
+                s.setBoolean(vr, [bool(value)])
+            else:
+                s.setString(vr, [str(value)])
+
+    def real_array(self, names: Sequence[str]) -> tuple[Any, Any, int]:
+        n = len(names)
+        vrs = (ctypes.c_uint * n)(*[self.vr(x) for x in names])
+        vals = (ctypes.c_double * n)()
+        return vrs, vals, n
+
+
+# ---------------------------------------------------------------------- checks
+def _endpoint_problems(
+    fmus: dict[str, LoadedFmu], comp: str, var: str, role: str, text: str
+) -> tuple[list[str], Any]:
+    if comp not in fmus:
+        return [f"{text}: unknown component {comp!r} (components: {', '.join(fmus)})"], None
+    f = fmus[comp]
+    if var not in f.variables:
+        return [f"{text}: {comp} has no variable {var!r}"], None
+    v = f.variables[var]
+    wanted = "output" if role == "source" else "input"
+    if v.causality != wanted:
+        return [
+            f"{text}: {comp}.{var} is {v.causality}, a connection {role} must be an {wanted}"
+        ], v
+    return [], v
+
+
+def check_system(spec: SystemSpec, fmus: dict[str, LoadedFmu]) -> list[str]:
+    """Every problem of the system at once (an empty list means it can run).
+
+    Checks: connection endpoints exist with the right causality and type,
+    units agree, every input is driven at most once, parameters exist, the
+    step size and mode are valid, and no algebraic loop runs through
+    direct-feedthrough paths (ModelStructure ``Outputs`` dependencies).
+    """
+    problems: list[str] = []
+    if spec.mode not in MODES:
+        problems.append(f"mode must be one of {', '.join(MODES)}; got mode={spec.mode!r}")
+    if not (math.isfinite(spec.step_size) and spec.step_size > 0):
+        problems.append(f"step_size must be finite and > 0; got step_size={spec.step_size!r}")
+    driven: dict[tuple[str, str], str] = {}
+    for c in spec.connections:
+        text = f"connection '{c}'"
+        p1, v1 = _endpoint_problems(fmus, c.src, c.src_var, "source", text)
+        p2, v2 = _endpoint_problems(fmus, c.dst, c.dst_var, "destination", text)
+        problems += p1 + p2
+        if v1 is not None and v2 is not None and not (p1 or p2):
+            if v1.type != v2.type:
+                problems.append(f"{text}: type mismatch {v1.type} -> {v2.type}")
+            u1, u2 = v1.unit or "", v2.unit or ""
+            if u1 != u2:
+                problems.append(f"{text}: unit mismatch {u1 or 'none'} -> {u2 or 'none'}")
+        key = (c.dst, c.dst_var)
+        if key in driven:
+            problems.append(
+                f"input {c.dst}.{c.dst_var} is driven twice: by '{driven[key]}' and by '{c}'"
+            )
+        else:
+            driven[key] = str(c)
+    for comp in spec.components:
+        f = fmus.get(comp.name)
+        if f is None:
+            continue
+        for name in comp.parameters:
+            v = f.variables.get(name)
+            if v is None:
+                problems.append(f"component {comp.name}: unknown parameter {name!r}")
+            elif v.causality not in ("parameter", "input"):
+                problems.append(
+                    f"component {comp.name}: {name} is {v.causality}, only parameters and "
+                    "inputs take start values"
+                )
+    for rec in spec.record:
+        comp, _, var = rec.partition(".")
+        if comp not in fmus or var not in fmus[comp].variables:
+            problems.append(f"record: unknown signal {rec!r}")
+    if not problems:
+        loop = find_algebraic_loop(spec, fmus)
+        if loop:
+            problems.append("algebraic loop through direct-feedthrough paths: " + " -> ".join(loop))
+    return problems
+
+
+def find_algebraic_loop(spec: SystemSpec, fmus: dict[str, LoadedFmu]) -> list[str]:
+    """Return one cycle of the variable-level feedthrough graph, or ``[]``."""
+    graph: dict[str, list[str]] = {}
+    for c in spec.connections:
+        graph.setdefault(f"{c.src}.{c.src_var}", []).append(f"{c.dst}.{c.dst_var}")
+    for name, f in fmus.items():
+        for out, ins in f.feedthrough.items():
+            for i in ins:
+                graph.setdefault(f"{name}.{i}", []).append(f"{name}.{out}")
+    color: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str]:
+        color[node] = 1
+        stack.append(node)
+        for nxt in graph.get(node, ()):
+            if color.get(nxt) == 1:
+                return stack[stack.index(nxt) :] + [nxt]
+            if color.get(nxt) is None:
+                found = visit(nxt)
+                if found:
+                    return found
+        stack.pop()
+        color[node] = 2
+        return []
+
+    for node in list(graph):
+        if color.get(node) is None:
+            found = visit(node)
+            if found:
+                return found
+    return []
+
+
+def _component_order(spec: SystemSpec, fmus: dict[str, LoadedFmu]) -> list[str]:
+    """Components sorted so that feedthrough destinations come after their sources."""
+    deps: dict[str, set[str]] = {c.name: set() for c in spec.components}
+    for c in spec.connections:
+        f = fmus[c.dst]
+        if any(c.dst_var in ins for ins in f.feedthrough.values()) and c.src != c.dst:
+            deps[c.dst].add(c.src)
+    order: list[str] = []
+    done: set[str] = set()
+    remaining = [c.name for c in spec.components]
+    while remaining:
+        ready = [n for n in remaining if deps[n] <= done]
+        if not ready:
+            raise ConfigurationError(
+                "sampled mode needs a component order compatible with the feedthrough graph; "
+                f"components {', '.join(remaining)} depend on each other (use mode='jacobi')"
+            )
+        for n in ready:
+            order.append(n)
+            done.add(n)
+            remaining.remove(n)
+    return order
+
+
+# ---------------------------------------------------------------------- the system
+class System:
+    """A loaded, checked system of FMUs that can be run (and reset and rerun)."""
+
+    def __init__(self, spec: SystemSpec, *, unzipdirs: dict[str, str] | None = None) -> None:
+        self.spec = spec
+        problems: list[str] = []
+        names = [c.name for c in spec.components]
+        for dup in sorted({n for n in names if names.count(n) > 1}):
+            problems.append(f"component name {dup!r} is used twice")
+        self.fmus: dict[str, LoadedFmu] = {}
+        for comp in spec.components:
+            try:
+                self.fmus[comp.name] = self._load(comp, (unzipdirs or {}).get(comp.name))
+            except ConfigurationError as exc:
+                problems.append(str(exc))
+        problems += check_system(spec, self.fmus) if not problems else []
+        if problems:
+            raise ConfigurationError("the system cannot run:\n  - " + "\n  - ".join(problems))
+        self.order = _component_order(spec, self.fmus)
+        self._prepare_transfers()
+        self.instantiated = False
+
+    @staticmethod
+    def _load(comp: Component, unzipdir: str | None) -> LoadedFmu:
+        path = Path(comp.fmu)
+        if not path.is_file():
+            raise ConfigurationError(f"component {comp.name}: FMU file {path} does not exist")
+        if not zipfile.is_zipfile(path):
+            raise ConfigurationError(
+                f"component {comp.name}: {path} is not an FMU (not a zip archive)"
+            )
+        try:
+            with zipfile.ZipFile(path) as zf:
+                bad = zf.testzip()
+                if bad is not None:
+                    raise ConfigurationError(f"component {comp.name}: {path} is corrupt ({bad})")
+                if "modelDescription.xml" not in zf.namelist():
+                    raise ConfigurationError(
+                        f"component {comp.name}: {path} has no modelDescription.xml (not an FMU)"
+                    )
+            loaded = LoadedFmu(comp, unzipdir)
+        except ConfigurationError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - zip/XML errors of a user-supplied file
+            raise ConfigurationError(f"component {comp.name}: cannot read {path}: {exc}") from None
+        if loaded.md.fmiVersion != "2.0" or loaded.md.coSimulation is None:
+            raise ConfigurationError(
+                f"component {comp.name}: {path} is not an FMI 2.0 co-simulation FMU"
+            )
+        if comp.guid is not None and comp.guid != loaded.md.guid:
+            raise ConfigurationError(
+                f"component {comp.name}: GUID mismatch: expected {comp.guid}, "
+                f"{path.name} has {loaded.md.guid}"
+            )
+        return loaded
+
+    # ---------------------------------------------------------------- transfers
+    def _prepare_transfers(self) -> None:
+        spec = self.spec
+        fmus = self.fmus
+        # Per component: every output that is needed (by a connection or recording).
+        needed: dict[str, list[str]] = {n: [] for n in fmus}
+        for c in spec.connections:
+            if c.src_var not in needed[c.src]:
+                needed[c.src].append(c.src_var)
+        for rec in spec.record:
+            comp, _, var = rec.partition(".")
+            if var not in needed[comp]:
+                needed[comp].append(var)
+        self.out_names = needed
+        self.out_arrays = {n: fmus[n].real_array(v) for n, v in needed.items() if v}
+        # Per destination: its inputs and where each comes from (component, position).
+        # ``in_plan`` sets every input at once (jacobi).  For the sampled sweep the
+        # inputs are split: ``in_early`` come from components earlier in the
+        # feedthrough order (set before the destination's outputs are read),
+        # ``in_late`` from later ones (set after the sweep, before stepping; by
+        # construction of the order they feed no output read at t_k).
+        rank = {n: i for i, n in enumerate(self.order)}
+        self.in_plan: dict[str, Any] = {}
+        self.in_early: dict[str, Any] = {}
+        self.in_late: dict[str, Any] = {}
+        for dst in fmus:
+            conns = [c for c in spec.connections if c.dst == dst]
+            early = [c for c in conns if rank[c.src] < rank[dst]]
+            late = [c for c in conns if rank[c.src] >= rank[dst]]
+            for target, group in (
+                (self.in_plan, conns),
+                (self.in_early, early),
+                (self.in_late, late),
+            ):
+                if group:
+                    vrs, vals, n = fmus[dst].real_array([c.dst_var for c in group])
+                    sources = [(c.src, needed[c.src].index(c.src_var)) for c in group]
+                    target[dst] = (vrs, vals, n, sources)
+        # Recorded columns: every needed output of every component, in spec order.
+        self.signal_names = [f"{n}.{v}" for n in fmus for v in needed[n]]
+        self.signal_units = []
+        for n in fmus:
+            for v in needed[n]:
+                self.signal_units.append(fmus[n].variables[v].unit or "")
+        self._col = {}
+        col = 0
+        for n in fmus:
+            self._col[n] = col
+            col += len(needed[n])
+
+    # ---------------------------------------------------------------- lifecycle
+    def initialize(
+        self,
+        start_time: float = 0.0,
+        stop_time: float | None = None,
+        parameters: dict[str, dict[str, Any]] | None = None,
+    ) -> None:
+        """Instantiate (or reset) every FMU, set parameters and initialize."""
+        parameters = parameters or {}
+        for comp in self.spec.components:
+            f = self.fmus[comp.name]
+            try:
+                if f.slave is None:
+                    f.instantiate()
+                else:
+                    f.slave.reset()
+                    f.log.clear()
+                f.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
+                f.slave.enterInitializationMode()
+                values = dict(comp.parameters)
+                values.update(parameters.get(comp.name, {}))
+                f.set_start_values(values)
+                f.slave.exitInitializationMode()
+            except SimulationError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - fmpy raises FMICallException / Exception
+                f.failed = True
+                raise SimulationError(
+                    f"{comp.name}: initialization failed: {exc}{f.last_errors()}",
+                    component=comp.name,
+                    time=start_time,
+                ) from None
+        self.instantiated = True
+
+    def close(self) -> None:
+        """Free every instance (safe after failures)."""
+        for f in self.fmus.values():
+            f.free()
+
+    def __enter__(self) -> System:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- running
+    def run(
+        self,
+        stop_time: float,
+        *,
+        start_time: float = 0.0,
+        parameters: dict[str, dict[str, Any]] | None = None,
+        progress: Callable[[float], None] | None = None,
+    ) -> SimulationResult:
+        """Initialize and run to ``stop_time``; return every recorded signal.
+
+        A fault during the run does not raise: the returned result has
+        ``completed=False``, ``error`` set, and the signals up to the fault.
+        Initialization errors raise :class:`SimulationError`.
+        """
+        h = self.spec.step_size
+        n_steps = int(round((stop_time - start_time) / h))
+        if n_steps < 1 or not math.isfinite(stop_time):
+            raise ConfigurationError(
+                f"stop_time must be at least one step after start_time; got "
+                f"start_time={start_time}, stop_time={stop_time}, step_size={h}"
+            )
+        self.initialize(start_time, stop_time, parameters)
+        n_sig = len(self.signal_names)
+        values = np.empty((n_steps + 1, n_sig))
+        times = start_time + h * np.arange(n_steps + 1)
+        jacobi = self.spec.mode == "jacobi"
+        order = self.order
+        fmus = self.fmus
+        out_arrays = self.out_arrays
+        in_plan = self.in_plan
+        in_early = self.in_early
+        in_late = self.in_late
+        cols = self._col
+        limit = self.spec.divergence_limit
+        caches: dict[str, Any] = {n: a[1] for n, a in out_arrays.items()}
+        error: str | None = None
+        k = 0
+        t0 = _time.perf_counter()
+        comp_name = ""
+        phase = ""
+        report_every = max(1, n_steps // 100)
+        try:
+            for k in range(n_steps + 1):
+                t = times[k]
+                row = values[k]
+                if jacobi:
+                    phase = "getReal"
+                    for name in order:
+                        comp_name = name
+                        arr = out_arrays.get(name)
+                        if arr is not None:
+                            f = fmus[name]
+                            if f._get(f._c, arr[0], arr[2], arr[1]) > 1:
+                                raise _FmuCallError(name, "fmi2GetReal", t)
+                    phase = "setReal"
+                    for name in order:
+                        comp_name = name
+                        plan = in_plan.get(name)
+                        if plan is not None:
+                            self._apply_inputs(name, plan, caches, t)
+                else:
+                    for name in order:
+                        comp_name = name
+                        plan = in_early.get(name)
+                        if plan is not None:
+                            phase = "setReal"
+                            self._apply_inputs(name, plan, caches, t)
+                        arr = out_arrays.get(name)
+                        if arr is not None:
+                            phase = "getReal"
+                            f = fmus[name]
+                            if f._get(f._c, arr[0], arr[2], arr[1]) > 1:
+                                raise _FmuCallError(name, "fmi2GetReal", t)
+                    phase = "setReal"
+                    for name, plan in in_late.items():
+                        comp_name = name
+                        self._apply_inputs(name, plan, caches, t)
+                for name, arr in out_arrays.items():
+                    c0 = cols[name]
+                    row[c0 : c0 + arr[2]] = arr[1]
+                if not np.all(np.abs(row) <= limit):
+                    raise _SignalError(self._bad_signal(row, limit), t)
+                if k == n_steps:
+                    break
+                phase = "doStep"
+                for name in order:
+                    comp_name = name
+                    f = fmus[name]
+                    if f._step(f._c, t, h, 1) > 1:
+                        raise _FmuCallError(name, "fmi2DoStep", t)
+                if progress is not None and k % report_every == 0:
+                    progress(float(t))
+        except _FmuCallError as exc:
+            f = fmus[exc.component]
+            f.failed = True
+            error = f"{exc.component}: {exc.function} failed at t={exc.time:.6g} s{f.last_errors()}"
+            values = values[:k]
+            times = times[:k]
+        except _SignalError as exc:
+            error = f"{exc.message} at t={exc.time:.6g} s (limit {limit:g}); run stopped"
+            values = values[: k + 1]
+            times = times[: k + 1]
+        except Exception as exc:  # noqa: BLE001 - never lose the recorded signals
+            error = f"{comp_name}: {phase} raised {type(exc).__name__}: {exc} at t={times[k]:.6g} s"
+            values = values[:k]
+            times = times[:k]
+        wall = _time.perf_counter() - t0
+        if progress is not None:
+            progress(float(times[-1]) if len(times) else start_time)
+        return SimulationResult(
+            time=times,
+            names=list(self.signal_names),
+            units=list(self.signal_units),
+            values=values,
+            completed=error is None,
+            error=error,
+            wall_time=wall,
+        )
+
+    def _apply_inputs(self, name: str, plan: Any, caches: dict[str, Any], t: float) -> None:
+        vrs, vals, n, sources = plan
+        for j, (src, pos) in enumerate(sources):
+            vals[j] = caches[src][pos]
+        f = self.fmus[name]
+        if f._set(f._c, vrs, n, vals) > 1:
+            raise _FmuCallError(name, "fmi2SetReal", t)
+
+    def _bad_signal(self, row: np.ndarray, limit: float) -> str:
+        bad = ~(np.abs(row) <= limit)
+        j = int(np.argmax(bad))
+        value = row[j]
+        what = "is not finite" if not np.isfinite(value) else "diverged"
+        return f"signal {self.signal_names[j]} {what} (value {value:g})"
+
+
+class _FmuCallError(Exception):
+    def __init__(self, component: str, function: str, time: float) -> None:
+        super().__init__(component)
+        self.component = component
+        self.function = function
+        self.time = float(time)
+
+
+class _SignalError(Exception):
+    def __init__(self, message: str, time: float) -> None:
+        super().__init__(message)
+        self.message = message
+        self.time = float(time)
+
+
+def simulate(
+    spec: SystemSpec,
+    stop_time: float,
+    *,
+    start_time: float = 0.0,
+    parameters: dict[str, dict[str, Any]] | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> SimulationResult:
+    """Load, check, run and free a system; return its recorded signals.
+
+    Parameters
+    ----------
+    spec : SystemSpec
+        Components, connections, step size (s) and stepping mode.
+    stop_time : float
+        End of the run, s.
+    parameters : dict, optional
+        Extra start values per component, overriding ``spec``'s.
+
+    Returns
+    -------
+    SimulationResult
+        ``time`` (s), ``names``, ``units`` and ``values`` of every connected
+        signal and every extra recorded output.  ``completed`` is False and
+        ``error`` names component, variable and time when the run failed.
+
+    Raises
+    ------
+    ConfigurationError
+        If the system is invalid (every problem is listed).
+    SimulationError
+        If an FMU cannot be instantiated or initialized.
+    """
+    with System(spec) as system:
+        return system.run(
+            stop_time, start_time=start_time, parameters=parameters, progress=progress
+        )
+
+
+def connections_from(texts: Iterable[str]) -> tuple[Connection, ...]:
+    """Parse a list of connection strings."""
+    return tuple(Connection.parse(t) for t in texts)

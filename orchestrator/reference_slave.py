@@ -1,0 +1,148 @@
+"""FMI adapter of the reference generators (:mod:`orchestrator.references`).
+
+An FMU script names the kind and the joint count::
+
+    class ReferenceTable3(ReferenceSlave):
+        reference_kind = "table3"
+        n_joints = 2
+
+Outputs ``qd[i]`` (rad), ``dqd[i]`` (rad/s), ``ddqd[i]`` (rad/s2) at the
+current communication point (after ``fmi2DoStep(t, h)`` they belong to
+t + h); parameters are the fields of the reference's parameter record.  No
+inputs, so nothing depends on anything but time and parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+from pythonfmu import Fmi2Causality
+from pythonfmu.default_experiment import DefaultExperiment
+
+from vargain.fmi_adapter import VargainSlave, indexed
+from vargain.records import flat_to_record, flatten_record, record_to_flat
+
+_UNITS = {
+    "a": "rad",
+    "b": "rad",
+    "c": "rad",
+    "omega": "rad/s",
+    "beta": "1/s",
+    "qd": "rad",
+    "radius": "m",
+    "center": "m",
+    "period": "s",
+    "phase": "rad",
+    "base": "rad",
+    "l1": "m",
+    "l2": "m",
+    "approach_time": "s",
+    "q_start": "rad",
+}
+
+
+def default_reference_params(kind: str, n: int) -> Any:
+    """Default parameter record of a reference kind (the papers' tasks)."""
+    from orchestrator.references import CircleParams, SetpointParams, Table3Params
+
+    if kind == "table3":
+        return Table3Params()
+    if kind == "setpoint":
+        qd = (math.pi / 2, math.pi / 4, math.pi / 4) if n == 3 else tuple([0.0] * n)
+        return SetpointParams(qd=qd)
+    if kind == "circle":
+        return CircleParams()
+    raise KeyError(kind)
+
+
+class ReferenceSlave(VargainSlave):
+    """Maps FMI variables onto a reference generator."""
+
+    reference_kind: ClassVar[str] = ""
+    n_joints: ClassVar[int] = 0
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=0.0025)
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        n = self.n_joints
+        self.description = f"{self.reference_kind} joint reference, {n} joints (vargain)"
+        self._template = default_reference_params(self.reference_kind, n)
+        self._flat: dict[str, Any] = record_to_flat(self._template, skip=())
+        self._ref: Any = None
+        self._time = 0.0
+        self._values = np.zeros((3, n))
+        for row, (name, unit) in enumerate((("qd", "rad"), ("dqd", "rad/s"), ("ddqd", "rad/s2"))):
+            for i in range(n):
+                self.add_real(
+                    indexed(name, i),
+                    Fmi2Causality.output,
+                    getter=lambda row=row, i=i: float(self._values[row, i]),
+                    unit=unit,
+                    description=f"reference {name} of joint {i + 1}",
+                )
+        for var in flatten_record(self._template, skip=()):
+            self._add_parameter(var)
+        outputs = [indexed(o, i) for o in ("qd", "dqd", "ddqd") for i in range(n)]
+        self.declare_dependencies(outputs, [])
+
+    def _add_parameter(self, var: Any) -> None:
+        name = var.name
+        unit = _UNITS.get(var.field, var.unit)
+
+        def getter(name: str = name) -> Any:
+            return self._flat[name]
+
+        def setter(value: Any, name: str = name) -> None:
+            self._flat[name] = value
+
+        if var.kind == "real":
+            self.add_real(
+                name,
+                Fmi2Causality.parameter,
+                getter,
+                setter,
+                unit=unit,
+                description=var.description,
+            )
+        elif var.kind == "integer":
+            self.add_integer(name, getter, setter, description=var.description)
+        elif var.kind == "boolean":
+            self.add_boolean(name, getter, setter, description=var.description)
+        else:
+            self.add_string(name, getter, setter, description=var.description)
+
+    def setup_experiment(
+        self, start_time: float, stop_time: Any = None, tolerance: Any = None
+    ) -> None:
+        self._time = float(start_time)
+
+    def _initialize(self) -> None:
+        from orchestrator.references import make_reference
+
+        record = flat_to_record(self._template, self._flat, skip=())
+        fields = {f.name: getattr(record, f.name) for f in dataclasses.fields(record)}
+        self._ref = make_reference(self.reference_kind, **fields)
+        self._evaluate(self._time)
+
+    def _evaluate(self, t: float) -> None:
+        qd, dqd, ddqd = self._ref.evaluate(t)
+        self._values[0] = qd
+        self._values[1] = dqd
+        self._values[2] = ddqd
+
+    def _do_step(self, current_time: float, step_size: float) -> None:
+        self._time = current_time + step_size
+        self._evaluate(self._time)
+
+    def _get_fmu_state(self) -> dict[str, Any]:
+        return {"flat": dict(self._flat), "time": self._time}
+
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        self._flat = dict(state["flat"])
+        self._time = float(state["time"])
+        if self._ref is None:
+            self._initialize()
+        self._evaluate(self._time)

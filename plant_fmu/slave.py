@@ -1,0 +1,155 @@
+"""FMI adapter of the robot plant (one class shared by the per-robot FMUs).
+
+An FMU script only names the robot::
+
+    class Cicese2Plant(PlantSlave):
+        robot = "cicese2"
+
+Variables (structured names, SI units):
+
+* inputs ``tau[i]`` (N.m), the commanded torque, held constant over each
+  communication step (zero-order hold);
+* outputs ``q[i]`` (rad, encoder-quantized when ``quantization`` is on),
+  ``dq[i]`` (rad/s) and ``tau_applied[i]`` (N.m, the saturated torque that
+  acted over the last step);
+* parameters: every field of :class:`plant_fmu.plant.PlantParams` except the
+  robot name (``q0[i]``, ``dq0[i]``, ``friction``, ``saturation``,
+  ``quantization``, ``encoder_counts_per_rev``, ``payload``,
+  ``friction_scale``, ``substeps``).
+
+The outputs do not depend directly on the inputs (the ModelStructure says so):
+``q`` at t_{k+1} results from integrating over [t_k, t_{k+1}) with the torque
+set before ``fmi2DoStep(t_k, h)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar
+
+import numpy as np
+from pythonfmu import Fmi2Causality
+from pythonfmu.default_experiment import DefaultExperiment
+
+from vargain.fmi_adapter import VargainSlave, indexed
+from vargain.records import flat_to_record, flatten_record, record_to_flat
+
+_UNITS = {"q0": "rad", "dq0": "rad/s", "payload": "kg", "encoder_counts_per_rev": None}
+
+
+class PlantSlave(VargainSlave):
+    """Maps FMI variables onto a :class:`plant_fmu.plant.PlantCore`."""
+
+    robot: ClassVar[str] = ""
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=20.0, step_size=0.0025)
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        from plant_fmu.model import load_robot
+        from plant_fmu.plant import PlantParams
+
+        n = load_robot(self.robot).n
+        self.n = n
+        self.description = f"{self.robot} robot arm, rigid-body dynamics by pinocchio (vargain)"
+        template = PlantParams(robot=self.robot)
+        if template.q0 is None or template.dq0 is None:
+            template = dataclasses.replace(template, q0=tuple([0.0] * n), dq0=tuple([0.0] * n))
+        self._template = template
+        self._flat: dict[str, Any] = record_to_flat(template, skip=("robot",))
+        self._tau = np.zeros(n)
+        self._core: Any = None
+
+        for i in range(n):
+            self.add_real(
+                indexed("tau", i),
+                Fmi2Causality.input,
+                getter=lambda i=i: float(self._tau[i]),
+                setter=lambda v, i=i: self._tau.__setitem__(i, v),
+                unit="N.m",
+                description="commanded joint torque (held over the step)",
+            )
+        for name, unit, desc in (
+            ("q", "rad", "measured joint position"),
+            ("dq", "rad/s", "joint velocity"),
+            ("tau_applied", "N.m", "torque applied over the last step (after saturation)"),
+        ):
+            for i in range(n):
+                self.add_real(
+                    indexed(name, i),
+                    Fmi2Causality.output,
+                    getter=lambda name=name, i=i: self._output(name, i),
+                    unit=unit,
+                    description=desc,
+                )
+        for var in flatten_record(template, skip=("robot",)):
+            self._add_parameter(var)
+        outputs = [indexed(o, i) for o in ("q", "dq", "tau_applied") for i in range(n)]
+        self.declare_dependencies(outputs, [])
+
+    def _add_parameter(self, var: Any) -> None:
+        name = var.name
+        unit = _UNITS.get(var.field, var.unit)
+
+        def getter(name: str = name) -> Any:
+            return self._flat[name]
+
+        def setter(value: Any, name: str = name) -> None:
+            self._flat[name] = value
+
+        if var.kind == "real":
+            self.add_real(
+                name,
+                Fmi2Causality.parameter,
+                getter,
+                setter,
+                unit=unit,
+                description=var.description,
+            )
+        elif var.kind == "integer":
+            self.add_integer(name, getter, setter, description=var.description)
+        elif var.kind == "boolean":
+            self.add_boolean(name, getter, setter, description=var.description)
+        else:
+            self.add_string(name, getter, setter, description=var.description)
+
+    # ------------------------------------------------------------------ core
+    def _initialize(self) -> None:
+        from plant_fmu.plant import PlantCore
+
+        params = flat_to_record(self._template, self._flat, skip=("robot",))
+        self._core = PlantCore(params)
+        self._core.reset()
+
+    def _output(self, name: str, i: int) -> float:
+        core = self._core
+        if core is None:  # before initialization: report the start values
+            if name == "q":
+                return float(self._flat[indexed("q0", i)])
+            if name == "dq":
+                return float(self._flat[indexed("dq0", i)])
+            return 0.0
+        if name == "q":
+            return float(core.q_measured[i])
+        if name == "dq":
+            return float(core.dq[i])
+        return float(core.tau_applied[i])
+
+    def _do_step(self, current_time: float, step_size: float) -> None:
+        self._core.step(self._tau, step_size)
+
+    # ------------------------------------------------------------------ FMU state
+    def _get_fmu_state(self) -> dict[str, Any]:
+        core = self._core
+        return {
+            "flat": dict(self._flat),
+            "tau": self._tau.tolist(),
+            "core": None if core is None else core.get_state(),
+        }
+
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        self._flat = dict(state["flat"])
+        self._tau[:] = state["tau"]
+        if state["core"] is not None:
+            if self._core is None:
+                self._initialize()
+            self._core.set_state(state["core"])

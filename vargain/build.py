@@ -1,0 +1,235 @@
+"""Build every vargain FMU with pythonfmu (``vargain build``).
+
+Each FMU gets a generated entry script that defines exactly one
+:class:`pythonfmu.Fmi2Slave` subclass (the adapter classes of
+:mod:`plant_fmu.slave`, :mod:`controller_fmu.slave` and
+:mod:`orchestrator.reference_slave` do the mapping); the shared packages are
+shipped as modules in the FMU's ``resources/`` folder, never copied into the
+script.  ``resources/requirements.txt`` lists the third-party packages the FMU
+imports (install them with ``pythonfmu deploy``), and
+``resources/vargain_build.json`` records a hash of the sources so that the
+orchestrator rebuilds stale FMUs automatically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from vargain import __version__
+
+REPO_PACKAGES = ("vargain", "plant_fmu", "controller_fmu", "orchestrator")
+
+#: Modules of the shared ``vargain`` package that FMUs need (no CLI, no build).
+_VARGAIN_FMU_MODULES = ("__init__.py", "errors.py", "validation.py", "fmi_adapter.py", "records.py")
+
+
+@dataclass(frozen=True)
+class FmuSpec:
+    """What one FMU is: its name, adapter class, class attributes and payload."""
+
+    name: str
+    base_module: str
+    base_class: str
+    attributes: dict[str, object]
+    packages: tuple[str, ...]
+    requirements: tuple[str, ...]
+    description: str
+    options: dict[str, bool] = field(default_factory=dict)
+
+    @property
+    def module_name(self) -> str:
+        """Name of the generated entry script (unique per process)."""
+        return f"vargain_fmu_{self.name}"
+
+
+def _controller(law: str, n: int) -> FmuSpec:
+    name = f"{law}{n}"
+    return FmuSpec(
+        name=name,
+        base_module="controller_fmu.slave",
+        base_class="ControllerSlave",
+        attributes={"law_name": law, "n_joints": n},
+        packages=("vargain", "plant_fmu", "controller_fmu"),
+        requirements=("numpy>=1.26", "pin>=3.0"),
+        description=f"{law} controller, {n} joints",
+        options={"canHandleVariableCommunicationStepSize": False},
+    )
+
+
+def fmu_specs() -> list[FmuSpec]:
+    """All FMUs of the project, in build order."""
+    specs = [
+        FmuSpec(
+            name=f"plant_{robot}",
+            base_module="plant_fmu.slave",
+            base_class="PlantSlave",
+            attributes={"robot": robot},
+            packages=("vargain", "plant_fmu"),
+            requirements=("numpy>=1.26", "pin>=3.0"),
+            description=f"{robot} plant",
+        )
+        for robot in ("cicese2", "rotradi3")
+    ]
+    for n in (2, 3):
+        for law in ("sofpd", "pd", "pdv", "sinhv", "pid", "tanh"):
+            specs.append(_controller(law, n))
+    for kind, n in (("table3", 2), ("setpoint", 2), ("setpoint", 3), ("circle", 3)):
+        specs.append(
+            FmuSpec(
+                name=f"reference_{kind}{n if kind == 'setpoint' else ''}",
+                base_module="orchestrator.reference_slave",
+                base_class="ReferenceSlave",
+                attributes={"reference_kind": kind, "n_joints": n},
+                packages=("vargain", "plant_fmu", "orchestrator"),
+                requirements=("numpy>=1.26", "pin>=3.0"),
+                description=f"{kind} reference, {n} joints",
+            )
+        )
+    return specs
+
+
+def spec_by_name(name: str) -> FmuSpec:
+    """Look up an FMU spec; unknown names raise ``KeyError`` listing the known ones."""
+    specs = {s.name: s for s in fmu_specs()}
+    if name not in specs:
+        raise KeyError(f"unknown FMU {name!r}; known FMUs: {', '.join(specs)}")
+    return specs[name]
+
+
+def _package_root(package: str) -> Path:
+    module = __import__(package)
+    return Path(module.__file__).resolve().parent
+
+
+def _package_files(package: str) -> list[Path]:
+    root = _package_root(package)
+    if package == "vargain":
+        return [root / m for m in _VARGAIN_FMU_MODULES]
+    if package == "orchestrator":
+        return [root / "__init__.py", root / "references.py", root / "reference_slave.py"]
+    files = []
+    for path in sorted(root.rglob("*")):
+        if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".urdf"):
+            files.append(path)
+    return files
+
+
+def source_hash(spec: FmuSpec) -> str:
+    """SHA-256 over the spec and every file the FMU ships."""
+    h = hashlib.sha256()
+    h.update(
+        repr(
+            (
+                spec.name,
+                spec.base_module,
+                spec.base_class,
+                sorted(spec.attributes.items()),
+                spec.options,
+                __version__,
+            )
+        ).encode()
+    )
+    for package in spec.packages:
+        root = _package_root(package)
+        for path in _package_files(package):
+            h.update(str(path.relative_to(root.parent)).encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _entry_script(spec: FmuSpec) -> str:
+    class_name = "".join(part.capitalize() for part in spec.name.split("_")) + "Fmu"
+    attrs = "\n".join(f"    {k} = {v!r}" for k, v in spec.attributes.items())
+    return (
+        f'"""FMU entry script generated by `vargain build`: {spec.description}."""\n\n'
+        f"from {spec.base_module} import {spec.base_class}\n\n\n"
+        f"class {class_name}({spec.base_class}):\n"
+        f'    """{spec.description} (vargain FMU {spec.name!r})."""\n\n'
+        f"{attrs}\n"
+    )
+
+
+def build_fmu(spec: FmuSpec, out_dir: Path) -> Path:
+    """Build one FMU into ``out_dir`` and return its path."""
+    from pythonfmu.builder import FmuBuilder
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="vargain_build_") as tmp:
+        tmpdir = Path(tmp)
+        script = tmpdir / "script" / f"{spec.module_name}.py"
+        script.parent.mkdir()
+        script.write_text(_entry_script(spec))
+        stage = tmpdir / "stage"
+        project: list[Path] = []
+        for package in spec.packages:
+            root = _package_root(package)
+            dest = stage / package
+            for path in _package_files(package):
+                target = dest / path.relative_to(root)
+                target.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(path, target)
+            project.append(dest)
+        extra = stage / "extra"
+        extra.mkdir()
+        (extra / "requirements.txt").write_text("\n".join(spec.requirements) + "\n")
+        (extra / "vargain_build.json").write_text(
+            json.dumps(
+                {
+                    "fmu": spec.name,
+                    "vargain_version": __version__,
+                    "source_hash": source_hash(spec),
+                },
+                indent=2,
+            )
+        )
+        project += [extra / "requirements.txt", extra / "vargain_build.json"]
+        options = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
+        options.update(spec.options)
+        dest_file = out_dir / f"{spec.name}.fmu"
+        try:
+            FmuBuilder.build_FMU(script, dest=dest_file, project_files=project, **options)
+        finally:
+            sys.modules.pop(spec.module_name, None)
+            if str(script.parent) in sys.path:
+                sys.path.remove(str(script.parent))
+    return dest_file
+
+
+def fmu_is_current(path: Path, spec: FmuSpec) -> bool:
+    """True if ``path`` exists and was built from the current sources."""
+    import zipfile
+
+    if not path.is_file():
+        return False
+    try:
+        with zipfile.ZipFile(path) as zf:
+            info = json.loads(zf.read("resources/vargain_build.json"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return False
+    return info.get("source_hash") == source_hash(spec)
+
+
+def build_all(
+    out_dir: Path,
+    names: list[str] | None = None,
+    *,
+    force: bool = False,
+    progress: bool = False,
+) -> list[Path]:
+    """Build the named FMUs (default: all) into ``out_dir``; skip current ones unless ``force``."""
+    specs = fmu_specs() if not names else [spec_by_name(n) for n in names]
+    built = []
+    for spec in specs:
+        path = out_dir / f"{spec.name}.fmu"
+        if force or not fmu_is_current(path, spec):
+            if progress:
+                print(f"building {path}", file=sys.stderr, flush=True)
+            build_fmu(spec, out_dir)
+        built.append(path)
+    return built
