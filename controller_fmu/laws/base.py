@@ -1,0 +1,348 @@
+"""Interface shared by all control-law cores.
+
+The cores are pure Python/numpy: nothing here imports FMI or pythonfmu.  The FMI
+adapter maps FMI variables onto the frozen parameter records generically, so every
+record follows the same contract:
+
+* fields are ``float``, ``int``, ``bool``, ``str``, per-joint ``tuple[float, ...]``
+  of length ``n`` or 4x4 ``tuple[tuple[float, ...], ...]`` tables;
+* ``n: int`` (number of joints) is the first field;
+* every field carries ``metadata={"unit": ..., "description": ...}``;
+* ``__post_init__`` validates and raises :class:`vargain.errors.ParameterError`
+  naming the field;
+* a classmethod ``default(n, robot=None)`` returns the documented defaults.
+
+Every law offers ``reset()``, ``step(q, dq, qd, dqd, h) -> LawOutput``,
+``get_state() -> dict`` and ``set_state(state)``.
+
+Velocity source
+---------------
+Both papers estimated joint velocity by backward (Euler) differences of the
+encoder position (SOF-PD paper §4.2: "joint velocities are estimated via the Euler
+algorithm"; the SINH paper's platform is the same kind of encoder-only system).
+Every law therefore has a ``velocity_source`` field in
+``{"measured", "backward_difference"}`` whose default is
+``"backward_difference"``, so that a co-simulation reproduces the papers' signal
+path (including the velocity quantisation that motivated the small derivative
+gains of Table 4).  ``"measured"`` uses the plant's ``dq`` directly (an ideal
+tachometer), useful for studies that want to remove that effect.
+
+At the first sample after construction or :meth:`reset` there is no previous
+position; the backward difference then returns **zero** (the previous-position
+memory is initialised with the first reading, exactly what a real-time loop that
+primes its memory with the first encoder sample does; both papers start from
+rest).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vargain.errors import ParameterError
+from vargain.validation import check_finite, check_int, check_positive
+
+VELOCITY_SOURCES: tuple[str, ...] = ("measured", "backward_difference")
+DEFAULT_VELOCITY_SOURCE = "backward_difference"
+
+
+@dataclass(frozen=True)
+class LawOutput:
+    """Result of one control step.
+
+    Attributes
+    ----------
+    tau : numpy.ndarray
+        Commanded joint torques, N m, shape ``(n,)``.
+    kp : numpy.ndarray
+        Proportional gains used at this step (N m/rad), shape ``(n,)``.  For
+        constant-gain laws the constants; for SINHv ``k_pi(q~_i)`` of eq. (30).
+    kv : numpy.ndarray
+        Derivative gains used at this step, shape ``(n,)``.
+    """
+
+    tau: np.ndarray
+    kp: np.ndarray
+    kv: np.ndarray
+
+
+def param(default: Any, unit: str, description: str) -> Any:
+    """Return a dataclass field carrying the FMI ``unit`` and ``description``.
+
+    Parameters
+    ----------
+    default : object
+        Default value (immutable: float, int, bool, str or tuple).
+    unit : str
+        Unit string for the FMI model description, e.g. ``"N.m/rad"``.
+    description : str
+        Human-readable description, citing the paper equation/table.
+
+    Returns
+    -------
+    dataclasses.Field
+        Field with ``metadata={"unit": unit, "description": description}``.
+    """
+    return dataclasses.field(default=default, metadata={"unit": unit, "description": description})
+
+
+def required(unit: str, description: str) -> Any:
+    """Return a dataclass field without default, carrying unit and description."""
+    return dataclasses.field(metadata={"unit": unit, "description": description})
+
+
+def set_field(obj: object, name: str, value: object) -> None:
+    """Assign ``value`` to field ``name`` of a frozen dataclass (for coercion)."""
+    object.__setattr__(obj, name, value)
+
+
+def check_n(n: int) -> int:
+    """Validate the joint count ``n`` (an integer >= 1)."""
+    return check_int("n", n, 1)
+
+
+def coerce_vector(obj: object, name: str, n: int, *, nonneg: bool = False,
+                  positive: bool = False) -> tuple[float, ...]:
+    """Validate and coerce field ``name`` of ``obj`` to a length-``n`` float tuple.
+
+    Parameters
+    ----------
+    obj : dataclass instance
+        The (frozen) parameter record being validated.
+    name : str
+        Field name (used in error messages).
+    n : int
+        Required length.
+    nonneg, positive : bool
+        Require every entry ``>= 0`` / ``> 0``.
+
+    Returns
+    -------
+    tuple of float
+        The coerced value, also stored back on ``obj``.
+    """
+    value = getattr(obj, name)
+    if isinstance(value, (str, bytes)):
+        raise ParameterError(f"{name} must be a sequence of {n} numbers; got {name}={value!r}")
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"{name} must be a sequence of {n} numbers; got {name}={value!r}"
+        ) from None
+    if arr.ndim == 0:
+        arr = np.full(n, float(arr))
+    if arr.shape != (n,):
+        raise ParameterError(
+            f"{name} must have {n} entries (one per joint); got shape {arr.shape}"
+        )
+    for i, v in enumerate(arr):
+        jname = f"{name}[{i + 1}]"
+        if positive:
+            check_positive(jname, v)
+        elif nonneg:
+            check_positive(jname, v, strict=False)
+        else:
+            check_finite(jname, v)
+    out = tuple(float(v) for v in arr)
+    set_field(obj, name, out)
+    return out
+
+
+def check_choice(name: str, value: object, allowed: Sequence[str]) -> str:
+    """Raise unless ``value`` is one of the ``allowed`` strings."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ParameterError(
+            f"{name} must be one of {', '.join(repr(a) for a in allowed)}; got {name}={value!r}"
+        )
+    return value
+
+
+def check_bool(name: str, value: object) -> bool:
+    """Raise unless ``value`` is a bool."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ParameterError(f"{name} must be a bool; got {name}={value!r}")
+    return bool(value)
+
+
+def check_input(name: str, value: object, n: int) -> np.ndarray:
+    """Validate a per-joint input signal; return a float copy of shape ``(n,)``.
+
+    Raises
+    ------
+    ParameterError
+        If the shape is wrong or an entry is not finite; the message names the
+        input and the (1-based) joint.
+    """
+    try:
+        arr = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be {n} real numbers; got {name}={value!r}") from None
+    if arr.shape != (n,):
+        raise ParameterError(f"{name} must have {n} entries (one per joint); got {arr.size}")
+    bad = ~np.isfinite(arr)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise ParameterError(
+            f"{name} must be finite; got {name}[{i + 1}]={float(arr[i])!r} (joint {i + 1})"
+        )
+    return arr
+
+
+def check_period(h: object) -> float:
+    """Validate the sample period ``h`` (finite, > 0) and return it as float."""
+    return check_positive("h", h)  # type: ignore[arg-type]
+
+
+def check_sample_period_matches(h: float, sample_period: float) -> None:
+    """Raise unless ``h`` equals the configured ``sample_period`` (rel. tol. 1e-6)."""
+    if not math.isclose(h, sample_period, rel_tol=1e-6, abs_tol=0.0):
+        raise ParameterError(
+            f"h must equal sample_period={sample_period:g} s for this law (its tuning "
+            f"is per sample); got h={h:g}"
+        )
+
+
+class VelocityEstimator:
+    """Joint-velocity source: measured ``dq`` or backward difference of ``q``.
+
+    Parameters
+    ----------
+    n : int
+        Number of joints.
+    source : {"measured", "backward_difference"}
+        Which velocity to return.  With ``"backward_difference"`` the estimate is
+        ``(q(t) - q(t-T)) / h`` and zero at the first sample (see module docs).
+    """
+
+    def __init__(self, n: int, source: str) -> None:
+        self.n = n
+        self.source = check_choice("velocity_source", source, VELOCITY_SOURCES)
+        self.q_prev: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Forget the previous position."""
+        self.q_prev = None
+
+    def __call__(self, q: np.ndarray, dq: np.ndarray, h: float) -> np.ndarray:
+        """Return the velocity used by the law at this sample."""
+        if self.source == "measured":
+            v = dq.copy()
+        elif self.q_prev is None:
+            v = np.zeros(self.n)
+        else:
+            v = (q - self.q_prev) / h
+        self.q_prev = q.copy()
+        return v
+
+    def get_state(self) -> dict[str, Any]:
+        """Return a JSON-serialisable copy of the estimator state."""
+        return {"q_prev": None if self.q_prev is None else [float(x) for x in self.q_prev]}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state produced by :meth:`get_state`."""
+        qp = state["q_prev"]
+        self.q_prev = None if qp is None else np.array(qp, dtype=float)
+
+
+class ControlLaw:
+    """Common machinery for the laws: input checks, velocity, state capture.
+
+    Subclasses implement :meth:`_compute` and, if they hold extra state,
+    :meth:`_reset_extra`, :meth:`_get_extra` and :meth:`_set_extra`.
+    """
+
+    #: Short name used by the registry.
+    name: str = ""
+
+    def __init__(self, params: Any) -> None:
+        self.params = params
+        self.n: int = int(params.n)
+        self._velocity = VelocityEstimator(self.n, params.velocity_source)
+        self._steps = 0
+
+    # -- lifecycle ----------------------------------------------------------
+    def reset(self) -> None:
+        """Return to the initial state (as just after construction)."""
+        self._velocity.reset()
+        self._steps = 0
+        self._reset_extra()
+
+    def step(self, q: Any, dq: Any, qd: Any, dqd: Any, h: float) -> LawOutput:
+        """Compute the torque for one sample.
+
+        Parameters
+        ----------
+        q, dq : array_like, shape (n,)
+            Measured joint positions (rad) and velocities (rad/s).
+        qd, dqd : array_like, shape (n,)
+            Desired joint positions (rad) and velocities (rad/s).
+        h : float
+            Sample period, s (0.0025 s in the papers).
+
+        Returns
+        -------
+        LawOutput
+            Torque and the gains used.
+
+        Raises
+        ------
+        ParameterError
+            Non-finite or wrongly shaped inputs, or an invalid ``h``.
+        """
+        h = check_period(h)
+        n = self.n
+        q = check_input("q", q, n)
+        dq = check_input("dq", dq, n)
+        qd = check_input("qd", qd, n)
+        dqd = check_input("dqd", dqd, n)
+        self._check_h(h)
+        v = self._velocity(q, dq, h)
+        out = self._compute(q, v, qd, dqd, h)
+        self._steps += 1
+        return out
+
+    def get_state(self) -> dict[str, Any]:
+        """Return the whole internal state as a JSON-serialisable deep copy."""
+        return {
+            "law": self.name,
+            "n": self.n,
+            "steps": self._steps,
+            "velocity": self._velocity.get_state(),
+            "extra": copy.deepcopy(self._get_extra()),
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state produced by :meth:`get_state` (of the same law and n)."""
+        if not isinstance(state, dict) or state.get("law") != self.name:
+            got = state.get("law") if isinstance(state, dict) else state
+            raise ParameterError(f"state must come from a {self.name!r} law; got law={got!r}")
+        if state.get("n") != self.n:
+            raise ParameterError(f"state must have n={self.n}; got n={state.get('n')!r}")
+        self._steps = int(state["steps"])
+        self._velocity.set_state(state["velocity"])
+        self._set_extra(copy.deepcopy(state["extra"]))
+
+    # -- hooks ----------------------------------------------------------------
+    def _check_h(self, h: float) -> None:
+        """Law-specific consistency check of ``h`` (default: none)."""
+
+    def _compute(
+        self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float
+    ) -> LawOutput:
+        raise NotImplementedError
+
+    def _reset_extra(self) -> None:
+        """Reset law-specific state."""
+
+    def _get_extra(self) -> dict[str, Any]:
+        return {}
+
+    def _set_extra(self, extra: dict[str, Any]) -> None:
+        """Restore law-specific state."""

@@ -1,0 +1,474 @@
+"""Self-organizing fuzzy PD (SOF-PD) tracking controller.
+
+F. Salas, M. Llama, V. Santibáñez, "A stable self-organizing fuzzy PD control for
+robot manipulators", IJICIC 9(5), 2013 (seed 000).  Control law eq. (3)::
+
+    tau = K_p(q~) q~ + K_v(q~) dq~          (no gravity term)
+
+with every diagonal gain produced by its own self-organizing fuzzy (SOF) tuner
+(§2.2: one per gain per joint, four for a 2-DOF arm) and clipped to the bounds of
+Assumption 3.1.
+
+Signal flow per sample (Figures 1-3, as the text describes them)
+-----------------------------------------------------------------
+Input section (§2.1), per joint ``i``:
+
+* ``e = q_d - q``, ``de = e(t) - e(t - T)`` (``de = 0`` at the first sample,
+  when there is no ``e(t - T)``);
+* one scaling factor for ``e`` (``scale_e``), two for ``de`` -- ``scale_de_i``
+  feeds Q_I and ``scale_de_f`` feeds Q_F (our reading of "two scaling factors");
+* ``Q_I`` maps a scaled value ``x`` to ``{1, 2, 3, 4} = {Z, S, M, B}`` by the
+  thresholds ``qi_z < qi_s < qi_m`` on ``|x|`` (``qi_sign="magnitude"``):
+  ``Z: |x| < qi_z``, ``S: < qi_s``, ``M: < qi_m``, ``B`` otherwise.  With
+  ``qi_sign="signed"`` the thresholds apply to ``x`` itself (negative -> Z);
+* ``Q_F`` maps ``x`` to ``S_F = {-6, -5.5, ..., 6}``: clip to [-6, 6] and round
+  to the nearest 0.5, halves away from zero (odd-symmetric, deterministic);
+* the current gain is scaled (``scale_kp`` / ``scale_kv``) and Q_F-quantized
+  into ``k_Q``.
+
+SOF tuner (§2.2, Figure 3), per gain per joint -- see :class:`SofTuner`:
+
+1. performance index ``P = table[e_QI - 1][de_QI - 1]`` (Table 1 for P gains,
+   Table 2 for D gains; rows e, columns de);
+2. past-states buffer: FIFO of the last ``past_buffer_depth`` values of ``k_Q``;
+   its output is the oldest one, ``k_Q(t - D T)``; the current ``k_Q`` is pushed;
+3. rule ``r = P + k_Q(t - D T)``, pushed into the rule buffer ``R1..R4``
+   (``R1`` newest);
+4. four triangular membership functions of half-width ``membership_width``
+   centred at ``R1..R4``: ``mu_j(x) = max(0, 1 - |x - R_j| / w)``, evaluated at
+   ``e_QF`` and ``de_QF``;
+5. min inference ``G_j = min(mu_j(e_QF), mu_j(de_QF))``;
+6. mean of maxima ``dk = (G_u R_u + G_{u-1} R_{u-1}) / 2`` with ``G_u``,
+   ``G_{u-1}`` the two largest grades; **ties** are broken in favour of the more
+   recent rule (smaller index ``j``), so the choice is deterministic;
+7. output section (§2.3, eq. 1): ``k(t) = k(t - T) + dk * d_k``, clipped to
+   ``[k_l, k_u]`` (Assumption 3.1).
+
+The torque of eq. (3) uses the gains ``k(t)`` just updated at this sample.
+
+Open constants: defaults and how they were chosen
+-------------------------------------------------
+The paper gives the bounds (Table 4), initial gains (Table 5) and tables
+(Tables 1-2) but none of the other constants.  Defaults (``default(2)``, the
+Table 3 trajectory on the CICESE arm, T = 2.5 ms):
+
+``k_pl, k_pu, k_vl, k_vu`` = 150, 1100, 10, 15
+    Table 4.  ``kp0 = (150, 150)``, ``kv0 = (10, 10)``: Table 5.
+``performance_index_p``, ``performance_index_d``
+    Tables 1 and 2.
+``scale_e = (7.64, 68.8)`` 1/rad
+    ``6 / a_i``: the largest error of the Table 3 task is the initial one,
+    ``q~(0) = a_i`` = 0.7854 / 0.0872 rad (robot at rest at 0), which then maps
+    to the end of S_F; larger errors saturate at +-6.
+``scale_de_f = scale_de_i = (6000, 6000)`` 1/rad
+    ``6 / (||dq_d||_M T)`` = 6 / (0.3985 rad/s * 2.5 ms), rounded: a per-sample
+    change of error as large as the fastest desired motion maps to the end of
+    S_F.  The paper gives no reason for the two factors to differ, so both
+    default to the same value; they remain separate parameters.
+``qi_z, qi_s, qi_m`` = 0.1, 0.25, 3.0 (scaled units), ``qi_sign = "magnitude"``
+    Z, S, M, B are magnitudes ("error is big", "approaching"), so Q_I uses
+    ``|x|``; with "signed" a negative error of any size would read as Z and never
+    tune.  With ``scale_e`` above, joint 1 reads Z below 13 mrad, S below
+    33 mrad, M below 0.39 rad and B above; the S/M edge (about 1/25 of the
+    initial error) is where Table 1 switches from lowering (-2) to raising (+4)
+    the P gain, i.e. the error level the tuner regulates to while the arm moves.
+    The B edge at half of S_F separates the initial transient from tracking.
+``scale_kp = 2 / k_pu``, ``scale_kv = 2 / k_vu``
+    ``k_Q`` is the past-state term added to the table entry.  Mapping the
+    allowed range onto [0, 2] keeps it no larger than the smallest non-zero
+    table entry, so that the *sign* of the rule follows the table: S errors
+    (-2) give ``r <= 0`` (lower or hold the gain), M errors (+4 / +2) give
+    ``r > 0`` (raise it).  With ``k_Q`` up to 6 the rule would be positive even
+    for S errors and Table 1's negative entries would lose their meaning.  The
+    positive past-state term makes the gain creep up while the error is steady
+    (the Z column of both tables is 0), which is the behaviour of the paper's
+    Figures 8-9 ("P gains rise as the error settles").
+``membership_width = 12`` (half-width at the base, S_F units)
+    The span of S_F.  Rules lie in [-2, 6] and quantized inputs in [-6, 6], so
+    every rule gets a non-zero grade for every input except the extreme corner:
+    the tuner never stops merely because an input left a narrow support; the
+    grades weight the rules by their distance to the current (e, de).
+``past_buffer_depth = 4``
+    Equal to the rule-buffer length, so the past state added to a new rule is
+    the gain that was current when the oldest rule still in ``R1..R4`` was
+    formed (a 10 ms "delay in reward", within the 2-5 samples usual for
+    Procyk-Mamdani SOCs).
+``rule_buffer_init = "gain"``
+    ``R1..R4`` start at ``k_Q(k0)``, the rule a Z/Z input forms from the initial
+    gain (so the first samples are not biased towards zero); ``"zero"`` is the
+    alternative.  The past-states buffer always starts filled with ``k_Q(k0)``.
+``d_kp = 0.3`` N m/rad, ``d_kv = 0.003`` N m s/rad
+    ``(k_u - k_l) / (dk_max N)`` with ``dk_max`` the largest table entry (4 for
+    P, 2 for D) and ``N`` = 800 samples (2 s): with the strongest correction the
+    gain can cross its whole range in about 2 s, the rise time of the Table 3
+    trajectory (``beta = 0.5``), so the tuner acts within one period of the
+    1 rad/s sinusoid but does not chatter at the sample rate.
+``sample_period = 0.0025`` s
+    §4.3.  ``de`` is a per-sample difference, so the scalings are only valid
+    for this period: ``step`` raises if ``h`` differs.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controller_fmu.laws.base import (
+    DEFAULT_VELOCITY_SOURCE,
+    VELOCITY_SOURCES,
+    ControlLaw,
+    LawOutput,
+    check_choice,
+    check_n,
+    check_sample_period_matches,
+    coerce_vector,
+    param,
+    required,
+)
+from vargain.errors import ParameterError
+from vargain.validation import check_int, check_less, check_positive
+
+#: Table 1 of the SOF-PD paper: performance index for P gains (rows e_QI, cols de_QI).
+TABLE1_P: tuple[tuple[float, ...], ...] = (
+    (0.0, 0.0, 0.0, 0.0),
+    (0.0, -2.0, -2.0, -2.0),
+    (0.0, 4.0, 4.0, 4.0),
+    (0.0, 0.0, 2.0, 2.0),
+)
+#: Table 2 of the SOF-PD paper: performance index for D gains.
+TABLE2_D: tuple[tuple[float, ...], ...] = (
+    (0.0, 0.0, 0.0, 0.0),
+    (0.0, -2.0, -2.0, -2.0),
+    (0.0, 2.0, 2.0, 2.0),
+    (0.0, 0.0, 0.0, 0.0),
+)
+SF_MAX = 6.0
+N_RULES = 4
+QI_SIGNS: tuple[str, ...] = ("magnitude", "signed")
+RULE_INITS: tuple[str, ...] = ("gain", "zero")
+
+#: Table 3 initial errors (a_i) and max desired speed (§4.2) behind the default scalings.
+TABLE3_A: tuple[float, float] = (0.7854, 0.0872)
+DQD_MAX = 0.3985
+T_PAPER = 0.0025
+
+
+def quantize_f(x: float) -> float:
+    """Q_F: map ``x`` to S_F = {-6, -5.5, ..., 6} (clip, round half away from 0)."""
+    x = min(max(float(x), -SF_MAX), SF_MAX)
+    return math.copysign(math.floor(2.0 * abs(x) + 0.5) / 2.0, x) + 0.0
+
+
+def quantize_i(x: float, qi_z: float, qi_s: float, qi_m: float, sign: str = "magnitude") -> int:
+    """Q_I: map ``x`` to {1, 2, 3, 4} = {Z, S, M, B} by thresholds on ``|x|``.
+
+    With ``sign="signed"`` the thresholds apply to ``x`` (so ``x < qi_z`` is Z).
+    """
+    v = abs(x) if sign == "magnitude" else x
+    if v < qi_z:
+        return 1
+    if v < qi_s:
+        return 2
+    if v < qi_m:
+        return 3
+    return 4
+
+
+def triangle(x: float, centre: float, width: float) -> float:
+    """Triangular membership of half-width ``width`` centred at ``centre``."""
+    return max(0.0, 1.0 - abs(x - centre) / width)
+
+
+def _check_table(name: str, table: Any) -> tuple[tuple[float, ...], ...]:
+    try:
+        arr = np.asarray(table, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a 4x4 table of numbers; got {name}={table!r}") from None
+    if arr.shape != (4, 4):
+        raise ParameterError(f"{name} must be a 4x4 table (rows e_QI, columns de_QI); "
+                             f"got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ParameterError(f"{name} must be finite; got {name}={arr.tolist()}")
+    return tuple(tuple(float(v) for v in row) for row in arr)
+
+
+@dataclass(frozen=True)
+class SofpdParams:
+    """Parameters of the SOF-PD controller (see the module docs for each default)."""
+
+    n: int = required("1", "number of joints")
+    kp0: tuple[float, ...] = required("N.m/rad", "initial P gains (Table 5)")
+    kv0: tuple[float, ...] = required("N.m.s/rad", "initial D gains (Table 5)")
+    scale_e: tuple[float, ...] = required("1/rad", "scaling factor of e before Q_I/Q_F (§2.1)")
+    scale_de_i: tuple[float, ...] = required("1/rad", "scaling factor of de before Q_I (§2.1)")
+    scale_de_f: tuple[float, ...] = required("1/rad", "scaling factor of de before Q_F (§2.1)")
+    k_pl: float = param(150.0, "N.m/rad", "lower bound of the P gains (Table 4, Assumption 3.1)")
+    k_pu: float = param(1100.0, "N.m/rad", "upper bound of the P gains (Table 4, Assumption 3.1)")
+    k_vl: float = param(10.0, "N.m.s/rad", "lower bound of the D gains (Table 4, Assumption 3.1)")
+    k_vu: float = param(15.0, "N.m.s/rad", "upper bound of the D gains (Table 4, Assumption 3.1)")
+    performance_index_p: tuple[tuple[float, ...], ...] = param(
+        TABLE1_P, "1", "performance index table for P gains, rows e_QI, cols de_QI (Table 1)"
+    )
+    performance_index_d: tuple[tuple[float, ...], ...] = param(
+        TABLE2_D, "1", "performance index table for D gains, rows e_QI, cols de_QI (Table 2)"
+    )
+    qi_z: float = param(0.1, "1", "Q_I: scaled |x| below this is Z (§2.1)")
+    qi_s: float = param(0.25, "1", "Q_I: scaled |x| below this (and >= qi_z) is S (§2.1)")
+    qi_m: float = param(3.0, "1", "Q_I: scaled |x| below this (and >= qi_s) is M, else B (§2.1)")
+    qi_sign: str = param("magnitude", "", "Q_I input: 'magnitude' (|x|) or 'signed' (x)")
+    scale_kp: float = param(2.0 / 1100.0, "rad/(N.m)", "scaling of the P gain before Q_F (k_Q)")
+    scale_kv: float = param(2.0 / 15.0, "rad/(N.m.s)", "scaling of the D gain before Q_F (k_Q)")
+    membership_width: float = param(
+        12.0, "1", "half-width of the 4 triangular membership functions (S_F units)"
+    )
+    past_buffer_depth: int = param(4, "1", "depth D of the past-states buffer of k_Q (Fig. 3)")
+    rule_buffer_init: str = param("gain", "", "initial R1..R4: 'gain' (k_Q of k0) or 'zero'")
+    d_kp: float = param(0.3, "N.m/rad", "reverse scaling factor d_k of the P gains (eq. 1)")
+    d_kv: float = param(0.003, "N.m.s/rad", "reverse scaling factor d_k of the D gains (eq. 1)")
+    sample_period: float = param(0.0025, "s", "sample period T the tuning is designed for (§4.3)")
+    velocity_source: str = param(
+        DEFAULT_VELOCITY_SOURCE, "", "joint velocity: 'measured' or 'backward_difference'"
+    )
+
+    def __post_init__(self) -> None:
+        n = check_n(self.n)
+        for name in ("k_pl", "k_pu", "k_vl", "k_vu"):
+            check_positive(name, getattr(self, name))
+        check_less("k_pl", self.k_pl, "k_pu", self.k_pu)
+        check_less("k_vl", self.k_vl, "k_vu", self.k_vu)
+        for name, lo, hi in (("kp0", self.k_pl, self.k_pu), ("kv0", self.k_vl, self.k_vu)):
+            vec = coerce_vector(self, name, n, positive=True)
+            for i, v in enumerate(vec):
+                if not lo <= v <= hi:
+                    lname, hname = ("k_pl", "k_pu") if name == "kp0" else ("k_vl", "k_vu")
+                    raise ParameterError(
+                        f"{name} must lie in [{lname}, {hname}] = [{lo:g}, {hi:g}]; "
+                        f"got {name}[{i + 1}]={v:g}"
+                    )
+        for name in ("performance_index_p", "performance_index_d"):
+            object.__setattr__(self, name, _check_table(name, getattr(self, name)))
+        for name in ("scale_e", "scale_de_i", "scale_de_f"):
+            coerce_vector(self, name, n, positive=True)
+        for name in ("qi_z", "qi_s", "qi_m"):
+            check_positive(name, getattr(self, name))
+        check_less("qi_z", self.qi_z, "qi_s", self.qi_s)
+        check_less("qi_s", self.qi_s, "qi_m", self.qi_m)
+        check_choice("qi_sign", self.qi_sign, QI_SIGNS)
+        for name in ("scale_kp", "scale_kv", "membership_width", "d_kp", "d_kv", "sample_period"):
+            check_positive(name, getattr(self, name))
+        object.__setattr__(
+            self, "past_buffer_depth", check_int("past_buffer_depth", self.past_buffer_depth, 1)
+        )
+        check_choice("rule_buffer_init", self.rule_buffer_init, RULE_INITS)
+        check_choice("velocity_source", self.velocity_source, VELOCITY_SOURCES)
+
+    @classmethod
+    def default(cls, n: int = 2, robot: str | None = None) -> SofpdParams:
+        """Defaults for the Table 3 task on the CICESE arm (n=2), see module docs.
+
+        For other ``n`` the joint-1 input scalings are used for every joint
+        (generic, untuned) with the Table 4/5 gains.
+        """
+        n = check_n(n)
+        if robot not in (None, "cicese2") and n == 2:
+            raise ParameterError(
+                f"SofpdParams.default is documented for robot='cicese2'; got robot={robot!r}"
+            )
+        scale_e = tuple(round(SF_MAX / a, 2) for a in TABLE3_A)
+        if n != 2:
+            scale_e = (scale_e[0],) * n
+        s_de = (6000.0,) * n
+        return cls(
+            n=n,
+            kp0=(150.0,) * n,
+            kv0=(10.0,) * n,
+            scale_e=scale_e,
+            scale_de_i=s_de,
+            scale_de_f=s_de,
+        )
+
+
+class SofTuner:
+    """One self-organizing fuzzy gain tuner (§2.2, Figure 3, eq. 1).
+
+    Parameters
+    ----------
+    table : 4x4 nested tuple
+        Performance index table (rows e_QI, columns de_QI).
+    k0, k_low, k_high : float
+        Initial gain and bounds (Assumption 3.1).
+    scale_k : float
+        Gain scaling before Q_F (gives ``k_Q``).
+    d_k : float
+        Reverse scaling factor of eq. (1).
+    width : float
+        Half-width of the triangular membership functions.
+    depth : int
+        Past-states buffer depth.
+    rule_init : {"gain", "zero"}
+        Initial content of the rule buffer.
+    """
+
+    def __init__(
+        self,
+        table: tuple[tuple[float, ...], ...],
+        k0: float,
+        k_low: float,
+        k_high: float,
+        scale_k: float,
+        d_k: float,
+        width: float,
+        depth: int,
+        rule_init: str = "gain",
+    ) -> None:
+        self.table = table
+        self.k0 = float(k0)
+        self.k_low = float(k_low)
+        self.k_high = float(k_high)
+        self.scale_k = float(scale_k)
+        self.d_k = float(d_k)
+        self.width = float(width)
+        self.depth = int(depth)
+        self.rule_init = rule_init
+        self.reset()
+
+    def reset(self) -> None:
+        """Return to the initial gain and buffers."""
+        self.k = self.k0
+        kq0 = quantize_f(self.scale_k * self.k0)
+        self.past = [kq0] * self.depth
+        r0 = kq0 if self.rule_init == "gain" else 0.0
+        self.rules = [r0] * N_RULES
+        self.last: dict[str, Any] = {}
+
+    def update(self, e_qi: int, de_qi: int, e_qf: float, de_qf: float) -> float:
+        """Run one sample of the tuner and return the new gain ``k(t)``.
+
+        The intermediate values of this sample are kept in :attr:`last`.
+        """
+        k_q = quantize_f(self.scale_k * self.k)
+        p_index = self.table[e_qi - 1][de_qi - 1]
+        past = self.past.pop(0)
+        self.past.append(k_q)
+        rule = p_index + past
+        self.rules = [rule] + self.rules[:-1]
+        mu_e = [triangle(e_qf, r, self.width) for r in self.rules]
+        mu_de = [triangle(de_qf, r, self.width) for r in self.rules]
+        grades = [min(a, b) for a, b in zip(mu_e, mu_de, strict=True)]
+        order = sorted(range(N_RULES), key=lambda j: (-grades[j], j))  # ties: newest rule
+        u, u1 = order[0], order[1]
+        dk = (grades[u] * self.rules[u] + grades[u1] * self.rules[u1]) / 2.0
+        k_new = min(max(self.k + dk * self.d_k, self.k_low), self.k_high)  # eq. (1), Assn. 3.1
+        self.last = {
+            "k_q": k_q, "p_index": p_index, "past": past, "rule": rule,
+            "rules": list(self.rules), "mu_e": mu_e, "mu_de": mu_de, "G": grades,
+            "u": u, "u1": u1, "dk": dk, "k": k_new,
+        }
+        self.k = k_new
+        return k_new
+
+    def get_state(self) -> dict[str, Any]:
+        """JSON-serialisable copy of the tuner state."""
+        return {"k": self.k, "past": list(self.past), "rules": list(self.rules)}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`get_state`."""
+        past = [float(x) for x in state["past"]]
+        rules = [float(x) for x in state["rules"]]
+        if len(past) != self.depth or len(rules) != N_RULES:
+            raise ParameterError(
+                f"tuner state must have {self.depth} past values and {N_RULES} rules; "
+                f"got {len(past)} and {len(rules)}"
+            )
+        self.k = float(state["k"])
+        self.past = past
+        self.rules = rules
+
+
+class SofpdLaw(ControlLaw):
+    """SOF-PD, eq. (3): ``tau = K_p(q~) q~ + K_v(q~) dq~`` with SOF-tuned gains.
+
+    Parameters
+    ----------
+    params : SofpdParams
+        Controller constants.
+    gravity : callable, optional
+        Ignored: eq. (3) has no gravity term (accepted for a uniform interface).
+    """
+
+    name = "sofpd"
+
+    def __init__(self, params: SofpdParams, gravity: Any = None) -> None:
+        if not isinstance(params, SofpdParams):
+            raise ParameterError(f"params must be a SofpdParams; got {type(params).__name__}")
+        super().__init__(params)
+        p = params
+        self.p_tuners = [
+            SofTuner(p.performance_index_p, p.kp0[i], p.k_pl, p.k_pu, p.scale_kp, p.d_kp,
+                     p.membership_width, p.past_buffer_depth, p.rule_buffer_init)
+            for i in range(self.n)
+        ]
+        self.v_tuners = [
+            SofTuner(p.performance_index_d, p.kv0[i], p.k_vl, p.k_vu, p.scale_kv, p.d_kv,
+                     p.membership_width, p.past_buffer_depth, p.rule_buffer_init)
+            for i in range(self.n)
+        ]
+        self._e_prev: list[float] | None = None
+
+    def _check_h(self, h: float) -> None:
+        check_sample_period_matches(h, self.params.sample_period)
+
+    def input_section(self, i: int, e: float, de: float) -> tuple[int, int, float, float]:
+        """Scale and quantize joint ``i``'s ``e`` and ``de`` (§2.1).
+
+        Returns
+        -------
+        tuple
+            ``(e_QI, de_QI, e_QF, de_QF)``.
+        """
+        p = self.params
+        xe = p.scale_e[i] * e
+        return (
+            quantize_i(xe, p.qi_z, p.qi_s, p.qi_m, p.qi_sign),
+            quantize_i(p.scale_de_i[i] * de, p.qi_z, p.qi_s, p.qi_m, p.qi_sign),
+            quantize_f(xe),
+            quantize_f(p.scale_de_f[i] * de),
+        )
+
+    def _compute(
+        self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float
+    ) -> LawOutput:
+        e = qd - q
+        e_prev = e.tolist() if self._e_prev is None else self._e_prev
+        kp = np.empty(self.n)
+        kv = np.empty(self.n)
+        for i in range(self.n):
+            inputs = self.input_section(i, float(e[i]), float(e[i]) - e_prev[i])
+            kp[i] = self.p_tuners[i].update(*inputs)
+            kv[i] = self.v_tuners[i].update(*inputs)
+        self._e_prev = e.tolist()
+        tau = kp * e + kv * (dqd - v)  # eq. (3)
+        return LawOutput(tau=tau, kp=kp, kv=kv)
+
+    def _reset_extra(self) -> None:
+        self._e_prev = None
+        for t in self.p_tuners + self.v_tuners:
+            t.reset()
+
+    def _get_extra(self) -> dict[str, Any]:
+        return {
+            "e_prev": None if self._e_prev is None else list(self._e_prev),
+            "p_tuners": [t.get_state() for t in self.p_tuners],
+            "v_tuners": [t.get_state() for t in self.v_tuners],
+        }
+
+    def _set_extra(self, extra: dict[str, Any]) -> None:
+        ep = extra["e_prev"]
+        self._e_prev = None if ep is None else [float(x) for x in ep]
+        for t, s in zip(self.p_tuners, extra["p_tuners"], strict=True):
+            t.set_state(s)
+        for t, s in zip(self.v_tuners, extra["v_tuners"], strict=True):
+            t.set_state(s)
