@@ -1,0 +1,557 @@
+"""Plant core: robot dynamics with joint friction, actuator saturation and encoders.
+
+Pure Python (numpy + pinocchio); the FMI wrapper lives elsewhere.  The plant integrates
+
+    M(q) q'' + C(q, q') q' + g(q) + f = tau_applied                       (robots.md)
+
+over one communication step ``[t, t + h)`` with the input torque held constant (zero-order
+hold, as a 2.5 ms digital controller does), ``tau_applied = clip(tau, -tau_max, tau_max)``
+when saturation is enabled, and ``f`` the joint friction below.
+
+Integrator
+----------
+Fixed-step classical Runge–Kutta 4 with ``substeps`` equal substeps per communication step.
+Measured against ``scipy.integrate.solve_ivp`` (DOP853, rtol = atol = 1e-12, piecewise over
+each hold interval) on cicese2, 5 s of random piecewise-constant torques, friction off,
+h = 2.5 ms (see ``tests/plant_fmu/test_plant.py::test_rk4_matches_solve_ivp``): the max
+joint error is about 6e-8 rad with 1 substep, 4e-9 with 2 and 2.5e-10 with 4 (4th order).
+The default ``substeps=4`` keeps a margin of more than two decades below the 1e-7 rad
+requirement for faster motions and for the rotradi3 arm, at about 0.1 ms per step.
+
+Joint friction
+--------------
+``f_i = Fv_i q'_i + Fc_i sign(q'_i)`` (robots.md).  The Coulomb term is a discontinuity:
+a smooth ``tanh(q'/eps)`` with a small ``eps`` makes the ODE stiff (RK4 at 0.625 ms would
+need ``eps`` > ~1e-2 rad/s) and with a large ``eps`` a joint under a torque below ``Fc``
+creeps instead of sticking.  We therefore use a **Karnopp-type stick–slip switching model**,
+evaluated at the start of every RK4 substep and at every stop event:
+
+1. *Mode selection.*  A joint is *stuck* when its velocity is (numerically) zero
+   (``|q'_i| <= 1e-12`` rad/s, snapped to exactly 0).  For the stuck set ``S`` the
+   constrained dynamics are solved: ``q''_S = 0`` and, for the free set ``F``,
+   ``M_FF q''_F = tau_F - h_F - f_F`` with ``h = C q' + g``.  The friction torque that
+   holds each stuck joint is ``f_S = tau_S - h_S - M_SF q''_F``.  If some
+   ``|f_i| > Fc_i`` the joint with the largest excess is released, with kinetic friction
+   ``Fc_i sign(f_i)`` (opposing the motion the net torque produces), and the selection is
+   repeated until every remaining stuck joint can be held.
+2. *Integration.*  Within a substep the mode is frozen: stuck joints keep ``q'_i = 0`` and
+   ``q''_i = 0`` exactly (so their position cannot drift or chatter), free joints use the
+   fixed Coulomb sign of their direction of motion.  The right-hand side is therefore smooth
+   inside the substep and RK4 keeps its order.  With no stuck joint the accelerations come
+   from ``pinocchio.aba(q, q', tau - f)``; otherwise from CRBA + RNEA and the small solve.
+3. *Stop events.*  If a moving joint's velocity would change sign within the substep, the
+   instant it reaches zero is located (Illinois regula falsi on the RK4 map, velocity
+   tolerance 1e-11 rad/s), the state is advanced to it, that velocity is set exactly to
+   zero and the joint becomes stuck; mode selection and integration then resume for the
+   rest of the substep (so a joint can stop and stick, or reverse, in the same substep).
+
+The release test at the start of each substep means a stuck joint whose holding torque
+exceeds ``Fc`` during a substep is released at the next substep (a delay below
+h/substeps = 0.625 ms).  Releasing one joint at a time is the usual heuristic for the
+coupled case; in the rare event that a just-released joint would move against its
+release direction, its velocity is set to zero at the end of the substep.
+With ``friction=False`` the plant is the pure rigid body (``pinocchio.aba``); with all
+``Fc = 0`` (``friction_scale=0``) the smooth viscous model is used without any switching.
+
+Encoders
+--------
+``q_measured`` is ``q`` rounded to the nearest encoder count (``2 pi / counts`` rad) when
+quantization is enabled.  Rotradi: 1,024,000 counts/rev (SINH paper, Table 1).  cicese2:
+the SOF-PD paper does not state its encoders; the arm uses the same Parker Compumotor
+direct-drive family, so the same 1,024,000 counts/rev is the documented default
+(configurable, also per joint).  Velocities are output unquantized.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant_fmu.model import ROBOTS, RobotModel, load_robot, robot_dof
+from vargain.errors import ParameterError
+from vargain.validation import as_vector, check_int, check_positive
+
+__all__ = ["PlantCore", "PlantParams", "DEFAULT_ENCODER_COUNTS"]
+
+#: Encoder resolution, counts per revolution (Rotradi, SINH paper Table 1; assumed for
+#: cicese2, see the module docstring).
+DEFAULT_ENCODER_COUNTS = 1_024_000
+
+_V_STICK = 1e-12  # |q'| below this (rad/s) counts as "at rest" for the stick test
+_V_EVENT_TOL = 1e-11  # velocity tolerance of the stop-event location (rad/s)
+_EVENT_ITER = 12  # max regula-falsi iterations per stop event
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Parameters of a :class:`PlantCore`.
+
+    Parameters
+    ----------
+    robot : str
+        ``"cicese2"`` or ``"rotradi3"``.
+    substeps : int
+        RK4 substeps per communication step (>= 1).  Default 4: with h = 2.5 ms the
+        integration error is ~2.5e-10 rad (see the module docstring).
+    friction : bool
+        Include joint friction (viscous + Coulomb, stick–slip model).
+    saturation : bool
+        Clip the input torque to ``±tau_max`` of the URDF.
+    quantization : bool
+        Quantize ``q_measured`` to encoder counts.
+    encoder_counts_per_rev : int or tuple of int
+        Encoder resolution, counts per revolution (>= 1), one value for all joints or
+        one per joint.  Default 1,024,000 (Rotradi; assumed for cicese2).
+    payload : float
+        Point mass at the tip, kg (>= 0).
+    friction_scale : float
+        Factor (>= 0) on the URDF friction coefficients.
+    q0, dq0 : tuple of float or None
+        Initial joint positions (rad) and velocities (rad/s); ``None`` means zeros.
+        Stored as tuples.
+
+    Raises
+    ------
+    ParameterError
+        On any invalid field; the message names the field and the allowed values.
+    """
+
+    robot: str = "cicese2"
+    substeps: int = 4
+    friction: bool = True
+    saturation: bool = True
+    quantization: bool = False
+    encoder_counts_per_rev: int | tuple[int, ...] = DEFAULT_ENCODER_COUNTS
+    payload: float = 0.0
+    friction_scale: float = 1.0
+    q0: tuple[float, ...] | None = None
+    dq0: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.robot not in ROBOTS:
+            allowed = ", ".join(repr(r) for r in ROBOTS)
+            raise ParameterError(f"robot must be one of {allowed}; got robot={self.robot!r}")
+        n = robot_dof(self.robot)
+        if isinstance(self.substeps, bool) or not isinstance(
+            self.substeps, (int, np.integer)
+        ):
+            raise ParameterError(
+                f"substeps must be an integer >= 1; got substeps={self.substeps!r}"
+            )
+        object.__setattr__(self, "substeps", check_int("substeps", self.substeps, 1))
+        for name in ("friction", "saturation", "quantization"):
+            value = getattr(self, name)
+            if not isinstance(value, (bool, np.bool_)):
+                raise ParameterError(f"{name} must be True or False; got {name}={value!r}")
+            object.__setattr__(self, name, bool(value))
+        object.__setattr__(self, "encoder_counts_per_rev", self._check_counts(n))
+        object.__setattr__(
+            self, "payload", check_positive("payload", self.payload, strict=False)
+        )
+        object.__setattr__(
+            self,
+            "friction_scale",
+            check_positive("friction_scale", self.friction_scale, strict=False),
+        )
+        for name in ("q0", "dq0"):
+            value = getattr(self, name)
+            if value is not None:
+                if np.ndim(value) == 0:
+                    raise ParameterError(
+                        f"{name} must have {n} entries (one per joint); got {name}={value!r}"
+                    )
+                object.__setattr__(self, name, tuple(float(v) for v in as_vector(name, value, n)))
+
+    def _check_counts(self, n: int) -> int | tuple[int, ...]:
+        value = self.encoder_counts_per_rev
+        name = "encoder_counts_per_rev"
+        if np.ndim(value) == 0:
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ParameterError(f"{name} must be an integer >= 1; got {name}={value!r}")
+            return check_int(name, value, 1)
+        items = tuple(value)  # type: ignore[arg-type]
+        if len(items) != n:
+            raise ParameterError(
+                f"{name} must be an integer or have {n} entries (one per joint); "
+                f"got {name}={value!r}"
+            )
+        out = []
+        for v in items:
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise ParameterError(f"{name} entries must be integers >= 1; got {name}={value!r}")
+            out.append(check_int(name, v, 1))
+        return tuple(out)
+
+
+def _solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve ``A x = b`` for a small SPD matrix (closed form for sizes 1 and 2)."""
+    k = b.shape[0]
+    if k == 1:
+        return b / A[0, 0]
+    if k == 2:
+        a, c, d = A[0, 0], A[0, 1], A[1, 1]
+        det = a * d - c * c
+        return np.array([(d * b[0] - c * b[1]) / det, (a * b[1] - c * b[0]) / det])
+    return np.linalg.solve(A, b)
+
+
+class PlantCore:
+    """Robot plant integrated over zero-order-hold torque steps.
+
+    Parameters
+    ----------
+    params : PlantParams, optional
+        Defaults to ``PlantParams()`` (cicese2, friction and saturation on).
+
+    Attributes
+    ----------
+    params : PlantParams
+    robot : plant_fmu.model.RobotModel
+        The rigid-body model (payload and friction scale applied).
+    n : int
+        Number of joints.
+    t : float
+        Simulated time since the last :meth:`reset`, s.
+    q, dq : numpy.ndarray
+        True joint positions (rad) and velocities (rad/s).  Treat as read only; use
+        :meth:`set_state` to change them.
+    tau_applied : numpy.ndarray
+        Torque actually applied during the last step (after saturation), N m.
+    stuck : numpy.ndarray of bool
+        Joints held by static friction at the end of the last step.
+    """
+
+    def __init__(self, params: PlantParams | None = None) -> None:
+        self.params = PlantParams() if params is None else params
+        p = self.params
+        self.robot: RobotModel = load_robot(
+            p.robot, payload=p.payload, friction_scale=p.friction_scale
+        )
+        self.n = self.robot.n
+        n = self.n
+        self._friction = p.friction
+        self._fv = self.robot.viscous.copy() if p.friction else np.zeros(n)
+        self._fc = self.robot.coulomb.copy() if p.friction else np.zeros(n)
+        self._coulomb = bool(p.friction and np.any(self._fc > 0.0))
+        self._viscous = bool(p.friction and np.any(self._fv > 0.0))
+        counts = np.broadcast_to(np.asarray(p.encoder_counts_per_rev, dtype=float), (n,))
+        self._resolution = 2.0 * math.pi / counts
+        self._tau_max = self.robot.tau_max.copy()
+        self._zeros = np.zeros(n)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Return to ``q0``, ``dq0`` (zeros if ``None``), ``t = 0``, zero applied torque."""
+        p = self.params
+        self.q = np.zeros(self.n) if p.q0 is None else np.array(p.q0, dtype=float)
+        self.dq = np.zeros(self.n) if p.dq0 is None else np.array(p.dq0, dtype=float)
+        self.t = 0.0
+        self.tau_applied = np.zeros(self.n)
+        self.stuck = self.dq == 0.0 if self._coulomb else np.zeros(self.n, dtype=bool)
+
+    def set_state(self, q: Sequence[float] | np.ndarray, dq: Sequence[float] | np.ndarray) -> None:
+        """Overwrite the joint state (time is kept).
+
+        Parameters
+        ----------
+        q, dq : array_like, shape (n,)
+            Joint positions (rad) and velocities (rad/s).
+
+        Raises
+        ------
+        ParameterError
+            Wrong size or non-finite values.
+        """
+        self.q = self._check_vector("q", q)
+        self.dq = self._check_vector("dq", dq)
+        self.stuck = self.dq == 0.0 if self._coulomb else np.zeros(self.n, dtype=bool)
+
+    @property
+    def q_measured(self) -> np.ndarray:
+        """Joint positions as read by the encoders, rad.
+
+        Rounded to the nearest count (``2 pi / encoder_counts_per_rev``) when
+        quantization is enabled, else equal to :attr:`q`.
+        """
+        if not self.params.quantization:
+            return self.q.copy()
+        res = self._resolution
+        return np.round(self.q / res) * res
+
+    @property
+    def friction_torque(self) -> np.ndarray:
+        """Friction torque ``f`` at the current state under :attr:`tau_applied`, N m.
+
+        Moving joints: ``Fv q' + Fc sign(q')``; stuck joints: the static torque that holds
+        them (``|f_i| <= Fc_i``); joints about to break away: ``±Fc``.
+        """
+        if not self._friction:
+            return np.zeros(self.n)
+        q, dq = self.q, self.dq.copy()
+        if not self._coulomb:
+            return self._fv * dq
+        _, sgn, f = self._select_mode(q, dq, self.tau_applied)
+        return f
+
+    def total_energy(self) -> float:
+        """Kinetic plus potential energy of the current state, J."""
+        return self.robot.total_energy(self.q, self.dq)
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, tau: Sequence[float] | np.ndarray, h: float) -> None:
+        """Advance the plant from ``t`` to ``t + h`` with ``tau`` held constant.
+
+        Parameters
+        ----------
+        tau : array_like, shape (n,)
+            Commanded joint torques, N m (zero-order hold over the step).
+        h : float
+            Step length, s (finite, > 0).
+
+        Raises
+        ------
+        ParameterError
+            If ``tau`` has the wrong size or is not finite, or ``h`` is not finite > 0.
+        """
+        tau_v = self._check_vector("tau", tau)
+        h = check_positive("h", h)
+        if self.params.saturation:
+            np.clip(tau_v, -self._tau_max, self._tau_max, out=tau_v)
+        self.tau_applied = tau_v
+        dt = h / self.params.substeps
+        q, dq = self.q, self.dq
+        if not self._coulomb:
+            fv = self._fv if self._viscous else None
+            for _ in range(self.params.substeps):
+                q, dq = self._rk4_smooth(q, dq, tau_v, dt, fv)
+        else:
+            for _ in range(self.params.substeps):
+                q, dq = self._substep_stick_slip(q, dq, tau_v, dt)
+                if not dq.any():
+                    # All joints at rest: if none broke away in this substep, none will
+                    # in the next ones (same q, q' = 0 and tau), so stop early.
+                    stuck, _, _ = self._select_mode(q, dq.copy(), tau_v)
+                    if stuck.all():
+                        break
+            self.stuck = dq == 0.0
+        self.q, self.dq = q, dq
+        self.t += h
+
+    def _check_vector(self, name: str, value: Sequence[float] | np.ndarray) -> np.ndarray:
+        if np.ndim(value) == 0:
+            raise ParameterError(
+                f"{name} must have {self.n} entries (one per joint); got {name}={value!r}"
+            )
+        return as_vector(name, value, self.n)
+
+    # -------------------------------------------------------- smooth dynamics
+    def _rk4_smooth(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        tau: np.ndarray,
+        dt: float,
+        fv: np.ndarray | None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One RK4 step of ``q'' = aba(q, q', tau - Fv q')`` (no Coulomb term)."""
+        fd = self.robot.forward_dynamics
+        if fv is None:
+            a1 = fd(q, dq, tau)
+            v2 = dq + 0.5 * dt * a1
+            a2 = fd(q + 0.5 * dt * dq, v2, tau)
+            v3 = dq + 0.5 * dt * a2
+            a3 = fd(q + 0.5 * dt * v2, v3, tau)
+            v4 = dq + dt * a3
+            a4 = fd(q + dt * v3, v4, tau)
+        else:
+            a1 = fd(q, dq, tau - fv * dq)
+            v2 = dq + 0.5 * dt * a1
+            a2 = fd(q + 0.5 * dt * dq, v2, tau - fv * v2)
+            v3 = dq + 0.5 * dt * a2
+            a3 = fd(q + 0.5 * dt * v2, v3, tau - fv * v3)
+            v4 = dq + dt * a3
+            a4 = fd(q + dt * v3, v4, tau - fv * v4)
+        s = dt / 6.0
+        return q + s * (dq + 2.0 * v2 + 2.0 * v3 + v4), dq + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+
+    # ------------------------------------------------------ stick–slip dynamics
+    def _select_mode(
+        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Karnopp mode selection (step 1 of the module docstring).
+
+        ``dq`` is modified in place: velocities below ``_V_STICK`` are snapped to zero.
+
+        Returns
+        -------
+        stuck : numpy.ndarray of bool
+            Joints held by static friction.
+        sgn : numpy.ndarray
+            Coulomb direction of each free joint (±1; 0 for stuck joints).
+        friction : numpy.ndarray
+            Friction torque: kinetic for free joints, holding torque for stuck ones.
+        """
+        fv, fc = self._fv, self._fc
+        stuck = np.abs(dq) <= _V_STICK
+        if not stuck.any():
+            sgn = np.sign(dq)
+            return stuck, sgn, fv * dq + fc * sgn
+        dq[stuck] = 0.0
+        sgn = np.sign(dq)
+        kin = fc * sgn
+        robot = self.robot
+        M = robot.mass_matrix(q)
+        # tau - h - Fv q' (the viscous term vanishes on stuck joints)
+        rhs = tau - robot.nonlinear_effects(q, dq) - fv * dq
+        while True:
+            s_idx = np.flatnonzero(stuck)
+            f_idx = np.flatnonzero(~stuck)
+            if f_idx.size:
+                acc_f = _solve_small(M[f_idx][:, f_idx], rhs[f_idx] - kin[f_idx])
+                hold = rhs[s_idx] - M[s_idx][:, f_idx] @ acc_f
+            else:
+                hold = rhs[s_idx]
+            excess = np.abs(hold) - fc[s_idx]
+            k = int(np.argmax(excess))
+            if excess[k] <= 0.0:
+                friction = fv * dq + kin
+                friction[s_idx] = hold
+                return stuck, sgn, friction
+            i = s_idx[k]
+            stuck[i] = False
+            sgn[i] = 1.0 if hold[k] > 0.0 else -1.0
+            kin[i] = fc[i] * sgn[i]
+            if s_idx.size == 1:
+                return stuck, sgn, fv * dq + kin
+
+    def _accel_mode(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        tau: np.ndarray,
+        kin: np.ndarray,
+        f_idx: np.ndarray | None,
+    ) -> np.ndarray:
+        """Accelerations in a frozen stick–slip mode (step 2 of the module docstring).
+
+        ``kin = Fc * sgn`` is the frozen Coulomb torque of the free joints; ``f_idx`` the
+        indices of the free joints, or ``None`` when no joint is stuck.
+        """
+        robot = self.robot
+        tau_net = tau - self._fv * dq - kin
+        if f_idx is None:
+            return robot.forward_dynamics(q, dq, tau_net)
+        M = robot.mass_matrix(q)
+        rhs = tau_net - robot.nonlinear_effects(q, dq)
+        acc = np.zeros(self.n)
+        acc[f_idx] = _solve_small(M[f_idx][:, f_idx], rhs[f_idx])
+        return acc
+
+    def _rk4_mode(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        tau: np.ndarray,
+        dt: float,
+        stuck: np.ndarray,
+        kin: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One RK4 step in a frozen mode; stuck joints stay exactly where they are."""
+        any_stuck = bool(stuck.any())
+        f_idx = np.flatnonzero(~stuck) if any_stuck else None
+        acc = self._accel_mode
+        a1 = acc(q, dq, tau, kin, f_idx)
+        v2 = dq + 0.5 * dt * a1
+        a2 = acc(q + 0.5 * dt * dq, v2, tau, kin, f_idx)
+        v3 = dq + 0.5 * dt * a2
+        a3 = acc(q + 0.5 * dt * v2, v3, tau, kin, f_idx)
+        v4 = dq + dt * a3
+        a4 = acc(q + dt * v3, v4, tau, kin, f_idx)
+        s = dt / 6.0
+        q_new = q + s * (dq + 2.0 * v2 + 2.0 * v3 + v4)
+        dq_new = dq + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        if any_stuck:
+            # the increments are exactly zero already; make it explicit
+            q_new[stuck] = q[stuck]
+            dq_new[stuck] = 0.0
+        return q_new, dq_new
+
+    def _substep_stick_slip(
+        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One substep with mode selection and stop events (steps 1–3)."""
+        dq = dq.copy()
+        remaining = dt
+        for _ in range(2 * self.n + 2):
+            stuck, sgn, _ = self._select_mode(q, dq, tau)
+            if stuck.all():
+                return q, dq  # everything held: the state is exactly unchanged
+            kin = self._fc * sgn
+            moving = dq != 0.0  # free joints already in motion (not just released)
+            q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, kin)
+            phi1 = sgn * dq1
+            if not np.any(moving & (phi1 <= 0.0)):
+                released_bad = (~stuck) & (~moving) & (phi1 <= 0.0)
+                if released_bad.any():
+                    dq1[released_bad] = 0.0
+                return q1, dq1
+            # A moving joint stops inside the interval: locate the first stop.
+            theta, q, dq = self._locate_stop(q, dq, tau, remaining, stuck, kin, sgn, moving, phi1)
+            remaining *= 1.0 - theta
+            if remaining <= 0.0:
+                return q, dq
+        # Too many events in one substep (pathological): finish without event handling.
+        stuck, sgn, _ = self._select_mode(q, dq, tau)
+        q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, self._fc * sgn)
+        dq1[(~stuck) & (sgn * dq1 < 0.0)] = 0.0
+        return q1, dq1
+
+    def _locate_stop(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        tau: np.ndarray,
+        dt: float,
+        stuck: np.ndarray,
+        kin: np.ndarray,
+        sgn: np.ndarray,
+        moving: np.ndarray,
+        phi1: np.ndarray,
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """Find the fraction ``theta`` of ``dt`` at which the first moving joint stops.
+
+        Illinois regula falsi on ``phi(theta) = min_i sgn_i q'_i(theta)`` over the moving
+        joints, where ``q'(theta)`` is the RK4 map over ``theta dt`` in the frozen mode.
+        Returns ``theta`` and the state there, with the stopped velocities set to 0.
+        """
+        a, fa = 0.0, float(np.min((sgn * dq)[moving]))
+        b, fb = 1.0, float(np.min(phi1[moving]))
+        side = 0
+        theta = b
+        for _ in range(_EVENT_ITER):
+            theta = b - fb * (b - a) / (fb - fa)
+            qt, dqt = self._rk4_mode(q, dq, tau, theta * dt, stuck, kin)
+            ft = float(np.min((sgn * dqt)[moving]))
+            if abs(ft) <= _V_EVENT_TOL:
+                break
+            if ft > 0.0:
+                a, fa = theta, ft
+                if side == 1:
+                    fb *= 0.5
+                side = 1
+            else:
+                b, fb = theta, ft
+                if side == -1:
+                    fa *= 0.5
+                side = -1
+        else:
+            # not converged to tolerance: take the bracket end just past the stop
+            theta = b
+            qt, dqt = self._rk4_mode(q, dq, tau, theta * dt, stuck, kin)
+        stop = moving & (sgn * dqt <= _V_EVENT_TOL)
+        dqt[stop] = 0.0
+        return theta, qt, dqt
