@@ -12,11 +12,14 @@ Integrator
 ----------
 Fixed-step classical Runge–Kutta 4 with ``substeps`` equal substeps per communication step.
 Measured against ``scipy.integrate.solve_ivp`` (DOP853, rtol = atol = 1e-12, piecewise over
-each hold interval) on cicese2, 5 s of random piecewise-constant torques, friction off,
-h = 2.5 ms (see ``tests/plant_fmu/test_plant.py::test_rk4_matches_solve_ivp``): the max
-joint error is about 6e-8 rad with 1 substep, 4e-9 with 2 and 2.5e-10 with 4 (4th order).
-The default ``substeps=4`` keeps a margin of more than two decades below the 1e-7 rad
-requirement for faster motions and for the rotradi3 arm, at about 0.1 ms per step.
+each hold interval) on the closed-form cicese2 model, 5 s of random piecewise-constant
+torques (uniform in ±30 N m, ±5 N m; joint speeds up to ~10 rad/s), friction off,
+h = 2.5 ms (``tests/plant_fmu/test_plant.py::test_rk4_matches_solve_ivp``), the max joint
+error over two torque sequences is 4.9e-8 rad with 1 substep, 3.0e-9 with 2 and 1.9e-10
+with 4 (4th order: x16 per halving).  The default ``substeps=4`` keeps a margin of more
+than two decades below the 1e-7 rad requirement for faster motions, payloads and the
+rotradi3 arm, and shortens the stick–slip release delay (below) to 0.625 ms, at about
+0.1 ms of CPU per communication step.
 
 Joint friction
 --------------
@@ -95,7 +98,7 @@ class PlantParams:
         ``"cicese2"`` or ``"rotradi3"``.
     substeps : int
         RK4 substeps per communication step (>= 1).  Default 4: with h = 2.5 ms the
-        integration error is ~2.5e-10 rad (see the module docstring).
+        integration error is ~2e-10 rad over 5 s (see the module docstring).
     friction : bool
         Include joint friction (viscous + Coulomb, stick–slip model).
     saturation : bool
