@@ -34,6 +34,17 @@ from pythonfmu.default_experiment import DefaultExperiment
 from vargain.fmi_adapter import VargainSlave, indexed
 from vargain.records import flat_to_record, flatten_record, record_to_flat
 
+#: Law parameters whose field names collide with the gain outputs ``kp[i]``,
+#: ``kv[i]`` take the papers' matrix names K_p, K_v, K_i (eqs. 34-35, Table 6).
+FMI_PARAMETER_NAMES = {"kp": "Kp", "kv": "Kv", "ki": "Ki"}
+
+
+def fmi_name(flat_name: str) -> str:
+    """FMI variable name of a flattened law parameter (``kp[1]`` -> ``Kp[1]``)."""
+    base, bracket, rest = flat_name.partition("[")
+    return FMI_PARAMETER_NAMES.get(base, base) + bracket + rest
+
+
 _SIGNALS_IN = (
     ("q", "rad", "measured joint position"),
     ("dq", "rad/s", "measured joint velocity"),
@@ -97,14 +108,15 @@ class ControllerSlave(VargainSlave):
                     unit=unit,
                     description=desc,
                 )
-        self.add_real(
-            "sample_period",
-            Fmi2Causality.parameter,
-            getter=lambda: self.sample_period,
-            setter=lambda v: setattr(self, "sample_period", float(v)),
-            unit="s",
-            description="sample period T of the law; doStep sizes must equal it (s)",
-        )
+        if "sample_period" not in self._flat:
+            self.add_real(
+                "sample_period",
+                Fmi2Causality.parameter,
+                getter=lambda: self.sample_period,
+                setter=lambda v: setattr(self, "sample_period", float(v)),
+                unit="s",
+                description="sample period T of the law; doStep sizes must equal it (s)",
+            )
         for var in flatten_record(self._template):
             self._add_parameter(var)
         self.declare_dependencies(
@@ -124,6 +136,7 @@ class ControllerSlave(VargainSlave):
 
     def _add_parameter(self, var: Any) -> None:
         name = var.name
+        fmi = fmi_name(name)
 
         def getter(name: str = name) -> Any:
             return self._flat[name]
@@ -135,7 +148,7 @@ class ControllerSlave(VargainSlave):
 
         if var.kind == "real":
             self.add_real(
-                name,
+                fmi,
                 Fmi2Causality.parameter,
                 getter=getter,
                 setter=setter,
@@ -144,11 +157,11 @@ class ControllerSlave(VargainSlave):
                 variability=Fmi2Variability.fixed,
             )
         elif var.kind == "integer":
-            self.add_integer(name, getter, setter, description=var.description)
+            self.add_integer(fmi, getter, setter, description=var.description)
         elif var.kind == "boolean":
-            self.add_boolean(name, getter, setter, description=var.description)
+            self.add_boolean(fmi, getter, setter, description=var.description)
         else:
-            self.add_string(name, getter, setter, description=var.description)
+            self.add_string(fmi, getter, setter, description=var.description)
 
     def _set_input(self, array: np.ndarray, i: int, value: float) -> None:
         array[i] = value
@@ -163,6 +176,8 @@ class ControllerSlave(VargainSlave):
     def _initialize(self) -> None:
         from controller_fmu.laws import make_law
 
+        if "sample_period" in self._flat:
+            self.sample_period = float(self._flat["sample_period"])
         if not (self.sample_period > 0 and np.isfinite(self.sample_period)):
             raise ValueError(
                 f"sample_period must be finite and > 0; got sample_period={self.sample_period!r}"

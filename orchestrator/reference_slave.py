@@ -44,6 +44,15 @@ _UNITS = {
 }
 
 
+#: Record fields whose names collide with the outputs get another FMI name.
+FMI_PARAMETER_NAMES = {"qd": "setpoint"}
+
+
+def _fmi_name(flat_name: str) -> str:
+    base, bracket, rest = flat_name.partition("[")
+    return FMI_PARAMETER_NAMES.get(base, base) + bracket + rest
+
+
 def default_reference_params(kind: str, n: int) -> Any:
     """Default parameter record of a reference kind (the papers' tasks)."""
     from orchestrator.references import CircleParams, SetpointParams, Table3Params
@@ -90,6 +99,7 @@ class ReferenceSlave(VargainSlave):
 
     def _add_parameter(self, var: Any) -> None:
         name = var.name
+        fmi = _fmi_name(name)
         unit = _UNITS.get(var.field, var.unit)
 
         def getter(name: str = name) -> Any:
@@ -100,7 +110,7 @@ class ReferenceSlave(VargainSlave):
 
         if var.kind == "real":
             self.add_real(
-                name,
+                fmi,
                 Fmi2Causality.parameter,
                 getter,
                 setter,
@@ -108,11 +118,11 @@ class ReferenceSlave(VargainSlave):
                 description=var.description,
             )
         elif var.kind == "integer":
-            self.add_integer(name, getter, setter, description=var.description)
+            self.add_integer(fmi, getter, setter, description=var.description)
         elif var.kind == "boolean":
-            self.add_boolean(name, getter, setter, description=var.description)
+            self.add_boolean(fmi, getter, setter, description=var.description)
         else:
-            self.add_string(name, getter, setter, description=var.description)
+            self.add_string(fmi, getter, setter, description=var.description)
 
     def setup_experiment(
         self, start_time: float, stop_time: Any = None, tolerance: Any = None

@@ -143,7 +143,15 @@ class PlantSlave(VargainSlave):
         return {
             "flat": dict(self._flat),
             "tau": self._tau.tolist(),
-            "core": None if core is None else core.get_state(),
+            "core": None
+            if core is None
+            else {
+                "q": core.q.tolist(),
+                "dq": core.dq.tolist(),
+                "t": core.t,
+                "tau_applied": core.tau_applied.tolist(),
+                "stuck": core.stuck.tolist(),
+            },
         }
 
     def _set_fmu_state(self, state: dict[str, Any]) -> None:
@@ -152,4 +160,10 @@ class PlantSlave(VargainSlave):
         if state["core"] is not None:
             if self._core is None:
                 self._initialize()
-            self._core.set_state(state["core"])
+            c = state["core"]
+            core = self._core
+            core.q = np.array(c["q"], dtype=float)
+            core.dq = np.array(c["dq"], dtype=float)
+            core.t = float(c["t"])
+            core.tau_applied = np.array(c["tau_applied"], dtype=float)
+            core.stuck = np.array(c["stuck"], dtype=bool)

@@ -23,6 +23,18 @@ from pathlib import Path
 
 from vargain import __version__
 
+#: (law, joint count) of every controller FMU.
+CONTROLLER_FMUS = (
+    ("sofpd", 2),
+    ("pd", 2),
+    ("sofpd", 3),
+    ("pd", 3),
+    ("pdv", 3),
+    ("sinhv", 3),
+    ("pid", 3),
+    ("tanh", 3),
+)
+
 REPO_PACKAGES = ("vargain", "plant_fmu", "controller_fmu", "orchestrator")
 
 #: Modules of the shared ``vargain`` package that FMUs need (no CLI, no build).
@@ -76,9 +88,11 @@ def fmu_specs() -> list[FmuSpec]:
         )
         for robot in ("cicese2", "rotradi3")
     ]
-    for n in (2, 3):
-        for law in ("sofpd", "pd", "pdv", "sinhv", "pid", "tanh"):
-            specs.append(_controller(law, n))
+    # n = 2 (cicese2): the SOF-PD paper's laws; n = 3 (rotradi3): every law.
+    # PDv, SINHv, PID and Tanh have documented defaults only for rotradi3
+    # (their gains are designed for its set-point and torque limits).
+    for law, n in CONTROLLER_FMUS:
+        specs.append(_controller(law, n))
     for kind, n in (("table3", 2), ("setpoint", 2), ("setpoint", 3), ("circle", 3)):
         specs.append(
             FmuSpec(

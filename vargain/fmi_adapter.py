@@ -63,6 +63,9 @@ UNIT_DEFINITIONS: dict[str, dict[str, int]] = {
     "1/rad": {"rad": -1},
     "s/rad": {"s": 1, "rad": -1},
     "1/s": {"s": -1},
+    "rad/(N.m)": {"rad": 1, "kg": -1, "m": -2, "s": 2},
+    "rad/(N.m.s)": {"rad": 1, "kg": -1, "m": -2, "s": 3},
+    "N.m.s2/rad2": {"kg": 1, "m": 2, "rad": -2},
 }
 
 

@@ -1,0 +1,195 @@
+"""Figures in the papers' style and the ``report.md`` of an experiment.
+
+Figures (PNG, matplotlib Agg):
+
+* ``errors_q<i>.png`` — tracking error of joint i for every run (SOF-PD
+  paper Figs. 4–5, 11–12; SINH paper Figs. 4, 8, 12–14);
+* ``torque_<run>.png`` — commanded torque per joint with the actuator limits
+  (Figs. 6–7, 13–14; SINH Figs. 5, 9);
+* ``gains_<run>.png`` — kp and kv per joint for variable-gain laws (Figs. 8–9;
+  SINH Figs. 6–7, 10–11);
+* ``l2.png`` — L2 norms, whole run and each window (Figs. 10, 15; SINH 15–16);
+* ``cartesian.png`` — tip paths for the circle (SINH Fig. 17).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def write_figures_and_report(
+    exp: Any, outcomes: list[Any], summary: dict[str, Any], out: Path
+) -> list[str]:
+    """Write every figure and ``report.md``; return the figure file names."""
+    from orchestrator.runner import TAU_MAX, cartesian_error, tracking_error
+
+    plt = _plt()
+    figs: list[str] = []
+    n = exp.n
+    ok = [o for o in outcomes if len(o.result.time) > 1]
+    for i in range(n):
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        for o in ok:
+            e = tracking_error(exp, o.result)
+            ax.plot(o.result.time, e[:, i], label=o.label, lw=1)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(f"q̃{i + 1} [rad]")
+        ax.set_title(f"{exp.name}: tracking error on q{i + 1}")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        name = f"errors_q{i + 1}.png"
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        figs.append(name)
+    limits = TAU_MAX[exp.robot]
+    for o in ok:
+        tau = o.result.signal("controller", "tau", n)
+        fig, axes = plt.subplots(n, 1, figsize=(7, 2.2 * n), sharex=True)
+        for i, ax in enumerate(np.atleast_1d(axes)):
+            ax.plot(o.result.time, tau[:, i], lw=1)
+            for s in (-1, 1):
+                ax.axhline(s * limits[i], color="r", ls="--", lw=0.8)
+            ax.set_ylabel(f"τ{i + 1} [N m]")
+            ax.grid(True, alpha=0.3)
+        np.atleast_1d(axes)[0].set_title(f"{exp.name}: torques, {o.label} (dashed: limits)")
+        np.atleast_1d(axes)[-1].set_xlabel("time [s]")
+        fig.tight_layout()
+        name = f"torque_{o.name}.png"
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        figs.append(name)
+        if "controller.kp[1]" in o.result.names:
+            kp = o.result.signal("controller", "kp", n)
+            kv = o.result.signal("controller", "kv", n)
+            if np.ptp(kp) > 0 or np.ptp(kv) > 0:
+                fig, axes = plt.subplots(2, 1, figsize=(7, 4.4), sharex=True)
+                for i in range(n):
+                    axes[0].plot(o.result.time, kp[:, i], label=f"kp{i + 1}", lw=1)
+                    axes[1].plot(o.result.time, kv[:, i], label=f"kv{i + 1}", lw=1)
+                axes[0].set_ylabel("kp [N m/rad]")
+                axes[1].set_ylabel("kv [N m s/rad]")
+                axes[1].set_xlabel("time [s]")
+                for ax in axes:
+                    ax.grid(True, alpha=0.3)
+                    ax.legend(fontsize=8)
+                axes[0].set_title(f"{exp.name}: gains, {o.label}")
+                fig.tight_layout()
+                name = f"gains_{o.name}.png"
+                fig.savefig(out / name, dpi=110)
+                plt.close(fig)
+                figs.append(name)
+    # L2 bars: whole run and every window.
+    windows = ["whole"] + list(exp.windows)
+    runs = [o for o in ok if "l2" in o.metrics]
+    if runs:
+        fig, axes = plt.subplots(1, len(windows), figsize=(3.2 * len(windows) + 1, 3.4))
+        for ax, w in zip(np.atleast_1d(axes), windows, strict=True):
+            width = 0.8 / n
+            x = np.arange(len(runs))
+            for i in range(n):
+                vals = [
+                    (
+                        o.metrics["l2_per_joint"]
+                        if w == "whole"
+                        else o.metrics["l2_windows"][w]["l2_per_joint"]
+                    )[i]
+                    for o in runs
+                ]
+                ax.bar(x + (i - (n - 1) / 2) * width, vals, width, label=f"q{i + 1}")
+            ax.set_xticks(x, [o.name for o in runs], rotation=30)
+            ax.set_title(f"L2 norm ({w})")
+            ax.set_ylabel("rad")
+            ax.set_yscale("log")
+            ax.grid(True, axis="y", alpha=0.3)
+        np.atleast_1d(axes)[0].legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / "l2.png", dpi=110)
+        plt.close(fig)
+        figs.append("l2.png")
+    if exp.cartesian and ok:
+        from orchestrator.references import planar_fk
+
+        fig, ax = plt.subplots(figsize=(5, 5))
+        first = ok[0].result
+        qd = first.signal("reference", "qd", n)
+        pd = np.array([planar_fk(a[1], a[2]) for a in qd])
+        ax.plot(pd[:, 0], pd[:, 1], "k--", lw=1.2, label="desired")
+        for o in ok:
+            ce = cartesian_error(exp, o.result)
+            p = pd[: len(ce)] - ce
+            ax.plot(p[:, 0], p[:, 1], lw=1, label=o.label)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("z [m]")
+        ax.set_title(f"{exp.name}: tip path")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "cartesian.png", dpi=110)
+        plt.close(fig)
+        figs.append("cartesian.png")
+    _write_report(exp, summary, figs, out)
+    return figs
+
+
+def _write_report(exp: Any, summary: dict[str, Any], figs: list[str], out: Path) -> None:
+    lines = [
+        f"# {exp.name}",
+        "",
+        exp.description,
+        "",
+        f"Robot `{exp.robot}`, step {exp.step_size * 1e3:g} ms, stop time {summary['stop_time']} s, "
+        f"mode `{summary['mode']}`.",
+        "",
+    ]
+    windows = list(exp.windows)
+    head = "| run | L2 whole [rad] | per joint [rad] | " + " | ".join(
+        f"L2 {w} [rad]" for w in windows
+    )
+    head += " | max abs tau [N m] | saturated |"
+    lines += [head, "|" + "---|" * (5 + len(windows))]
+    for name, m in summary["runs"].items():
+        if "l2" not in m:
+            lines.append(f"| {name} | failed: {m.get('error')} |")
+            continue
+        cells = [name, f"{m['l2']:.5g}", ", ".join(f"{x:.4g}" for x in m["l2_per_joint"])]
+        cells += [f"{m['l2_windows'][w]['l2']:.4g}" for w in windows]
+        cells += [
+            ", ".join(f"{x:.4g}" for x in m["max_abs_tau"]),
+            "yes" if m["saturated"] else "no",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    if exp.cartesian:
+        lines += [
+            "",
+            "Cartesian tracking error (m): "
+            + ", ".join(
+                f"{name} {m['cartesian_l2']:.4g}"
+                for name, m in summary["runs"].items()
+                if "cartesian_l2" in m
+            ),
+        ]
+    lines += ["", "## Paper claims", ""]
+    for c in summary.get("claims", []):
+        mark = "**reproduced**" if c["reproduced"] else "**not reproduced**"
+        lines.append(f"- {mark}: {c['text']} — {c['detail']}")
+    if not summary.get("claims"):
+        lines.append("- not evaluated (a run did not complete)")
+    failed = [f"- `{n}`: {m['error']}" for n, m in summary["runs"].items() if not m["completed"]]
+    if failed:
+        lines += ["", "## Failed runs", ""] + failed
+    lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figs]
+    (out / "report.md").write_text("\n".join(lines) + "\n")

@@ -1,0 +1,382 @@
+"""Run experiments: build/locate the FMUs, co-simulate every controller run,
+compute the papers' metrics, check the claims and write the results.
+
+``vargain run EXPERIMENT --out DIR`` writes
+
+* ``DIR/summary.json`` — experiment, robot, step_size, stop_time and, per
+  controller run, ``l2`` (rad), ``l2_per_joint``, ``l2_windows``,
+  ``max_abs_tau`` (N m), ``saturated``, ``kp_range``/``kv_range``,
+  ``completed`` and ``error``; plus the claims with their verdicts;
+* ``DIR/<run>.csv`` — every recorded signal, time first, header
+  ``name [unit]``, plus the tracking errors ``error.q[i]``;
+* PNG figures and ``DIR/report.md`` (:mod:`orchestrator.report`).
+
+Results are written even when a run fails: the CSV then stops at the fault and
+``summary.json`` carries the diagnosis.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from orchestrator.experiments import Experiment, load_experiment
+from orchestrator.master import Component, SimulationResult, System, SystemSpec, connections_from
+from orchestrator.metrics import l2_norm, l2_per_joint, value_range
+from vargain.errors import ConfigurationError
+
+TAU_MAX = {"cicese2": (150.0, 15.0), "rotradi3": (50.0, 150.0, 15.0)}
+
+
+@dataclass
+class RunOutcome:
+    """A finished (or failed) controller run and its metrics."""
+
+    name: str
+    label: str
+    result: SimulationResult
+    metrics: dict[str, Any]
+
+
+def resolve_fmu(name: str, fmu_dir: Path) -> Path:
+    """Path of an FMU given by build name (built on demand) or by file path."""
+    if name.endswith(".fmu"):
+        path = Path(name)
+        if not path.is_file():
+            raise ConfigurationError(f"FMU file {path} does not exist")
+        return path
+    from vargain.build import build_all, spec_by_name
+
+    try:
+        spec_by_name(name)
+    except KeyError as exc:
+        raise ConfigurationError(str(exc.args[0])) from None
+    return build_all(Path(fmu_dir), [name])[0]
+
+
+def system_spec(
+    exp: Experiment,
+    run_name: str,
+    fmu_dir: Path,
+    *,
+    mode: str | None = None,
+    overrides: dict[str, dict[str, Any]] | None = None,
+) -> SystemSpec:
+    """The co-simulation system of one controller run of ``exp``."""
+    run = exp.controller(run_name)
+    overrides = overrides or {}
+    assert exp.reference is not None and exp.plant is not None
+    ref_params = {**exp.reference.parameters, **overrides.get("reference", {})}
+    plant_params = {**exp.plant.parameters, **run.plant_parameters, **overrides.get("plant", {})}
+    ctrl_params = {**run.parameters, **overrides.get("controller", {})}
+    components = (
+        Component("reference", resolve_fmu(exp.reference.fmu, fmu_dir), ref_params),
+        Component("plant", resolve_fmu(exp.plant.fmu, fmu_dir), plant_params),
+        Component("controller", resolve_fmu(run.fmu, fmu_dir), ctrl_params),
+    )
+    record: list[str] = []
+    for r in exp.record:
+        record += [r.replace("[*]", f"[{i + 1}]") for i in range(exp.n)] if "[*]" in r else [r]
+    return SystemSpec(
+        components=components,
+        connections=connections_from(exp.expanded_connections()),
+        step_size=exp.step_size,
+        mode=mode or exp.mode,
+        record=tuple(record),
+    )
+
+
+def tracking_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
+    """q̃ = qd − q (rad), shape (N+1, n)."""
+    n = exp.n
+    return result.signal("reference", "qd", n) - result.signal("plant", "q", n)
+
+
+def cartesian_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
+    """Tip position error in the shoulder/elbow plane (m), shape (N+1, 2)."""
+    from orchestrator.references import planar_fk
+
+    qd = result.signal("reference", "qd", exp.n)
+    q = result.signal("plant", "q", exp.n)
+    pd = np.array([planar_fk(a[1], a[2]) for a in qd])
+    pa = np.array([planar_fk(a[1], a[2]) for a in q])
+    return pd - pa
+
+
+def run_metrics(exp: Experiment, result: SimulationResult) -> dict[str, Any]:
+    """The summary.json entry of one run."""
+    n = exp.n
+    t = result.time
+    out: dict[str, Any] = {
+        "completed": result.completed,
+        "error": result.error,
+        "steps": max(len(t) - 1, 0),
+        "wall_time_s": result.wall_time,
+    }
+    if len(t) < 2:
+        return out
+    e = tracking_error(exp, result)
+    out["l2"] = l2_norm(t, e)
+    out["l2_per_joint"] = l2_per_joint(t, e)
+    out["l2_windows"] = {
+        name: {"l2": l2_norm(t, e, w), "l2_per_joint": l2_per_joint(t, e, w), "window": list(w)}
+        for name, w in exp.windows.items()
+    }
+    tau = result.signal("controller", "tau", n)
+    limits = np.asarray(TAU_MAX[exp.robot])
+    out["max_abs_tau"] = [float(x) for x in np.max(np.abs(tau), axis=0)]
+    out["saturated"] = bool(np.any(np.abs(tau) > limits + 1e-12))
+    out["saturated_fraction"] = float(np.mean(np.any(np.abs(tau) > limits + 1e-12, axis=1)))
+    for gain in ("kp", "kv"):
+        name = f"controller.{gain}[1]"
+        if name in result.names:
+            out[f"{gain}_range"] = value_range(result.signal("controller", gain, n))
+    out["final_error"] = [float(x) for x in e[-1]]
+    if exp.cartesian:
+        ce = cartesian_error(exp, result)
+        out["cartesian_l2"] = l2_norm(t, ce)
+        out["cartesian_l2_windows"] = {name: l2_norm(t, ce, w) for name, w in exp.windows.items()}
+        out["cartesian_max_error"] = float(np.max(np.linalg.norm(ce, axis=1)))
+    return out
+
+
+def _l2_of(metrics: dict[str, Any], window: str, per_joint: bool) -> Any:
+    if window == "whole":
+        return metrics["l2_per_joint"] if per_joint else metrics["l2"]
+    w = metrics["l2_windows"][window]
+    return w["l2_per_joint"] if per_joint else w["l2"]
+
+
+def check_claims(exp: Experiment, runs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Evaluate every claim of ``exp`` against the run metrics."""
+    verdicts = []
+    for claim in exp.claims:
+        a = claim.args
+        detail = ""
+        try:
+            if claim.kind == "l2_less":
+                window = a.get("window", "whole")
+                la, lb = _l2_of(runs[a["a"]], window, False), _l2_of(runs[a["b"]], window, False)
+                ok = bool(la < lb)
+                detail = f"L2 {a['a']} = {la:.6g} rad, {a['b']} = {lb:.6g} rad ({window})"
+            elif claim.kind == "l2_ratio_below":
+                window = a.get("window", "whole")
+                per_joint = bool(a.get("per_joint", True))
+                la = np.atleast_1d(_l2_of(runs[a["a"]], window, per_joint))
+                lb = np.atleast_1d(_l2_of(runs[a["b"]], window, per_joint))
+                ratio = la / lb
+                ok = bool(np.all(ratio < float(a["ratio"])))
+                detail = (
+                    f"{a['a']}/{a['b']} L2 ratio ({window}) = "
+                    + ", ".join(f"{100 * r:.1f} %" for r in ratio)
+                    + f" (threshold {100 * float(a['ratio']):.0f} %)"
+                )
+            elif claim.kind == "gains_within":
+                m = runs[a["run"]]
+                ok = True
+                parts = []
+                for gain in ("kp", "kv"):
+                    if gain in a:
+                        lo, hi = a[gain]
+                        rng = m[f"{gain}_range"]
+                        inside = all(lo - 1e-9 <= r[0] and r[1] <= hi + 1e-9 for r in rng)
+                        ok = ok and inside
+                        parts.append(
+                            f"{gain} ranges {[[round(x, 4) for x in r] for r in rng]} in [{lo}, {hi}]"
+                        )
+                detail = "; ".join(parts)
+            elif claim.kind == "max_tau_within":
+                limits = np.asarray(a["limits"], dtype=float)
+                worst = {r: runs[r]["max_abs_tau"] for r in a["runs"]}
+                ok = all(np.all(np.asarray(v) <= limits + 1e-9) for v in worst.values())
+                detail = "; ".join(f"{r}: {[round(x, 3) for x in v]}" for r, v in worst.items())
+            elif claim.kind == "completed":
+                ok = all(m.get("completed", False) for m in runs.values())
+            else:  # pragma: no cover - validated at load time
+                ok = False
+        except (KeyError, TypeError, ValueError) as exc:
+            ok = False
+            detail = f"could not be evaluated: {exc!r}"
+        verdicts.append(
+            {"kind": claim.kind, "text": claim.text, "reproduced": bool(ok), "detail": detail}
+        )
+    return verdicts
+
+
+def write_csv(path: Path, exp: Experiment, result: SimulationResult) -> None:
+    """All recorded signals plus the tracking errors, time first, with units."""
+    names = ["time"] + result.names
+    units = ["s"] + result.units
+    cols = [result.time[:, None], result.values]
+    if len(result.time) and "reference.qd[1]" in result.names:
+        e = tracking_error(exp, result)
+        names += [f"error.q[{i + 1}]" for i in range(exp.n)]
+        units += ["rad"] * exp.n
+        cols.append(e)
+    data = np.hstack(cols) if len(result.time) else np.empty((0, len(names)))
+    header = ",".join(f"{n} [{u}]" if u else n for n, u in zip(names, units, strict=True))
+    np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.17g")
+
+
+class _Progress:
+    def __init__(self, label: str, total: float, quiet: bool) -> None:
+        self.bar = None
+        if not quiet:
+            from tqdm import tqdm
+
+            self.bar = tqdm(
+                total=round(total, 6),
+                desc=label,
+                unit="s sim",
+                file=sys.stderr,
+                leave=True,
+                bar_format="{desc:28s} {percentage:3.0f}%|{bar}| "
+                "{n:.1f}/{total:.1f} s [{elapsed}<{remaining}]",
+            )
+
+    def __call__(self, t: float) -> None:
+        if self.bar is not None:
+            self.bar.n = round(t, 6)
+            self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_experiment(
+    exp: Experiment,
+    out_dir: Path,
+    *,
+    fmu_dir: Path = Path("fmus"),
+    mode: str | None = None,
+    stop_time: float | None = None,
+    plots: bool = True,
+    quiet: bool = True,
+) -> dict[str, Any]:
+    """Run every controller of ``exp``, write the outputs, return the summary."""
+    if exp.include:
+        return {
+            "experiment": exp.name,
+            "includes": {
+                name: run_experiment(
+                    load_experiment(name),
+                    out_dir / name,
+                    fmu_dir=fmu_dir,
+                    mode=mode,
+                    stop_time=stop_time,
+                    plots=plots,
+                    quiet=quiet,
+                )
+                for name in exp.include
+            },
+        }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _check_writable(out_dir)
+    stop = exp.stop_time if stop_time is None else float(stop_time)
+    if not (math.isfinite(stop) and stop > 0):
+        raise ConfigurationError(f"stop_time must be finite and > 0; got {stop_time!r}")
+    outcomes: list[RunOutcome] = []
+    specs = {run.name: system_spec(exp, run.name, fmu_dir, mode=mode) for run in exp.controllers}
+    summary: dict[str, Any] = {
+        "experiment": exp.name,
+        "description": exp.description,
+        "robot": exp.robot,
+        "step_size": exp.step_size,
+        "stop_time": stop,
+        "mode": mode or exp.mode,
+        "runs": {},
+    }
+    for run in exp.controllers:
+        progress = _Progress(f"{exp.name}: {run.name}", stop, quiet)
+        try:
+            with System(specs[run.name]) as system:
+                result = system.run(stop, progress=progress)
+        finally:
+            progress.close()
+        metrics = run_metrics(exp, result)
+        metrics["label"] = run.label
+        summary["runs"][run.name] = metrics
+        write_csv(out_dir / f"{run.name}.csv", exp, result)
+        outcomes.append(RunOutcome(run.name, run.label, result, metrics))
+        _write_json(out_dir / "summary.json", summary)
+    complete = all(o.metrics["completed"] for o in outcomes)
+    summary["claims"] = check_claims(exp, summary["runs"]) if complete else []
+    _write_json(out_dir / "summary.json", summary)
+    if plots:
+        from orchestrator.report import write_figures_and_report
+
+        write_figures_and_report(exp, outcomes, summary, out_dir)
+    return summary
+
+
+def _check_writable(out_dir: Path) -> None:
+    probe = out_dir / ".vargain_write_test"
+    try:
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigurationError(f"output folder {out_dir} is not writable: {exc}") from None
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2, allow_nan=True))
+    tmp.replace(path)
+
+
+def _failed_runs(summary: dict[str, Any]) -> list[str]:
+    if "includes" in summary:
+        return [f for s in summary["includes"].values() for f in _failed_runs(s)]
+    return [
+        f"{summary['experiment']}/{name}: {m['error']}"
+        for name, m in summary["runs"].items()
+        if not m["completed"]
+    ]
+
+
+def run_experiment_cli(args: Any) -> int:
+    """``vargain run``."""
+    exp = load_experiment(args.experiment)
+    out = Path(args.out) if args.out else Path("results") / exp.name
+    summary = run_experiment(
+        exp,
+        out,
+        fmu_dir=Path(args.fmus),
+        mode=args.mode,
+        stop_time=args.stop_time,
+        plots=not args.no_plots,
+        quiet=args.quiet,
+    )
+    failed = _failed_runs(summary)
+    print(f"results written to {out}/")
+    _print_summary(summary)
+    if failed:
+        for f in failed:
+            print(f"vargain: run failed: {f}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _print_summary(summary: dict[str, Any], indent: str = "") -> None:
+    if "includes" in summary:
+        for s in summary["includes"].values():
+            _print_summary(s, indent)
+        return
+    print(f"{indent}{summary['experiment']} ({summary['robot']}, {summary['stop_time']} s):")
+    for name, m in summary["runs"].items():
+        if "l2" in m:
+            joints = ", ".join(f"{x:.4g}" for x in m["l2_per_joint"])
+            print(
+                f"{indent}  {name:10s} L2 = {m['l2']:.5g} rad  (per joint {joints})"
+                + ("" if m["completed"] else "  [FAILED]")
+            )
+    for c in summary.get("claims", []):
+        mark = "reproduced" if c["reproduced"] else "NOT reproduced"
+        print(f"{indent}  [{mark}] {c['text']}")
