@@ -76,9 +76,7 @@ def urdf_constants():
     return robot_constants("cicese2")
 
 
-@pytest.mark.parametrize(
-    "source", ["urdf", pytest.param("closed_form", marks=pytest.mark.slow)]
-)
+@pytest.mark.parametrize("source", ["urdf", "closed_form"])
 def test_cicese2_constants_match_closed_form_oracle(source: str, urdf_constants) -> None:
     c = urdf_constants if source == "urdf" else compute_robot_constants(ClosedFormCicese2())
     o = oracle()
