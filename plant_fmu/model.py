@@ -201,6 +201,11 @@ class RobotModel:
         self._data = model.createData()
         self.n = int(model.nv)
         self._lower = np.tril_indices(self.n, -1)
+        # pinocchio's Python binding of CRBA returns the full symmetric matrix in the
+        # versions we tested; check once here and mirror the upper triangle otherwise.
+        q_test = np.linspace(0.3, 1.1, self.n)
+        M_test = pin.crba(model, self._data, q_test)
+        self._mirror = not np.array_equal(M_test, M_test.T)
         self.joint_names = tuple(model.names[1:])
         self.tau_max = np.asarray(tau_max, dtype=float).copy()
         self.viscous = np.asarray(viscous, dtype=float).copy()
@@ -237,8 +242,9 @@ class RobotModel:
         numpy.ndarray, shape (n, n)
         """
         M = pin.crba(self.pin_model, self._data, q)
-        # CRBA is only guaranteed to fill the upper triangle: mirror it.
-        M[self._lower] = M.T[self._lower]
+        if self._mirror:
+            # CRBA itself fills only the upper triangle: mirror it.
+            M[self._lower] = M.T[self._lower]
         return M
 
     def coriolis_matrix(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:

@@ -18,8 +18,9 @@ h = 2.5 ms (``tests/plant_fmu/test_plant.py::test_rk4_matches_solve_ivp``), the 
 error over two torque sequences is 4.9e-8 rad with 1 substep, 3.0e-9 with 2 and 1.9e-10
 with 4 (4th order: x16 per halving).  The default ``substeps=4`` keeps a margin of more
 than two decades below the 1e-7 rad requirement for faster motions, payloads and the
-rotradi3 arm, and shortens the stick–slip release delay (below) to 0.625 ms, at about
-0.1 ms of CPU per communication step.
+rotradi3 arm, and shortens the stick–slip release delay (below) to 0.625 ms.  Cost per
+2.5 ms step with 4 substeps (cicese2, one core): ~0.1 ms without friction, ~0.2 ms with all
+joints sliding, ~0.25 ms with one joint stuck and the other sliding, ~0.03 ms at rest.
 
 Joint friction
 --------------
@@ -189,16 +190,26 @@ class PlantParams:
         return tuple(out)
 
 
-def _solve_small(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve ``A x = b`` for a small SPD matrix (closed form for sizes 1 and 2)."""
-    k = b.shape[0]
-    if k == 1:
-        return b / A[0, 0]
-    if k == 2:
-        a, c, d = A[0, 0], A[0, 1], A[1, 1]
+def _solve_free(M: np.ndarray, rhs: np.ndarray, free: tuple[int, ...]) -> np.ndarray:
+    """Accelerations with the joints not in ``free`` locked: ``M_FF a_F = rhs_F``, ``a_S = 0``.
+
+    Closed form for one or two free joints (the only cases for n <= 3 with a joint
+    stuck), to keep the per-call overhead small.
+    """
+    acc = np.zeros(rhs.shape[0])
+    if len(free) == 1:
+        i = free[0]
+        acc[i] = rhs[i] / M[i, i]
+    elif len(free) == 2:
+        i, j = free
+        a, c, d = M[i, i], M[i, j], M[j, j]
         det = a * d - c * c
-        return np.array([(d * b[0] - c * b[1]) / det, (a * b[1] - c * b[0]) / det])
-    return np.linalg.solve(A, b)
+        acc[i] = (d * rhs[i] - c * rhs[j]) / det
+        acc[j] = (a * rhs[j] - c * rhs[i]) / det
+    else:
+        idx = np.asarray(free)
+        acc[idx] = np.linalg.solve(M[np.ix_(idx, idx)], rhs[idx])
+    return acc
 
 
 class PlantCore:
@@ -297,8 +308,7 @@ class PlantCore:
         q, dq = self.q, self.dq.copy()
         if not self._coulomb:
             return self._fv * dq
-        _, sgn, f = self._select_mode(q, dq, self.tau_applied)
-        return f
+        return self._select_mode(q, dq, self.tau_applied)[2]
 
     def total_energy(self) -> float:
         """Kinetic plus potential energy of the current state, J."""
@@ -333,13 +343,11 @@ class PlantCore:
                 q, dq = self._rk4_smooth(q, dq, tau_v, dt, fv)
         else:
             for _ in range(self.params.substeps):
-                q, dq = self._substep_stick_slip(q, dq, tau_v, dt)
-                if not dq.any():
-                    # All joints at rest: if none broke away in this substep, none will
-                    # in the next ones (same q, q' = 0 and tau), so stop early.
-                    stuck, _, _ = self._select_mode(q, dq.copy(), tau_v)
-                    if stuck.all():
-                        break
+                q, dq, held = self._substep_stick_slip(q, dq, tau_v, dt)
+                if held:
+                    # Every joint held for a whole substep: the next substeps start from
+                    # the same q, q' = 0 and tau, so they would hold too.
+                    break
             self.stuck = dq == 0.0
         self.q, self.dq = q, dq
         self.t += h
@@ -410,25 +418,25 @@ class PlantCore:
         M = robot.mass_matrix(q)
         # tau - h - Fv q' (the viscous term vanishes on stuck joints)
         rhs = tau - robot.nonlinear_effects(q, dq) - fv * dq
+        held = [i for i in range(self.n) if stuck[i]]
         while True:
-            s_idx = np.flatnonzero(stuck)
-            f_idx = np.flatnonzero(~stuck)
-            if f_idx.size:
-                acc_f = _solve_small(M[f_idx][:, f_idx], rhs[f_idx] - kin[f_idx])
-                hold = rhs[s_idx] - M[s_idx][:, f_idx] @ acc_f
-            else:
-                hold = rhs[s_idx]
-            excess = np.abs(hold) - fc[s_idx]
-            k = int(np.argmax(excess))
-            if excess[k] <= 0.0:
+            free = tuple(i for i in range(self.n) if not stuck[i])
+            # holding torques f_S = tau_S - h_S - M_SF q''_F  (q''_S = 0)
+            hold = rhs - M @ _solve_free(M, rhs - kin, free) if free else rhs
+            worst, excess = -1, 0.0
+            for i in held:
+                e = abs(hold[i]) - fc[i]
+                if e > excess:
+                    worst, excess = i, e
+            if worst < 0:
                 friction = fv * dq + kin
-                friction[s_idx] = hold
+                friction[held] = hold[held]
                 return stuck, sgn, friction
-            i = s_idx[k]
-            stuck[i] = False
-            sgn[i] = 1.0 if hold[k] > 0.0 else -1.0
-            kin[i] = fc[i] * sgn[i]
-            if s_idx.size == 1:
+            stuck[worst] = False
+            held.remove(worst)
+            sgn[worst] = 1.0 if hold[worst] > 0.0 else -1.0
+            kin[worst] = fc[worst] * sgn[worst]
+            if not held:
                 return stuck, sgn, fv * dq + kin
 
     def _accel_mode(
@@ -437,22 +445,19 @@ class PlantCore:
         dq: np.ndarray,
         tau: np.ndarray,
         kin: np.ndarray,
-        f_idx: np.ndarray | None,
+        free: tuple[int, ...] | None,
     ) -> np.ndarray:
         """Accelerations in a frozen stick–slip mode (step 2 of the module docstring).
 
-        ``kin = Fc * sgn`` is the frozen Coulomb torque of the free joints; ``f_idx`` the
+        ``kin = Fc * sgn`` is the frozen Coulomb torque of the free joints; ``free`` the
         indices of the free joints, or ``None`` when no joint is stuck.
         """
         robot = self.robot
         tau_net = tau - self._fv * dq - kin
-        if f_idx is None:
+        if free is None:
             return robot.forward_dynamics(q, dq, tau_net)
-        M = robot.mass_matrix(q)
         rhs = tau_net - robot.nonlinear_effects(q, dq)
-        acc = np.zeros(self.n)
-        acc[f_idx] = _solve_small(M[f_idx][:, f_idx], rhs[f_idx])
-        return acc
+        return _solve_free(robot.mass_matrix(q), rhs, free)
 
     def _rk4_mode(
         self,
@@ -465,15 +470,15 @@ class PlantCore:
     ) -> tuple[np.ndarray, np.ndarray]:
         """One RK4 step in a frozen mode; stuck joints stay exactly where they are."""
         any_stuck = bool(stuck.any())
-        f_idx = np.flatnonzero(~stuck) if any_stuck else None
+        free = tuple(i for i in range(self.n) if not stuck[i]) if any_stuck else None
         acc = self._accel_mode
-        a1 = acc(q, dq, tau, kin, f_idx)
+        a1 = acc(q, dq, tau, kin, free)
         v2 = dq + 0.5 * dt * a1
-        a2 = acc(q + 0.5 * dt * dq, v2, tau, kin, f_idx)
+        a2 = acc(q + 0.5 * dt * dq, v2, tau, kin, free)
         v3 = dq + 0.5 * dt * a2
-        a3 = acc(q + 0.5 * dt * v2, v3, tau, kin, f_idx)
+        a3 = acc(q + 0.5 * dt * v2, v3, tau, kin, free)
         v4 = dq + dt * a3
-        a4 = acc(q + dt * v3, v4, tau, kin, f_idx)
+        a4 = acc(q + dt * v3, v4, tau, kin, free)
         s = dt / 6.0
         q_new = q + s * (dq + 2.0 * v2 + 2.0 * v3 + v4)
         dq_new = dq + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
@@ -485,14 +490,18 @@ class PlantCore:
 
     def _substep_stick_slip(
         self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, dt: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """One substep with mode selection and stop events (steps 1–3)."""
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """One substep with mode selection and stop events (steps 1–3).
+
+        Returns the new ``q``, ``q'`` and whether every joint was held throughout (the
+        state is then exactly unchanged).
+        """
         dq = dq.copy()
         remaining = dt
         for _ in range(2 * self.n + 2):
             stuck, sgn, _ = self._select_mode(q, dq, tau)
             if stuck.all():
-                return q, dq  # everything held: the state is exactly unchanged
+                return q, dq, remaining == dt  # everything held: state exactly unchanged
             kin = self._fc * sgn
             moving = dq != 0.0  # free joints already in motion (not just released)
             q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, kin)
@@ -501,17 +510,17 @@ class PlantCore:
                 released_bad = (~stuck) & (~moving) & (phi1 <= 0.0)
                 if released_bad.any():
                     dq1[released_bad] = 0.0
-                return q1, dq1
+                return q1, dq1, False
             # A moving joint stops inside the interval: locate the first stop.
             theta, q, dq = self._locate_stop(q, dq, tau, remaining, stuck, kin, sgn, moving, phi1)
             remaining *= 1.0 - theta
             if remaining <= 0.0:
-                return q, dq
+                return q, dq, False
         # Too many events in one substep (pathological): finish without event handling.
         stuck, sgn, _ = self._select_mode(q, dq, tau)
         q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, self._fc * sgn)
         dq1[(~stuck) & (sgn * dq1 < 0.0)] = 0.0
-        return q1, dq1
+        return q1, dq1, False
 
     def _locate_stop(
         self,
