@@ -25,9 +25,10 @@ joints sliding, ~0.25 ms with one joint stuck and the other sliding, ~0.03 ms at
 Joint friction
 --------------
 ``f_i = Fv_i q'_i + Fc_i sign(q'_i)`` (robots.md).  The Coulomb term is a discontinuity:
-a smooth ``tanh(q'/eps)`` with a small ``eps`` makes the ODE stiff (RK4 at 0.625 ms would
-need ``eps`` > ~1e-2 rad/s) and with a large ``eps`` a joint under a torque below ``Fc``
-creeps instead of sticking.  We therefore use a **Karnopp-type stick–slip switching model**,
+a smooth ``Fc tanh(q'/eps)`` with a small ``eps`` makes the ODE stiff (its slope
+``Fc/eps`` divided by the elbow inertia M22 ~ 0.1 kg m² must stay below ~2.8/dt for
+explicit RK4, i.e. ``eps`` > ~4e-3 rad/s at dt = 0.625 ms) and with such a large ``eps`` a
+joint under a torque below ``Fc`` creeps instead of sticking.  We therefore use a **Karnopp-type stick–slip switching model**,
 evaluated at the start of every RK4 substep and at every stop event:
 
 1. *Mode selection.*  A joint is *stuck* when its velocity is (numerically) zero
