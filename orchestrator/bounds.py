@@ -35,12 +35,15 @@ r = 5e4, eps = 0.9999); details in ``docs/stability.md``:
   :func:`sofpd_alpha_for_bound` is the named tool that shows this; the
   formulas are not changed.
 * The best bound for r = 5e4 is 4.9898e4 at alpha = 5.8194e-4.  Over r, (28)
-  is feasible only for r >= about 4.5e4 and the bound grows like 0.99 r: the
+  is feasible only for r > 4.127e4 and the bound grows like 0.99 r: the
   certificate bounds ``||x||`` (rad, rad/s) by about 4.5e4 at best, which is
   physically vacuous, because ``k_c r`` in Q(2,2) forces alpha ~ 1/r.
 
-With computed constants (``orchestrator.robot_constants``) the certificate
-changes only slightly (see ``docs/stability.md``).
+With computed constants (``orchestrator.robot_constants``: exact k_c = 0.1378,
+lambda_min = 0.0877, sup ||q̈d|| = 0.6931) the best bound at r = 5e4 is 2.23e4 and
+r_min drops to 912, mostly because the exact k_c is 2.4x smaller than the paper's;
+the true lambda_min or sup ||q̈d|| alone would make r = 5e4 infeasible (see
+``docs/stability.md``).
 
 SINH / PDv (Limon-Diaz, Reyes-Cortes, Gonzalez-Galvan 2016, sections 4-5)
 =========================================================================
