@@ -165,6 +165,7 @@ class LoadedFmu:
         self.log: list[tuple[int, str]] = []
         self.alive = False
         self.failed = False
+        self.fatal = False  # an fmi2Fatal was returned: never call the instance again
         self._callbacks: Any = None
 
     # ---------------------------------------------------------------- lifecycle
@@ -193,7 +194,7 @@ class LoadedFmu:
             instanceName=self.name,
         )
         try:
-            self.slave.instantiate(callbacks=cb, loggingOn=False)
+            self.slave.instantiate(callbacks=cb, loggingOn=True)  # pythonfmu drops every message otherwise
         except Exception as exc:  # noqa: BLE001 - fmpy raises a bare Exception here
             self.slave = None
             raise SimulationError(
@@ -220,6 +221,12 @@ class LoadedFmu:
                 self.slave.terminate()
         except Exception:  # noqa: BLE001, S110 - best effort during teardown
             pass
+        if self.fatal:
+            # pythonfmu 0.7.0 frees the Python objects when it reports fmi2Fatal and
+            # frees them again in fmi2FreeInstance: leak the instance instead.
+            self.slave = None
+            self.alive = False
+            return
         try:
             self.slave.freeInstance()
         except Exception:  # noqa: BLE001, S110
@@ -504,21 +511,36 @@ class System:
         for comp in self.spec.components:
             f = self.fmus[comp.name]
             try:
+                if f.slave is not None and f.fatal:
+                    f.free()  # leaks the poisoned instance (see LoadedFmu.free)
                 if f.slave is None:
+                    f.log.clear()
                     f.instantiate()
                 else:
-                    f.slave.reset()
                     f.log.clear()
+                    f.slave.reset()
+                f.failed = False
+                f.fatal = False
                 f.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
                 f.slave.enterInitializationMode()
                 values = dict(comp.parameters)
                 values.update(parameters.get(comp.name, {}))
                 f.set_start_values(values)
                 f.slave.exitInitializationMode()
+                errors = [m for status, m in f.log if status >= 3]
+                if errors:
+                    # vargain FMUs log parameter errors instead of failing the call
+                    # (see vargain.fmi_adapter); treat them as a failed initialization.
+                    raise SimulationError(
+                        f"{comp.name}: initialization failed: {errors[-1]}",
+                        component=comp.name,
+                        time=start_time,
+                    )
             except SimulationError:
                 raise
             except Exception as exc:  # noqa: BLE001 - fmpy raises FMICallException / Exception
                 f.failed = True
+                f.fatal = getattr(exc, "status", None) == 4
                 raise SimulationError(
                     f"{comp.name}: initialization failed: {exc}{f.last_errors()}",
                     component=comp.name,
@@ -590,8 +612,9 @@ class System:
                         arr = out_arrays.get(name)
                         if arr is not None:
                             f = fmus[name]
-                            if f._get(f._c, arr[0], arr[2], arr[1]) > 1:
-                                raise _FmuCallError(name, "fmi2GetReal", t)
+                            st = f._get(f._c, arr[0], arr[2], arr[1])
+                            if st > 1:
+                                raise _FmuCallError(name, "fmi2GetReal", t, st)
                     phase = "setReal"
                     for name in order:
                         comp_name = name
@@ -609,8 +632,9 @@ class System:
                         if arr is not None:
                             phase = "getReal"
                             f = fmus[name]
-                            if f._get(f._c, arr[0], arr[2], arr[1]) > 1:
-                                raise _FmuCallError(name, "fmi2GetReal", t)
+                            st = f._get(f._c, arr[0], arr[2], arr[1])
+                            if st > 1:
+                                raise _FmuCallError(name, "fmi2GetReal", t, st)
                     phase = "setReal"
                     for name, plan in in_late.items():
                         comp_name = name
@@ -626,8 +650,9 @@ class System:
                 for name in order:
                     comp_name = name
                     f = fmus[name]
-                    if f._step(f._c, t, h, 1) > 1:
-                        raise _FmuCallError(name, "fmi2DoStep", t)
+                    st = f._step(f._c, t, h, 1)
+                    if st > 1:
+                        raise _FmuCallError(name, "fmi2DoStep", t, st)
                 if progress is not None and k % report_every == 0:
                     progress(float(t))
         except _FmuCallError as exc:
@@ -662,8 +687,9 @@ class System:
         for j, (src, pos) in enumerate(sources):
             vals[j] = caches[src][pos]
         f = self.fmus[name]
-        if f._set(f._c, vrs, n, vals) > 1:
-            raise _FmuCallError(name, "fmi2SetReal", t)
+        st = f._set(f._c, vrs, n, vals)
+        if st > 1:
+            raise _FmuCallError(name, "fmi2SetReal", t, st)
 
     def _bad_signal(self, row: np.ndarray, limit: float) -> str:
         bad = ~(np.abs(row) <= limit)
@@ -674,11 +700,12 @@ class System:
 
 
 class _FmuCallError(Exception):
-    def __init__(self, component: str, function: str, time: float) -> None:
+    def __init__(self, component: str, function: str, time: float, status: int) -> None:
         super().__init__(component)
         self.component = component
         self.function = function
         self.time = float(time)
+        self.status = int(status)
 
 
 class _SignalError(Exception):

@@ -233,6 +233,9 @@ class VargainSlave(Fmi2Slave):
     # ------------------------------------------------------------------ stepping
     def do_step(self, current_time: float, step_size: float) -> bool:
         """FMI doStep; never raises (see module docstring)."""
+        if getattr(self, "_init_error", None):
+            self.log_error(f"doStep at t={current_time:.6g} s refused: {self._init_error}")
+            return False
         try:
             if not (math.isfinite(step_size) and step_size > 0.0):
                 raise ValueError(
@@ -248,12 +251,24 @@ class VargainSlave(Fmi2Slave):
         raise NotImplementedError
 
     def exit_initialization_mode(self) -> None:
-        """Build the core from the parameters; log and re-raise parameter errors."""
+        """Build the core from the parameters; log parameter errors.
+
+        An invalid parameter is logged with ``fmi2Error`` status (the message
+        names the parameter, the value and the allowed range) and the instance
+        is marked invalid: every following ``fmi2DoStep`` returns
+        ``fmi2Discard`` with the same message.  The exception is *not*
+        re-raised: pythonfmu 0.7.0 would turn it into ``fmi2Fatal`` and its
+        ``fmi2FreeInstance`` then releases the Python objects a second time
+        (``cleanPyObject`` does not clear its pointers), corrupting the host's
+        memory.  Hosts detect the failure from the logged error (the vargain
+        master does) or from the first ``fmi2DoStep``.
+        """
+        self._init_error = None
         try:
             self._initialize()
-        except Exception as exc:
-            self.log_error(f"initialization failed: {exc}")
-            raise
+        except Exception as exc:  # noqa: BLE001 - the adapter boundary must contain everything
+            self._init_error = f"initialization failed: {exc}"
+            self.log_error(self._init_error)
 
     def _initialize(self) -> None:  # pragma: no cover
         raise NotImplementedError
