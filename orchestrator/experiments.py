@@ -49,7 +49,14 @@ else:  # pragma: no cover
 
 EXPERIMENT_DIR = Path(__file__).resolve().parent / "experiments"
 ROBOT_JOINTS = {"cicese2": 2, "rotradi3": 3}
-CLAIM_KINDS = ("l2_less", "gains_within", "max_tau_within", "l2_ratio_below", "completed")
+CLAIM_KINDS = (
+    "l2_less",
+    "gains_within",
+    "max_tau_within",
+    "l2_ratio_below",
+    "cartesian_l2_less",
+    "completed",
+)
 
 _TOP_KEYS = {
     "name",

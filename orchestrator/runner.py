@@ -196,6 +196,14 @@ def check_claims(exp: Experiment, runs: dict[str, dict[str, Any]]) -> list[dict[
                 worst = {r: runs[r]["max_abs_tau"] for r in a["runs"]}
                 ok = all(np.all(np.asarray(v) <= limits + 1e-9) for v in worst.values())
                 detail = "; ".join(f"{r}: {[round(x, 3) for x in v]}" for r, v in worst.items())
+            elif claim.kind == "cartesian_l2_less":
+                others = a["runs"]
+                la = runs[a["a"]]["cartesian_l2"]
+                lbs = {r: runs[r]["cartesian_l2"] for r in others}
+                ok = all(la < lb for lb in lbs.values())
+                detail = f"Cartesian L2 {a['a']} = {la:.4g} m vs " + ", ".join(
+                    f"{r} = {v:.4g} m" for r, v in lbs.items()
+                )
             elif claim.kind == "completed":
                 ok = all(m.get("completed", False) for m in runs.values())
             else:  # pragma: no cover - validated at load time
