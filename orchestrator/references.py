@@ -84,7 +84,6 @@ from dataclasses import dataclass, field
 from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from vargain.errors import ParameterError
 from vargain.validation import as_vector, check_finite, check_positive
@@ -240,6 +239,8 @@ def _maximize(
     lo = t[max(k - 1, 0)]
     hi = t[min(k + 1, samples - 1)]
     if hi > lo:
+        from scipy.optimize import minimize_scalar  # lazy: keeps FMU instantiation fast
+
         res = minimize_scalar(
             lambda s: -float(f(np.array([s]))[0]),
             bounds=(float(lo), float(hi)),
@@ -313,7 +314,16 @@ class Table3Trajectory:
     def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return ``(qd, dqd, ddqd)`` at time ``t`` (s)."""
         t = _check_time(t)
-        return self.position(t), self.velocity(t), self.acceleration(t)
+        # One pass over the shared parts (same expressions as position/velocity/
+        # acceleration, so the values are bit-identical).
+        s, ds, dds, sn, cs = self._parts(t)
+        c, w = self._c, self._w
+        amp = self._b + c * sn
+        return (
+            self._a + amp * s,
+            amp * ds + c * w * cs * s,
+            amp * dds + 2.0 * c * w * cs * ds - c * w**2 * sn * s,
+        )
 
     def maxima(
         self,

@@ -36,7 +36,6 @@ rest).
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 from collections.abc import Sequence
@@ -309,13 +308,19 @@ class ControlLaw:
         return out
 
     def get_state(self) -> dict[str, Any]:
-        """Return the whole internal state as a JSON-serialisable deep copy."""
+        """Return the whole internal state as a JSON-serialisable deep copy.
+
+        No ``copy.deepcopy`` here (it dominated the controller FMU's per-sample
+        cost): :meth:`_get_extra` must return freshly built plain data (new
+        lists/dicts of floats, ints, None), and :meth:`_set_extra` must not keep
+        references into the state it is given.
+        """
         return {
             "law": self.name,
             "n": self.n,
             "steps": self._steps,
             "velocity": self._velocity.get_state(),
-            "extra": copy.deepcopy(self._get_extra()),
+            "extra": self._get_extra(),
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -327,7 +332,7 @@ class ControlLaw:
             raise ParameterError(f"state must have n={self.n}; got n={state.get('n')!r}")
         self._steps = int(state["steps"])
         self._velocity.set_state(state["velocity"])
-        self._set_extra(copy.deepcopy(state["extra"]))
+        self._set_extra(state["extra"])
 
     # -- hooks ----------------------------------------------------------------
     def _check_h(self, h: float) -> None:
@@ -342,7 +347,8 @@ class ControlLaw:
         """Reset law-specific state."""
 
     def _get_extra(self) -> dict[str, Any]:
+        """Law-specific state as *new* plain data (no references to live state)."""
         return {}
 
     def _set_extra(self, extra: dict[str, Any]) -> None:
-        """Restore law-specific state."""
+        """Restore law-specific state (copy what is kept; do not alias ``extra``)."""

@@ -1,0 +1,432 @@
+"""Benchmarks of the co-simulation (``vargain bench``).
+
+Figures (each a median over ``--repeats`` runs in one process):
+
+* ``rtf`` — real-time factor (simulated s per wall s) of sofpd-vs-pd run
+  "sofpd" (cicese2, 20 s) and regulation run "sinhv" (rotradi3, 10 s), through
+  :class:`orchestrator.master.System` in ``sampled`` and ``jacobi`` mode;
+* ``breakdown`` — µs per communication step spent in each FMI call of each
+  component (``perf_counter`` around the ctypes calls of an instrumented copy
+  of the sampled loop) plus the recording;
+* ``boundary`` — the same cores (:class:`plant_fmu.plant.PlantCore`, the law
+  of :func:`controller_fmu.laws.make_law`, the reference of
+  :mod:`orchestrator.references`) stepped in one plain Python loop with the
+  sampled semantics, no FMI: FMU wall time / plain wall time;
+* ``libcosim`` — libcosim (libcosimpy) running the same FMUs with its
+  fixed-step Jacobi algorithm, against our master in ``jacobi`` mode (run in a
+  subprocess: a crash inside libcosim cannot take the benchmark down);
+* ``memory`` — peak RSS and RSS growth over 100 consecutive 1 s runs of one
+  :class:`System`.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CASES = (("sofpd-vs-pd", "sofpd"), ("regulation", "sinhv"))
+
+
+# ---------------------------------------------------------------------- helpers
+def _spec(exp_name: str, run: str, fmu_dir: Path, mode: str | None = None) -> Any:
+    from orchestrator.experiments import load_experiment
+    from orchestrator.runner import system_spec
+
+    exp = load_experiment(exp_name)
+    return exp, system_spec(exp, run, fmu_dir, mode=mode)
+
+
+def _rss_mb() -> float:
+    import psutil
+
+    return psutil.Process().memory_info().rss / 2**20
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# ---------------------------------------------------------------------- RTF
+def bench_rtf(exp_name: str, run: str, mode: str, fmu_dir: Path, repeats: int,
+              stop: float | None = None) -> dict[str, Any]:
+    from orchestrator.master import System
+
+    exp, spec = _spec(exp_name, run, fmu_dir, mode)
+    stop = exp.stop_time if stop is None else stop
+    walls = []
+    with System(spec) as system:
+        for _ in range(repeats):
+            r = system.run(stop)
+            if not r.completed:
+                raise RuntimeError(f"{exp_name}/{run} failed: {r.error}")
+            walls.append(r.wall_time)
+    wall = statistics.median(walls)
+    n_steps = round(stop / spec.step_size)
+    return {"experiment": exp_name, "run": run, "mode": mode, "stop_time": stop,
+            "wall_s": wall, "rtf": stop / wall, "us_per_step": wall / n_steps * 1e6,
+            "walls": walls}
+
+
+# ---------------------------------------------------------------------- breakdown
+def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict[str, Any]:
+    """Instrumented copy of the sampled loop of :meth:`System.run`."""
+    from orchestrator.master import System
+
+    exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
+    pc = time.perf_counter
+    with System(spec) as system:
+        system.initialize(0.0, stop)
+        h = spec.step_size
+        n_steps = round(stop / h)
+        fmus, order = system.fmus, system.order
+        out_arrays, in_early, in_late = system.out_arrays, system.in_early, system.in_late
+        caches = {n: a[1] for n, a in out_arrays.items()}
+        acc: dict[str, float] = {}
+
+        def add(key: str, dt: float) -> None:
+            acc[key] = acc.get(key, 0.0) + dt
+
+        def set_inputs(name: str, plan: Any) -> None:
+            vrs, vals, n, sources = plan
+            t0 = pc()
+            for j, (src, pos) in enumerate(sources):
+                vals[j] = caches[src][pos]
+            t1 = pc()
+            f = fmus[name]
+            f._set(f._c, vrs, n, vals)
+            t2 = pc()
+            add("transfer (master copies)", t1 - t0)
+            add(f"{name}.setReal", t2 - t1)
+
+        values = np.empty((n_steps + 1, len(system.signal_names)))
+        cols = system._col
+        t_start = pc()
+        for k in range(n_steps + 1):
+            t = k * h
+            for name in order:
+                plan = in_early.get(name)
+                if plan is not None:
+                    set_inputs(name, plan)
+                arr = out_arrays.get(name)
+                if arr is not None:
+                    f = fmus[name]
+                    t0 = pc()
+                    f._get(f._c, arr[0], arr[2], arr[1])
+                    add(f"{name}.getReal", pc() - t0)
+            for name, plan in in_late.items():
+                set_inputs(name, plan)
+            t0 = pc()
+            row = values[k]
+            for name, arr in out_arrays.items():
+                c0 = cols[name]
+                row[c0 : c0 + arr[2]] = arr[1]
+            np.all(np.abs(row) <= spec.divergence_limit)
+            add("recording", pc() - t0)
+            if k == n_steps:
+                break
+            for name in order:
+                f = fmus[name]
+                t0 = pc()
+                f._step(f._c, t, h, 1)
+                add(f"{name}.doStep", pc() - t0)
+        total = pc() - t_start
+    per_step = {k: v / n_steps * 1e6 for k, v in sorted(acc.items())}
+    per_step["loop overhead"] = total / n_steps * 1e6 - sum(per_step.values())
+    groups = {
+        # the controller evaluates its law lazily when its outputs are read
+        "controller (doStep+getReal)": per_step.get("controller.doStep", 0)
+        + per_step.get("controller.getReal", 0),
+        "plant (doStep+getReal)": per_step.get("plant.doStep", 0)
+        + per_step.get("plant.getReal", 0),
+        "reference (doStep+getReal)": per_step.get("reference.doStep", 0)
+        + per_step.get("reference.getReal", 0),
+        "data transfer (setReal + copies)": sum(
+            v for k, v in per_step.items() if k.endswith("setReal") or k.startswith("transfer")
+        ),
+        "recording + loop": per_step["recording"] + per_step["loop overhead"],
+    }
+    return {"experiment": exp_name, "run": run, "us_per_step_total": total / n_steps * 1e6,
+            "calls_us_per_step": per_step, "groups_us_per_step": groups}
+
+
+# ---------------------------------------------------------------------- plain loop
+def _coerce(value: Any, like: Any) -> Any:
+    if isinstance(like, bool):
+        return bool(value)
+    if isinstance(like, float):
+        return float(value)
+    if isinstance(like, int):
+        return int(value)
+    return value
+
+
+def make_cores(exp_name: str, run: str, fmu_dir: Path) -> tuple[Any, Any, Any]:
+    """The plant, law and reference cores of one run, parameterised as the FMUs are."""
+    import dataclasses
+
+    from controller_fmu.laws import LAWS, make_law
+    from controller_fmu.slave import fmi_name as ctrl_fmi_name
+    from orchestrator.reference_slave import _fmi_name as ref_fmi_name
+    from orchestrator.reference_slave import default_reference_params
+    from orchestrator.references import make_reference
+    from plant_fmu.model import load_robot
+    from plant_fmu.plant import PlantCore, PlantParams
+    from vargain.build import spec_by_name
+    from vargain.records import flat_to_record, record_to_flat
+
+    _, spec = _spec(exp_name, run, fmu_dir)
+    comps = {c.name: c for c in spec.components}
+
+    def attrs(name: str) -> dict[str, Any]:
+        return spec_by_name(Path(comps[name].fmu).stem).attributes
+
+    def fill(flat: dict[str, Any], params: dict[str, Any], to_fmi: Any) -> dict[str, Any]:
+        by_fmi = {to_fmi(k): k for k in flat}
+        for k, v in params.items():
+            flat[by_fmi[k]] = _coerce(v, flat[by_fmi[k]])
+        return flat
+
+    # plant (as plant_fmu.slave.PlantSlave)
+    robot = attrs("plant")["robot"]
+    n = load_robot(robot).n
+    tpl = PlantParams(robot=robot)
+    if tpl.q0 is None or tpl.dq0 is None:
+        tpl = dataclasses.replace(tpl, q0=tuple([0.0] * n), dq0=tuple([0.0] * n))
+    flat = fill(record_to_flat(tpl, skip=("robot",)), comps["plant"].parameters, lambda k: k)
+    plant = PlantCore(flat_to_record(tpl, flat, skip=("robot",)))
+    plant.reset()
+    # controller (as controller_fmu.slave.ControllerSlave)
+    a = attrs("controller")
+    tpl = LAWS[a["law_name"]][0].default(a["n_joints"])
+    flat = record_to_flat(tpl)
+    params = {k: v for k, v in comps["controller"].parameters.items() if k != "sample_period"}
+    flat = fill(flat, params, ctrl_fmi_name)
+    law = make_law(a["law_name"], flat_to_record(tpl, flat))
+    law.reset()
+    # reference (as orchestrator.reference_slave.ReferenceSlave)
+    a = attrs("reference")
+    tpl = default_reference_params(a["reference_kind"], a["n_joints"])
+    flat = fill(record_to_flat(tpl, skip=()), comps["reference"].parameters, ref_fmi_name)
+    rec = flat_to_record(tpl, flat, skip=())
+    ref = make_reference(a["reference_kind"],
+                         **{f.name: getattr(rec, f.name) for f in dataclasses.fields(rec)})
+    return plant, law, ref
+
+
+def plain_loop(plant: Any, law: Any, ref: Any, h: float, n_steps: int) -> tuple[float, np.ndarray]:
+    """Sampled semantics without FMI: returns the wall time and the q trace."""
+    qs = np.empty((n_steps + 1, plant.n))
+    t0 = time.perf_counter()
+    qd, dqd, _ = ref.evaluate(0.0)
+    for k in range(n_steps + 1):
+        q = plant.q_measured
+        qs[k] = q
+        if k == n_steps:
+            break
+        out = law.step(q, plant.dq, qd, dqd, h)
+        plant.step(out.tau, h)
+        qd, dqd, _ = ref.evaluate((k + 1) * h)
+    return time.perf_counter() - t0, qs
+
+
+def bench_boundary(exp_name: str, run: str, fmu_dir: Path, repeats: int,
+                   stop: float | None = None) -> dict[str, Any]:
+    from orchestrator.master import System
+
+    exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
+    stop = exp.stop_time if stop is None else stop
+    n_steps = round(stop / spec.step_size)
+    plain, fmu = [], []
+    with System(spec) as system:
+        for _ in range(repeats):
+            plant, law, ref = make_cores(exp_name, run, fmu_dir)
+            w, qs = plain_loop(plant, law, ref, spec.step_size, n_steps)
+            plain.append(w)
+            r = system.run(stop)
+            fmu.append(r.wall_time)
+    q_fmu = r.signal("plant", "q", plant.n)
+    p, f = statistics.median(plain), statistics.median(fmu)
+    return {"experiment": exp_name, "run": run, "plain_wall_s": p, "fmu_wall_s": f,
+            "ratio": f / p, "max_abs_q_difference": float(np.max(np.abs(q_fmu - qs)))}
+
+
+# ---------------------------------------------------------------------- libcosim
+_LIBCOSIM_CHILD = r"""
+import json, sys, time
+from pathlib import Path
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimSlave import CosimLocalSlave
+from orchestrator.bench import _spec
+exp_name, run, fmu_dir, stop, repeats = sys.argv[1:6]
+stop = float(stop)
+exp, spec = _spec(exp_name, run, Path(fmu_dir), "jacobi")
+h = spec.step_size
+walls = []
+for _ in range(int(repeats)):
+    ex = CosimExecution.from_step_size(step_size=int(round(h * 1e9)))
+    idx, vr = {}, {}
+    for c in spec.components:
+        idx[c.name] = ex.add_local_slave(CosimLocalSlave(fmu_path=str(Path(c.fmu).resolve()),
+                                                         instance_name=c.name))
+        vr[c.name] = {v.name.decode(): (v.reference, v.type)
+                      for v in ex.slave_variables(idx[c.name])}
+    for c in spec.components:
+        for name, value in c.parameters.items():
+            ref, typ = vr[c.name][name]
+            t = int(typ)
+            if t == 0:
+                ex.real_initial_value(idx[c.name], ref, float(value))
+            elif t == 1:
+                ex.integer_initial_value(idx[c.name], ref, int(value))
+            elif t == 2:
+                ex.boolean_initial_value(idx[c.name], ref, bool(value))
+            else:
+                ex.string_initial_value(idx[c.name], ref, str(value))
+    for c in spec.connections:
+        ex.connect_real_variables(idx[c.src], vr[c.src][c.src_var][0],
+                                  idx[c.dst], vr[c.dst][c.dst_var][0])
+    n_steps = int(round(stop / h))
+    ex.step(1)  # initialization + first step outside the timing (as our wall_time)
+    t0 = time.perf_counter()
+    ok = ex.step(n_steps - 1)
+    walls.append(time.perf_counter() - t0)
+    del ex
+print(json.dumps({"walls": walls, "ok": bool(ok)}))
+"""
+
+
+def bench_libcosim(exp_name: str, run: str, fmu_dir: Path, repeats: int,
+                   stop: float) -> dict[str, Any]:
+    try:
+        import libcosimpy  # noqa: F401
+    except ImportError as exc:
+        return {"available": False, "error": str(exc)}
+    proc = subprocess.run(
+        [sys.executable, "-c", _LIBCOSIM_CHILD, exp_name, run, str(fmu_dir), str(stop),
+         str(repeats)],
+        capture_output=True, text=True, timeout=1800, check=False,
+    )
+    if proc.returncode != 0:
+        return {"available": True, "error": (proc.stderr or proc.stdout)[-2000:]}
+    data = json.loads(proc.stdout.strip().splitlines()[-1])
+    lib = statistics.median(data["walls"]) * (round(stop / 0.0025)) / (round(stop / 0.0025) - 1)
+    ours = bench_rtf(exp_name, run, "jacobi", fmu_dir, repeats, stop)
+    return {"available": True, "experiment": exp_name, "run": run, "stop_time": stop,
+            "libcosim_wall_s": lib, "libcosim_rtf": stop / lib, "ours_jacobi_wall_s":
+            ours["wall_s"], "ours_jacobi_rtf": ours["rtf"], "speedup": lib / ours["wall_s"]}
+
+
+# ---------------------------------------------------------------------- memory
+def bench_memory(fmu_dir: Path, runs: int = 100, stop: float = 1.0) -> dict[str, Any]:
+    from orchestrator.master import System
+
+    _, spec = _spec("sofpd-vs-pd", "sofpd", fmu_dir)
+    with System(spec) as system:
+        system.run(stop)
+        gc.collect()
+        rss0 = _rss_mb()
+        for _ in range(runs):
+            system.run(stop)
+        gc.collect()
+        rss1 = _rss_mb()
+    return {"runs": runs, "stop_time": stop, "rss_start_mb": rss0, "rss_end_mb": rss1,
+            "rss_growth_mb": rss1 - rss0, "peak_rss_mb": _peak_rss_mb()}
+
+
+# ---------------------------------------------------------------------- machine
+def machine_info() -> dict[str, Any]:
+    cpu = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        cpu = platform.processor()
+    from importlib.metadata import PackageNotFoundError, version
+
+    pkgs = {}
+    for p in ("numpy", "pin", "fmpy", "pythonfmu", "libcosimpy", "scipy"):
+        try:
+            pkgs[p] = version(p)
+        except PackageNotFoundError:
+            pkgs[p] = None
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
+            "platform": platform.platform(), "packages": pkgs}
+
+
+# ---------------------------------------------------------------------- CLI
+def run_all(fmu_dir: Path, repeats: int = 5, quick: bool = False) -> dict[str, Any]:
+    from vargain.build import build_all
+
+    build_all(Path(fmu_dir))
+    short = 2.0 if quick else None
+    out: dict[str, Any] = {"machine": machine_info(), "rtf": [], "breakdown": [],
+                           "boundary": [], "libcosim": []}
+    for exp_name, run in CASES:
+        for mode in ("sampled", "jacobi"):
+            out["rtf"].append(bench_rtf(exp_name, run, mode, fmu_dir, repeats, short))
+        out["breakdown"].append(bench_breakdown(exp_name, run, fmu_dir, short or 5.0))
+        out["boundary"].append(bench_boundary(exp_name, run, fmu_dir, repeats, short))
+    out["libcosim"].append(bench_libcosim("sofpd-vs-pd", "sofpd", fmu_dir,
+                                          min(repeats, 3), short or 5.0))
+    out["memory"] = bench_memory(fmu_dir, runs=20 if quick else 100)
+    return out
+
+
+def format_table(res: dict[str, Any]) -> str:
+    m = res["machine"]
+    lines = [f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}", ""]
+    lines.append(f"{'case':<28}{'mode':<9}{'stop s':>7}{'wall s':>9}{'RTF':>8}{'us/step':>9}")
+    for r in res["rtf"]:
+        lines.append(f"{r['experiment'] + '/' + r['run']:<28}{r['mode']:<9}{r['stop_time']:>7g}"
+                     f"{r['wall_s']:>9.3f}{r['rtf']:>8.1f}{r['us_per_step']:>9.1f}")
+    for b in res["breakdown"]:
+        lines += ["", f"per-step breakdown, {b['experiment']}/{b['run']} (sampled), "
+                  f"{b['us_per_step_total']:.1f} us/step:"]
+        for k, v in b["groups_us_per_step"].items():
+            lines.append(f"  {k:<36}{v:8.1f} us")
+        lines.append("  calls: " + ", ".join(f"{k} {v:.1f}" for k, v in
+                                               b["calls_us_per_step"].items()))
+    lines.append("")
+    for b in res["boundary"]:
+        lines.append(f"FMU boundary {b['experiment']}/{b['run']}: FMU {b['fmu_wall_s']:.3f} s / "
+                     f"plain {b['plain_wall_s']:.3f} s = {b['ratio']:.2f}x "
+                     f"(max |q_fmu - q_plain| = {b['max_abs_q_difference']:.1e} rad)")
+    for c in res["libcosim"]:
+        if "speedup" in c:
+            lines.append(f"libcosim {c['experiment']}/{c['run']} ({c['stop_time']:g} s): "
+                         f"libcosim {c['libcosim_wall_s']:.3f} s, ours (jacobi) "
+                         f"{c['ours_jacobi_wall_s']:.3f} s: ours {c['speedup']:.2f}x faster")
+        else:
+            lines.append(f"libcosim: not measured ({c.get('error', '')[:300]})")
+    mm = res["memory"]
+    lines.append(f"memory: {mm['runs']} x {mm['stop_time']:g} s runs: RSS "
+                 f"{mm['rss_start_mb']:.1f} -> {mm['rss_end_mb']:.1f} MB "
+                 f"(growth {mm['rss_growth_mb']:+.1f} MB), peak RSS {mm['peak_rss_mb']:.1f} MB")
+    return "\n".join(lines)
+
+
+def bench_cli(args: Any) -> int:
+    """``vargain bench [--json] [--repeats N] [--quick] [--fmus DIR]``."""
+    repeats = max(1, int(args.repeats))
+    if args.quick:
+        repeats = min(repeats, 2)
+    res = run_all(Path(args.fmus), repeats=repeats, quick=bool(args.quick))
+    if args.json:
+        print(json.dumps(res, indent=1))
+    else:
+        print(format_table(res))
+    return 0
