@@ -740,8 +740,8 @@ def flatten_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
 _WORKER_SYSTEMS: dict[tuple[str, str, float], Any] = {}
 
 
-def _log_execution(run_id: str) -> None:
-    path = os.environ.get(EXEC_LOG_ENV)
+def _log_execution(run_id: str, path: str | None = None) -> None:
+    path = path or os.environ.get(EXEC_LOG_ENV)
     if path:
         with open(path, "a") as fh:
             fh.write(f"{run_id} {os.getpid()}\n")
@@ -762,8 +762,9 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     """Execute one sweep run (on a Dask worker) and return its result row.
 
     The loaded system is cached per (experiment, run, stop time) in the
-    worker process and reused through ``System.run`` (which resets the FMUs);
-    after a fault the system is freed and reloaded on the next run.  Every
+    worker process and reused through ``System.run`` (which resets the FMUs,
+    and replaces an instance that failed); only after an unexpected exception
+    is the system dropped and reloaded on the next run.  Every
     exception is caught: a failed run returns a row with ``status="failed"``
     and the error message.
 
@@ -787,7 +788,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     run = task["run"]
     stop = float(task["stop_time"])
     key = (task["exp_key"], run, stop)
-    _log_execution(task["run_id"])
+    _log_execution(task["run_id"], task.get("exec_log"))
     row: dict[str, Any] = {"run_id": task["run_id"], "point": task["point"], "run": run}
     row.update(task["values"])
     t0 = time.perf_counter()
@@ -797,8 +798,10 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
             system = System(system_spec(exp, run, Path(".")))
             _WORKER_SYSTEMS[key] = system
         result = system.run(stop, parameters=task["overrides"])
-    except (SimulationError, ConfigurationError, Exception) as exc:  # noqa: BLE001
-        _evict(key)
+    except Exception as exc:  # noqa: BLE001 - a failed run is a row, never a lost task
+        if not isinstance(exc, (SimulationError, ConfigurationError)):
+            _evict(key)  # unexpected: reload the system for the next run
+        # (System.initialize recovers from its own initialization failures.)
         row.update(
             {
                 "status": "failed",
@@ -810,7 +813,12 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
         )
         return row
     if not result.completed:
-        _evict(key)
+        # A call that failed during the run may have returned fmi2Fatal (the master
+        # does not record which): never reset such an instance, let the next
+        # initialize replace it (System.initialize frees/leaks fatal instances).
+        for f in system.fmus.values():
+            if f.failed:
+                f.fatal = True
     metrics = flatten_metrics(run_metrics(exp, result))
     row["status"] = "ok" if result.completed else "failed"
     row.update(metrics)
@@ -1039,6 +1047,7 @@ def run_sweep(
     flush_every: float = 10.0,
     client: Any = None,
     on_row: Callable[[dict[str, Any]], None] | None = None,
+    exec_log: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Run every run of ``spec`` on Dask and write the results table.
 
@@ -1071,6 +1080,9 @@ def run_sweep(
         instead of ``scheduler``/``n_workers``; it is not closed.
     on_row : callable, optional
         Called with each finished row (in this process).
+    exec_log : Path, optional
+        Every worker appends ``run_id pid`` to this file when it starts a run
+        (default: the ``VARGAIN_SWEEP_EXEC_LOG`` environment variable, if set).
 
     Returns
     -------
@@ -1125,6 +1137,7 @@ def run_sweep(
                 csv=csv,
                 flush_every=flush_every,
                 on_row=on_row,
+                exec_log=exec_log,
             )
         return write_tables(out_dir, rows, spec.targets, csv=csv)
     finally:
@@ -1146,6 +1159,7 @@ def _execute(
     csv: bool,
     flush_every: float,
     on_row: Callable[[dict[str, Any]], None] | None,
+    exec_log: Path | None = None,
 ) -> None:
     from distributed import as_completed
 
@@ -1162,6 +1176,7 @@ def _execute(
             "exp_key": exp_key,
             "stop_time": spec.stop_time,
             "traces": traces,
+            "exec_log": str(exec_log) if exec_log else None,
         }
         fut = client.submit(
             _run_scattered,
