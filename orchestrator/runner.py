@@ -285,7 +285,10 @@ def run_experiment(
                 for name in exp.include
             },
         }
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigurationError(f"cannot create output folder {out_dir}: {exc}") from None
     _check_writable(out_dir)
     stop = exp.stop_time if stop_time is None else float(stop_time)
     if not (math.isfinite(stop) and stop > 0):

@@ -1,0 +1,111 @@
+"""The vargain command line: exit codes, one-line errors, no tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from vargain.cli import main
+
+
+def _run(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "vargain.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=600,
+    )
+
+
+def test_help_everywhere():
+    for cmd in ([], ["build"], ["run"], ["list"], ["sweep"], ["export-ssp"], ["bench"]):
+        with pytest.raises(SystemExit) as info:
+            main([*cmd, "--help"])
+        assert info.value.code == 0
+
+
+def test_list_names_the_experiments(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("sofpd-vs-pd", "sofpd-table7", "regulation", "circle", "paper"):
+        assert name in out
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["run", "sofpd-vs-dp"], "unknown experiment 'sofpd-vs-dp'"),
+        (["run", "nowhere/exp.toml"], "experiment file nowhere/exp.toml does not exist"),
+        (["build", "plant_puma"], "unknown FMU 'plant_puma'"),
+    ],
+)
+def test_user_mistakes_exit_2_with_one_line(args, message, tmp_path):
+    proc = _run(*args, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.strip().startswith("vargain: error:")
+
+
+def test_bad_experiment_key_exits_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nrobot = "cicese2"\nstop_tme = 2.0\n')
+    proc = _run("run", str(bad), cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "unknown key(s) 'stop_tme'" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_bound_json(capsys):
+    assert main(["bound", "sofpd", "--paper-constants", "--alpha", "5.81e-4", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    text = json.dumps(data)
+    for key in ("alpha_1", "alpha_2", "k1", "k2", "k3", "mu", "ultimate_bound", "feasible"):
+        assert key in text
+
+
+@pytest.mark.fmu
+def test_run_writes_results(tmp_path, fmu_dir):
+    out = tmp_path / "res"
+    code = main(
+        [
+            "run",
+            "sofpd-vs-pd",
+            "--out",
+            str(out),
+            "--fmus",
+            str(fmu_dir),
+            "--stop-time",
+            "0.5",
+            "--quiet",
+            "--no-plots",
+        ]
+    )
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stop_time"] == 0.5 and set(summary["runs"]) == {"sofpd", "pd"}
+    assert (out / "sofpd.csv").is_file()
+
+
+@pytest.mark.fmu
+def test_run_into_unwritable_folder_is_a_clear_error(tmp_path, fmu_dir, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code = main(
+        [
+            "run",
+            "sofpd-vs-pd",
+            "--out",
+            str(blocker / "sub"),
+            "--fmus",
+            str(fmu_dir),
+            "--stop-time",
+            "0.1",
+            "--quiet",
+        ]
+    )
+    assert code == 2
+    assert "vargain: error:" in capsys.readouterr().err
