@@ -1,0 +1,67 @@
+"""Session fixtures shared by the FMU integration tests.
+
+``fmu_dir`` builds every FMU once per session (``vargain.build.build_all`` with
+``force=True``) into a temporary folder; ``open_slave`` instantiates one with a
+capturing logger and frees it at teardown.  The helpers themselves live in
+``tests/fmu_helpers.py`` (importable from any test folder: this file puts
+``tests/`` on ``sys.path``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+_TESTS = str(Path(__file__).resolve().parent)
+if _TESTS not in sys.path:
+    sys.path.insert(0, _TESTS)
+
+import fmu_helpers  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Folder holding every freshly built FMU (``<name>.fmu``)."""
+    from vargain.build import build_all
+
+    out = tmp_path_factory.mktemp("fmus")
+    build_all(out, force=True)
+    yield out
+    fmu_helpers.cleanup_unzipdirs()
+
+
+@pytest.fixture
+def open_slave():
+    """``open_slave(path, instance_name, **kw)`` -> FMU2Slave; freed at teardown.
+
+    Instances a test frees itself (``fmu_helpers.free``) must be reported with
+    ``open_slave.forget(slave)``; instances that returned fmi2Fatal with
+    ``open_slave.dead(slave)`` (then only ``fmi2FreeInstance`` is called).
+    """
+    opened: list[list] = []
+
+    def _open(path, instance_name, **kw):
+        slave = fmu_helpers.open_slave(path, instance_name, **kw)
+        opened.append([slave, True])
+        return slave
+
+    def _forget(slave):
+        opened[:] = [e for e in opened if e[0] is not slave]
+
+    def _dead(slave):
+        for e in opened:
+            if e[0] is slave:
+                e[1] = False
+
+    _open.forget = _forget
+    _open.dead = _dead
+    yield _open
+    for slave, alive in reversed(opened):
+        if alive:
+            try:
+                slave.terminate()
+            except Exception:  # noqa: BLE001, S110 - teardown is best effort
+                pass
+        slave.freeInstance()
