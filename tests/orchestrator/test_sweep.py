@@ -1,0 +1,506 @@
+"""Parameter sweeps (orchestrator.sweep): spec validation, expansion, Dask runs,
+resume after an interruption, failures, equality with a run done alone."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from orchestrator.experiments import load_experiment
+from orchestrator.sweep import (
+    expand,
+    flatten_metrics,
+    load_sweep,
+    read_results,
+    read_rows,
+    run_sweep,
+    sweep_from_dict,
+    validate_targets,
+    write_report,
+)
+from vargain.errors import ConfigurationError
+
+#: Columns that legitimately differ between two executions of the same run.
+VOLATILE = {"wall_time_s", "worker_pid"}
+
+
+def _spec(**over: Any) -> dict[str, Any]:
+    data: dict[str, Any] = {
+        "name": "t",
+        "experiment": "sofpd-vs-pd",
+        "runs": ["sofpd"],
+        "stop_time": 0.5,
+        "parameters": [{"target": "plant.payload", "values": [0.0, 1.0]}],
+    }
+    data.update(over)
+    return data
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+# ---------------------------------------------------------------------- no FMU
+def test_shipped_robustness_sweep_expands_to_25_points_per_controller() -> None:
+    spec = load_sweep("robustness")
+    assert spec.runs == ("sofpd", "pd")
+    assert spec.stop_time == 20.0
+    runs = expand(spec)
+    assert len(runs) == 50
+    assert runs[0]["run_id"] == "r00000-sofpd" and runs[1]["run_id"] == "r00000-pd"
+    assert runs[-1]["run_id"] == "r00024-pd"
+    assert runs[-1]["overrides"] == {"plant": {"payload": 2.0, "friction_scale": 1.3}}
+    payloads = sorted({r["values"]["plant.payload"] for r in runs})
+    assert payloads == [0.0, 0.5, 1.0, 1.5, 2.0]
+
+
+def test_grid_list_and_random_modes() -> None:
+    grid = sweep_from_dict(
+        _spec(
+            parameters=[
+                {"target": "plant.payload", "values": [0.0, 1.0]},
+                {"target": "plant.friction_scale", "range": {"start": 0.5, "stop": 1.5, "num": 3}},
+            ]
+        )
+    )
+    assert [r["values"] for r in expand(grid)] == [
+        {"plant.payload": p, "plant.friction_scale": f} for p in (0.0, 1.0) for f in (0.5, 1.0, 1.5)
+    ]
+    lst = sweep_from_dict(
+        _spec(
+            mode="list",
+            parameters=[
+                {"target": "plant.payload", "values": [0.0, 1.0, 2.0]},
+                {"target": "plant.friction_scale", "range": {"start": 0.5, "stop": 1.5, "num": 3}},
+            ],
+        )
+    )
+    assert [r["values"]["plant.friction_scale"] for r in expand(lst)] == [0.5, 1.0, 1.5]
+    rnd = _spec(
+        mode="random",
+        samples=4,
+        seed=7,
+        parameters=[
+            {"target": "plant.payload", "distribution": "uniform", "low": 0.0, "high": 2.0},
+            {"target": "plant.friction_scale", "distribution": "normal", "mean": 1.0, "std": 0.1},
+        ],
+    )
+    a, b = expand(sweep_from_dict(rnd)), expand(sweep_from_dict(rnd))
+    assert a == b and len(a) == 4  # deterministic for a seed
+    assert all(0.0 <= r["values"]["plant.payload"] < 2.0 for r in a)
+    assert expand(sweep_from_dict({**rnd, "seed": 8})) != a
+
+
+def test_spec_hash_changes_with_the_spec_only() -> None:
+    a = sweep_from_dict(_spec())
+    assert a.spec_hash == sweep_from_dict(_spec(description="other words")).spec_hash
+    assert a.spec_hash != sweep_from_dict(_spec(stop_time=0.75)).spec_hash
+
+
+@pytest.mark.parametrize(
+    ("over", "message"),
+    [
+        ({"colour": "red"}, "unknown key(s) 'colour'"),
+        ({"mode": "sobol"}, "mode must be one of grid, list, random; got 'sobol'"),
+        ({"runs": ["sofpd", "pid"]}, "has no controller run 'pid'"),
+        ({"experiment": "no-such-experiment"}, "unknown experiment 'no-such-experiment'"),
+        ({"parameters": []}, "need at least one [[parameters]]"),
+        (
+            {"parameters": [{"target": "plant.payload", "values": []}]},
+            "parameters[0] (plant.payload).values must be a non-empty list",
+        ),
+        (
+            {
+                "parameters": [
+                    {"target": "plant.payload", "range": {"start": 1, "stop": 1, "num": 3}}
+                ]
+            },
+            "range is empty: start == stop == 1.0 with num=3",
+        ),
+        (
+            {
+                "parameters": [
+                    {"target": "plant.payload", "range": {"start": 0, "stop": 1, "num": 0}}
+                ]
+            },
+            "range.num must be >= 1; got num=0",
+        ),
+        (
+            {"parameters": [{"target": "plant.payload", "range": {"start": 0, "stop": 1}}]},
+            "range: missing key 'num'",
+        ),
+        (
+            {"parameters": [{"target": "plant.payload", "values": [1], "range": {}}]},
+            "give exactly one of 'values', 'range' or 'distribution'; got values, range",
+        ),
+        (
+            {"parameters": [{"target": "payload", "values": [1.0]}]},
+            "target must read 'component.variable'",
+        ),
+        (
+            {"parameters": [{"target": "robot.payload", "values": [1.0]}]},
+            "component must be one of reference, plant, controller",
+        ),
+        (
+            {
+                "mode": "random",
+                "samples": 3,
+                "parameters": [
+                    {"target": "plant.payload", "distribution": "uniform", "low": 2, "high": 1}
+                ],
+            },
+            "low must be < high; got low=2.0, high=1.0",
+        ),
+        (
+            {
+                "mode": "random",
+                "samples": 3,
+                "parameters": [
+                    {"target": "plant.payload", "distribution": "normal", "mean": 1, "std": 0}
+                ],
+            },
+            "std must be > 0; got std=0.0",
+        ),
+        (
+            {
+                "parameters": [
+                    {"target": "plant.payload", "distribution": "uniform", "low": 0, "high": 1}
+                ]
+            },
+            "distribution 'uniform' needs mode = 'random'",
+        ),
+        (
+            {
+                "mode": "list",
+                "parameters": [
+                    {"target": "plant.payload", "values": [0.0, 1.0]},
+                    {"target": "plant.friction_scale", "values": [1.0, 1.1, 1.2]},
+                ],
+            },
+            "must have equal lengths; got plant.payload: 2, plant.friction_scale: 3",
+        ),
+        ({"mode": "random"}, "mode 'random' needs samples = N"),
+        ({"seed": 3}, "seed only applies to mode = 'random'"),
+    ],
+)
+def test_bad_specs_are_rejected_naming_the_key(over: dict[str, Any], message: str) -> None:
+    with pytest.raises(ConfigurationError) as info:
+        sweep_from_dict(_spec(**over), source="bad.toml")
+    assert message in str(info.value)
+
+
+def test_load_sweep_errors(tmp_path: Path) -> None:
+    with pytest.raises(
+        ConfigurationError, match="unknown sweep 'nope'; shipped sweeps: robustness"
+    ):
+        load_sweep("nope")
+    bad = _write(tmp_path / "bad.toml", "name = [")
+    with pytest.raises(ConfigurationError, match="invalid TOML"):
+        load_sweep(bad)
+
+
+def test_flatten_metrics() -> None:
+    m = {
+        "l2": 1.0,
+        "l2_per_joint": [0.5, 0.25],
+        "l2_windows": {"steady": {"l2": 2.0, "l2_per_joint": [3.0, 4.0], "window": [2, 20]}},
+        "max_abs_tau": [10.0, 1.0],
+        "kp_range": [[150.0, 600.0], [150.0, 700.0]],
+        "saturated": False,
+    }
+    assert flatten_metrics(m) == {
+        "l2": 1.0,
+        "l2_per_joint_1": 0.5,
+        "l2_per_joint_2": 0.25,
+        "l2_steady": 2.0,
+        "l2_steady_joint_1": 3.0,
+        "l2_steady_joint_2": 4.0,
+        "max_abs_tau_1": 10.0,
+        "max_abs_tau_2": 1.0,
+        "kp_range_min_1": 150.0,
+        "kp_range_max_1": 600.0,
+        "kp_range_min_2": 150.0,
+        "kp_range_max_2": 700.0,
+        "saturated": False,
+    }
+
+
+# ---------------------------------------------------------------------- FMU fixtures
+@pytest.fixture(scope="module")
+def cluster_client():
+    """A real Dask LocalCluster: 2 worker processes, 1 thread each."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    )
+    client = Client(cluster)
+    yield client
+    client.close()
+    cluster.close()
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal, NaN equal to NaN (bit-for-bit floats otherwise)."""
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return type(a) is type(b) and a == b
+
+
+def _same_rows(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    keys = (set(a) | set(b)) - VOLATILE
+    return all(_same(a.get(k), b.get(k)) for k in keys)
+
+
+def _exec_log(path: Path) -> list[str]:
+    if not path.is_file():
+        return []
+    return [line.split()[0] for line in path.read_text().splitlines() if line.strip()]
+
+
+def _load(tmp_path: Path, data: dict[str, Any], name: str = "sweep.toml") -> Any:
+    import tomli_w
+
+    return load_sweep(_write(tmp_path / name, tomli_w.dumps(data)))
+
+
+# ---------------------------------------------------------------------- FMU tests
+@pytest.mark.fmu
+def test_unknown_target_is_reported_before_any_run(fmu_dir: Path, tmp_path: Path) -> None:
+    spec = sweep_from_dict(
+        _spec(parameters=[{"target": "plant.paylod", "values": [1.0]}]), source="s.toml"
+    )
+    with pytest.raises(ConfigurationError) as info:
+        validate_targets(spec, fmu_dir)
+    msg = str(info.value)
+    assert "unknown parameter target 'plant.paylod'" in msg
+    assert "plant_cicese2.fmu has no variable 'paylod'" in msg
+    # controller targets must exist in every selected run's FMU
+    both = sweep_from_dict(
+        _spec(runs=["sofpd", "pd"], parameters=[{"target": "controller.k_pu", "values": [1e3]}])
+    )
+    with pytest.raises(ConfigurationError, match=r"run 'pd' \(pd2.fmu\) has no variable 'k_pu'"):
+        run_sweep(both, tmp_path / "out", fmu_dir=fmu_dir, progress=False)
+    assert not (tmp_path / "out").exists()
+    # outputs cannot be swept; Real values must be numbers
+    out = sweep_from_dict(_spec(parameters=[{"target": "controller.kp[1]", "values": [1.0]}]))
+    with pytest.raises(ConfigurationError, match="'controller.kp\\[1\\]' is output"):
+        validate_targets(out, fmu_dir)
+    typed = sweep_from_dict(_spec(parameters=[{"target": "plant.payload", "values": ["heavy"]}]))
+    with pytest.raises(ConfigurationError, match="values must be numbers; got 'heavy'"):
+        validate_targets(typed, fmu_dir)
+
+
+@pytest.mark.fmu
+def test_unreachable_scheduler_fails_before_any_run(fmu_dir: Path, tmp_path: Path) -> None:
+    spec = sweep_from_dict(_spec())
+    log = tmp_path / "exec.log"
+    t0 = time.monotonic()
+    with pytest.raises(ConfigurationError) as info:
+        run_sweep(
+            spec,
+            tmp_path / "out",
+            fmu_dir=fmu_dir,
+            scheduler="tcp://127.0.0.1:1",
+            progress=False,
+            exec_log=log,
+        )
+    assert str(info.value).startswith("cannot reach Dask scheduler tcp://127.0.0.1:1: ")
+    assert time.monotonic() - t0 < 30
+    assert not log.exists() and not (tmp_path / "out").exists()
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_sweep_end_to_end_on_dask_with_a_failing_run(
+    fmu_dir: Path, tmp_path: Path, cluster_client: Any
+) -> None:
+    """6 runs on 2 worker processes; the k_pu < k_pl points fail, the others succeed;
+    a run inside the sweep equals the same run done alone, bit for bit."""
+    from orchestrator.master import System
+    from orchestrator.runner import run_experiment, run_metrics, system_spec
+
+    spec = _load(
+        tmp_path,
+        _spec(
+            parameters=[
+                {"target": "plant.payload", "values": [0.0, 1.5]},
+                {"target": "controller.k_pu", "values": [1100.0, 900.0, 100.0]},
+            ]
+        ),
+    )
+    out = tmp_path / "out"
+    log = tmp_path / "exec.log"
+    table = run_sweep(
+        spec,
+        out,
+        fmu_dir=fmu_dir,
+        client=cluster_client,
+        progress=False,
+        csv=True,
+        traces=True,
+        exec_log=log,
+    )
+    assert [r["run_id"] for r in table] == [f"r{i:05d}-sofpd" for i in range(6)]
+    assert sorted(_exec_log(log)) == [r["run_id"] for r in table]  # each run exactly once
+    assert len({r["worker_pid"] for r in table}) == 2  # both worker processes took runs
+    failed = [r for r in table if r["status"] == "failed"]
+    assert [r["controller.k_pu"] for r in failed] == [100.0, 100.0]
+    for r in failed:
+        assert "k_pl must be < k_pu; got k_pl=150, k_pu=100" in r["error"]
+        assert r["completed"] is False and r["l2"] is None
+    ok = [r for r in table if r["status"] == "ok"]
+    assert len(ok) == 4 and all(r["completed"] and r["error"] is None for r in ok)
+    assert all(math.isfinite(r["l2"]) and r["l2"] > 0 for r in ok)
+    for col in ("l2_per_joint_2", "l2_transient_joint_1", "max_abs_tau_2", "kp_range_max_1"):
+        assert col in ok[0]
+    # files
+    stored = read_results(out)
+    assert len(stored) == len(table) and all(map(_same_rows, stored, table))
+    assert (
+        (out / "results.csv")
+        .read_text()
+        .splitlines()[0]
+        .startswith("run_id,point,run,plant.payload,controller.k_pu,status,error,completed")
+    )
+    assert sorted(p.name for p in (out / "traces").iterdir()) == [f"{r['run_id']}.npz" for r in ok]
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["spec_hash"] == spec.spec_hash and meta["n_runs"] == 6
+
+    # the same runs done alone: System.run in this process, bit for bit
+    exp = load_experiment("sofpd-vs-pd")
+    for r in ok:
+        overrides = {
+            "plant": {"payload": r["plant.payload"]},
+            "controller": {"k_pu": r["controller.k_pu"]},
+        }
+        with System(system_spec(exp, "sofpd", fmu_dir, overrides=overrides)) as system:
+            alone = flatten_metrics(run_metrics(exp, system.run(0.5)))
+        for k, v in alone.items():
+            if k in VOLATILE:
+                continue
+            assert _same(r[k], v), k
+    # ... and the nominal point with run_experiment
+    summary = run_experiment(exp, tmp_path / "alone", fmu_dir=fmu_dir, stop_time=0.5, plots=False)
+    nominal = flatten_metrics(summary["runs"]["sofpd"])
+    row0 = table[0]
+    assert (row0["plant.payload"], row0["controller.k_pu"]) == (0.0, 1100.0)
+    for k, v in nominal.items():
+        if k in VOLATILE or k == "label":
+            continue
+        assert _same(row0[k], v), k
+
+    # report
+    summary = write_report(spec, table, out)
+    assert (out / "l2_distribution.png").stat().st_size > 1000
+    assert "2 run(s) failed" in (out / "report.md").read_text()
+    assert summary["runs"]["sofpd"]["ok"] == 4
+
+    # resume: deleting rows and tearing the last line re-runs exactly those runs
+    rows_path = out / "rows.jsonl"
+    lines = rows_path.read_text().splitlines(keepends=True)
+    kept, dropped = lines[:3], [json.loads(x)["run_id"] for x in lines[3:]]
+    rows_path.write_text("".join(kept) + lines[3][:25])  # torn line, as after a kill
+    log.unlink()
+    table2 = run_sweep(
+        spec, out, fmu_dir=fmu_dir, client=cluster_client, progress=False, exec_log=log
+    )
+    assert sorted(_exec_log(log)) == sorted(dropped)
+    assert [r["run_id"] for r in table2] == [r["run_id"] for r in table]
+    assert all(map(_same_rows, table, table2))  # same results as the first time
+    assert len(read_rows(rows_path)) == 6
+    # a third run does nothing
+    log.unlink()
+    run_sweep(spec, out, fmu_dir=fmu_dir, client=cluster_client, progress=False, exec_log=log)
+    assert _exec_log(log) == []
+
+    # a different spec into the same folder is an error, before any run
+    other = _load(tmp_path, _spec(stop_time=0.25), name="other.toml")
+    with pytest.raises(ConfigurationError, match="holds results of a different sweep"):
+        run_sweep(other, out, fmu_dir=fmu_dir, client=cluster_client, progress=False, exec_log=log)
+    assert _exec_log(log) == []
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_killed_cli_sweep_resumes_without_redoing_recorded_runs(
+    fmu_dir: Path, tmp_path: Path
+) -> None:
+    """Start ``vargain sweep`` in a subprocess, SIGKILL it (and its workers) after a
+    few rows exist, rerun: every run is in the table exactly once, and no run
+    recorded before the kill is executed again."""
+    import tomli_w
+
+    spec_path = _write(
+        tmp_path / "kill.toml",
+        tomli_w.dumps(
+            _spec(
+                name="kill",
+                stop_time=1.0,
+                parameters=[{"target": "plant.payload", "values": [0.1 * i for i in range(10)]}],
+            )
+        ),
+    )
+    out = tmp_path / "out"
+    cmd = [
+        sys.executable,
+        "-m",
+        "vargain.cli",
+        "sweep",
+        str(spec_path),
+        "--out",
+        str(out),
+        "--fmus",
+        str(fmu_dir),
+        "--workers",
+        "2",
+        "--quiet",
+    ]
+    log1, log2 = tmp_path / "exec1.log", tmp_path / "exec2.log"
+    proc = subprocess.Popen(
+        cmd,
+        env={**os.environ, "VARGAIN_SWEEP_EXEC_LOG": str(log1)},
+        start_new_session=True,  # its own process group: the kill reaches the workers too
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    rows_path = out / "rows.jsonl"
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if rows_path.is_file() and len(rows_path.read_text().splitlines()) >= 3:
+                break
+            time.sleep(0.05)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate(timeout=60)
+    before = [r["run_id"] for r in read_rows(rows_path)]
+    assert 3 <= len(before) < 10, "the sweep was not interrupted mid-way"
+    rerun = subprocess.run(
+        cmd,
+        env={**os.environ, "VARGAIN_SWEEP_EXEC_LOG": str(log2)},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert rerun.returncode == 0, rerun.stderr
+    second = _exec_log(log2)
+    assert not set(second) & set(before)  # nothing recorded was done twice
+    assert len(second) == len(set(second))
+    table = read_results(out)
+    ids = [r["run_id"] for r in table]
+    assert ids == [f"r{i:05d}-sofpd" for i in range(10)]  # every run exactly once
+    assert sorted(before + second) == ids
+    assert all(r["status"] == "ok" for r in table)
+    assert (out / "report.md").is_file() and (out / "l2_distribution.png").is_file()
