@@ -352,8 +352,80 @@ def _failed_runs(summary: dict[str, Any]) -> list[str]:
     ]
 
 
+def run_ssp(
+    path: Path,
+    out_dir: Path,
+    *,
+    mode: str | None = None,
+    stop_time: float | None = None,
+    quiet: bool = True,
+) -> dict[str, Any]:
+    """Run an SSP 1.0 package (e.g. from ``vargain export-ssp``) with our master.
+
+    Writes ``DIR/<name>.csv`` (every connected signal) and ``DIR/summary.json``
+    (``completed``, ``error`` and, when the package has the vargain component
+    names ``reference``/``plant``/``controller``, the tracking-error L2 norm).
+    """
+    from orchestrator.ssp import load_ssp_as_spec
+
+    loaded = load_ssp_as_spec(path, mode=mode)
+    stop = loaded.stop_time if stop_time is None else float(stop_time)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigurationError(f"cannot create output folder {out_dir}: {exc}") from None
+    _check_writable(out_dir)
+    progress = _Progress(f"{path.name}", stop, quiet)
+    try:
+        with System(loaded.spec) as system:
+            result = system.run(stop, progress=progress)
+    finally:
+        progress.close()
+    name = path.stem
+    summary: dict[str, Any] = {
+        "experiment": name,
+        "ssp": str(path),
+        "stop_time": stop,
+        "step_size": loaded.spec.step_size,
+        "mode": loaded.spec.mode,
+        "runs": {name: {"completed": result.completed, "error": result.error}},
+    }
+    names = result.names
+    joints = sum(1 for n in names if n.startswith("reference.qd["))
+    if joints and f"plant.q[{joints}]" in names and len(result.time) > 1:
+        e = result.signal("reference", "qd", joints) - result.signal("plant", "q", joints)
+        summary["runs"][name]["l2"] = l2_norm(result.time, e)
+        summary["runs"][name]["l2_per_joint"] = l2_per_joint(result.time, e)
+    header = ",".join(
+        f"{n} [{u}]" if u else n
+        for n, u in zip(["time", *names], ["s", *result.units], strict=True)
+    )
+    data = (
+        np.hstack([result.time[:, None], result.values])
+        if len(result.time)
+        else np.empty((0, len(names) + 1))
+    )
+    np.savetxt(
+        out_dir / f"{name}.csv", data, delimiter=",", header=header, comments="", fmt="%.17g"
+    )
+    _write_json(out_dir / "summary.json", summary)
+    return summary
+
+
 def run_experiment_cli(args: Any) -> int:
     """``vargain run``."""
+    if str(args.experiment).endswith(".ssp"):
+        path = Path(args.experiment)
+        if not path.is_file():
+            raise ConfigurationError(f"SSP file {path} does not exist")
+        out = Path(args.out) if args.out else Path("results") / path.stem
+        summary = run_ssp(path, out, mode=args.mode, stop_time=args.stop_time, quiet=args.quiet)
+        run = next(iter(summary["runs"].values()))
+        print(f"results written to {out}/")
+        if not run["completed"]:
+            print(f"vargain: run failed: {run['error']}", file=sys.stderr)
+            return 1
+        return 0
     exp = load_experiment(args.experiment)
     out = Path(args.out) if args.out else Path("results") / exp.name
     summary = run_experiment(
