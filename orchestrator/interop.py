@@ -22,12 +22,9 @@ when it is missing.
 from __future__ import annotations
 
 import ctypes
-import os
 import tempfile
 import time as _time
 import zipfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -59,35 +56,74 @@ def to_ns(seconds: float) -> int:
 
 # ---------------------------------------------------------------------- logging
 @dataclass
-class CapturedLog:
-    """Text written to the process's stderr (fd 2) while a block ran."""
+class Isolated:
+    """Outcome of :func:`run_isolated`."""
 
-    text: str = ""
+    value: Any
+    log: str
+    returncode: int
 
-    def lines(self, *levels: str) -> list[str]:
-        """Log lines whose level tag (``[warning]``, ``[error]``...) is one of ``levels``."""
+    def log_lines(self, *levels: str) -> list[str]:
+        """Lines of the child's output tagged ``[level]`` (libcosim's format)."""
         tags = tuple(f"[{lv}]" for lv in levels)
-        return [ln for ln in self.text.splitlines() if any(t in ln for t in tags)]
+        return [ln for ln in self.log.splitlines() if any(t in ln for t in tags)]
 
 
-@contextmanager
-def capture_stderr() -> Iterator[CapturedLog]:
-    """Redirect file descriptor 2 to a temporary file (libcosim logs there, from C++)."""
+_CHILD = (
+    "import pickle, sys\n"
+    "from orchestrator import interop\n"
+    "name, args, kwargs, level = pickle.load(open(sys.argv[1], 'rb'))\n"
+    "interop.set_libcosim_log_level(level)\n"
+    "value = getattr(interop, name)(*args, **kwargs)\n"
+    "pickle.dump(value, open(sys.argv[2], 'wb'))\n"
+)
+
+
+def run_isolated(
+    name: str, *args: Any, log_level: str = "warning", timeout: float = 600.0, **kwargs: Any
+) -> Isolated:
+    """Call ``orchestrator.interop.<name>(*args, **kwargs)`` in a fresh Python process.
+
+    Why: pythonfmu FMUs run in the host's interpreter, and every vargain FMU
+    ships modules of the same names (``vargain``, ``plant_fmu`` ...): the
+    first FMU loaded in a process provides them to all later ones, with file
+    paths inside *its* unzip folder.  libcosim deletes an execution's unzip
+    folders when the execution is destroyed, so a second execution in the
+    same process can find its URDF files gone.  A child process per run also
+    keeps a crash of native code away from the caller, and its output holds
+    libcosim's log (libcosim's C++ logger writes to *stdout*, not stderr).
+
+    Returns
+    -------
+    Isolated
+        The function's (pickled) return value, the child's stdout + stderr
+        (libcosim's log) and exit code.
+
+    Raises
+    ------
+    SimulationError
+        If the child fails (its stderr tail is in the message).
+    """
+    import pickle
+    import subprocess
     import sys
 
-    log = CapturedLog()
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile(mode="w+b") as tmp:
-        os.dup2(tmp.fileno(), 2)
-        try:
-            yield log
-        finally:
-            sys.stderr.flush()
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            log.text = tmp.read().decode("utf-8", "replace")
+    with tempfile.TemporaryDirectory(prefix="vargain_iso_") as tmp:
+        arg_file = Path(tmp) / "args.pkl"
+        out_file = Path(tmp) / "out.pkl"
+        arg_file.write_bytes(pickle.dumps((name, args, kwargs, log_level)))
+        proc = subprocess.run(
+            [sys.executable, "-c", _CHILD, str(arg_file), str(out_file)],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            check=False,
+        )
+        if proc.returncode != 0 or not out_file.is_file():
+            tail = "\n".join((proc.stdout + proc.stderr).strip().splitlines()[-15:])
+            raise SimulationError(f"isolated {name} failed (exit code {proc.returncode}):\n{tail}")
+        value = pickle.loads(out_file.read_bytes())  # noqa: S301 - our own child's output
+    return Isolated(value, proc.stdout + proc.stderr, proc.returncode)
 
 
 def set_libcosim_log_level(level: str = "warning") -> None:
@@ -426,7 +462,7 @@ def run_fmpy_ssp(
 # ---------------------------------------------------------------------- conformance
 @dataclass
 class ConformanceReport:
-    """What libcosim did with one FMU."""
+    """What libcosim did with one FMU (see :func:`libcosim_conformance`)."""
 
     fmu: Path
     ok: bool
@@ -435,41 +471,45 @@ class ConformanceReport:
     error: str | None = None
 
 
+def _conformance_steps(fmu: str, steps: int, step_size: float) -> str | None:
+    """Child side of :func:`libcosim_conformance`: ``None`` or what failed."""
+    execution_mod = _libcosimpy()
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    execution = execution_mod.CosimExecution.from_step_size(to_ns(step_size))
+    slave = CosimLocalSlave(fmu, "dut")
+    if execution.add_local_slave(slave) < 0:
+        return "add_local_slave failed"
+    if not execution.step(steps):  # the first step initializes
+        return "step failed"
+    if execution.status().current_time != steps * to_ns(step_size):
+        return "did not reach the expected time"
+    del execution  # fmi2Terminate + fmi2FreeInstance
+    return None
+
+
 def libcosim_conformance(
     fmu: Path | str, *, steps: int = 4, step_size: float | None = None
 ) -> ConformanceReport:
-    """Load, initialize, step and terminate one FMU alone in libcosim; capture its log.
+    """Load, initialize, step and terminate one FMU alone in libcosim; return its log.
 
-    The log level is set to ``info`` so that libcosim (and FMI Library, which
-    parses the model description) report every warning; ``warnings`` are the
-    lines tagged ``[warning]``, ``[error]`` or ``[fatal]``.
+    Runs in a child process (:func:`run_isolated`) with libcosim's log level
+    at ``info``, so that libcosim and FMI Library (which parses the model
+    description) report everything; ``warnings`` are the lines tagged
+    ``[warning]``, ``[error]`` or ``[fatal]``.
     """
     from fmpy import read_model_description
-
-    execution_mod = _libcosimpy()
-    from libcosimpy.CosimSlave import CosimLocalSlave
 
     fmu = Path(fmu).resolve()
     md = read_model_description(str(fmu), validate=False)
     h = step_size or (md.defaultExperiment.stepSize if md.defaultExperiment else None) or 0.0025
-    set_libcosim_log_level("info")
-    error = None
     try:
-        with capture_stderr() as log:
-            execution = execution_mod.CosimExecution.from_step_size(to_ns(float(h)))
-            slave = CosimLocalSlave(str(fmu), "dut")
-            if execution.add_local_slave(slave) < 0:
-                error = "add_local_slave failed"
-            elif not execution.step(steps):
-                error = "step failed"
-            elif execution.status().current_time != steps * to_ns(float(h)):
-                error = "did not reach the expected time"
-            del execution  # terminates and frees the instance
-            del slave
-    finally:
-        set_libcosim_log_level("warning")
-    warnings = log.lines("warning", "error", "fatal")
-    return ConformanceReport(fmu, error is None and not warnings, log.text, warnings, error)
+        iso = run_isolated("_conformance_steps", str(fmu), steps, float(h), log_level="info")
+    except SimulationError as exc:
+        return ConformanceReport(fmu, False, str(exc), [str(exc)], "child process failed")
+    warnings = iso.log_lines("warning", "error", "fatal")
+    error = iso.value
+    return ConformanceReport(fmu, error is None and not warnings, iso.log, warnings, error)
 
 
 def ssp_fmu_names(ssp: Path | str) -> list[str]:
