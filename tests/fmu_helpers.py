@@ -168,3 +168,32 @@ def fresh_tmp_copy(path: str | Path) -> Path:
     dest = d / Path(path).name
     shutil.copy2(path, dest)
     return dest
+
+
+def init_must_fail(open_slave: Any, path: str | Path, params: dict, instance: str) -> list[str]:
+    """Initialize with bad ``params``; assert the FMU refuses; return the logged errors.
+
+    Accepts both adapter behaviours: ``fmi2ExitInitializationMode`` failing
+    (pythonfmu: fmi2Fatal; then only ``fmi2FreeInstance`` is called), or
+    returning with an ``fmi2Error`` message logged and every ``fmi2DoStep``
+    discarded.
+    """
+    import pytest
+    from fmpy.fmi1 import FMICallException
+
+    s = open_slave(path, instance)
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    set_values(s, params)
+    try:
+        s.exitInitializationMode()
+    except FMICallException as exc:
+        assert exc.status >= ERROR
+        open_slave.dead(s)
+    else:
+        with pytest.raises(FMICallException) as info:
+            s.doStep(0.0, 0.0025)
+        assert info.value.status >= DISCARD
+    msgs = messages(s)
+    assert msgs, "no error logged"
+    return msgs

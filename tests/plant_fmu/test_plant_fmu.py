@@ -132,34 +132,6 @@ def test_plant_nan_torque_is_discarded_and_host_survives(fmu_dir, open_slave) ->
     assert np.all(np.isfinite(q)) and np.any(q != 0.0)
 
 
-def init_must_fail(open_slave, path: Path, params: dict, instance: str) -> list[str]:
-    """Initialize with bad ``params``; assert the FMU refuses; return the logged errors.
-
-    Accepts both adapter behaviours: ``fmi2ExitInitializationMode`` failing
-    (pythonfmu: fmi2Fatal; then only ``fmi2FreeInstance`` is called), or
-    returning with an ``fmi2Error`` message logged and every ``fmi2DoStep``
-    discarded.
-    """
-    from fmpy.fmi1 import FMICallException
-
-    s = open_slave(path, instance)
-    s.setupExperiment(startTime=0.0)
-    s.enterInitializationMode()
-    fh.set_values(s, params)
-    try:
-        s.exitInitializationMode()
-    except FMICallException as exc:
-        assert exc.status >= fh.ERROR
-        open_slave.dead(s)
-    else:
-        with pytest.raises(FMICallException) as info:
-            s.doStep(0.0, H)
-        assert info.value.status >= fh.DISCARD
-    msgs = fh.messages(s)
-    assert msgs, "no error logged"
-    return msgs
-
-
 @pytest.mark.parametrize(
     ("params", "must_contain"),
     [
@@ -169,7 +141,7 @@ def init_must_fail(open_slave, path: Path, params: dict, instance: str) -> list[
 )
 def test_plant_bad_parameters_fail_initialization(fmu_dir, open_slave, params, must_contain):
     path = fmu_dir / "plant_cicese2.fmu"
-    msgs = init_must_fail(open_slave, path, params, "bad_param_plant")
+    msgs = fh.init_must_fail(open_slave, path, params, "bad_param_plant")
     text = " | ".join(msgs)
     for piece in must_contain:
         assert piece in text, text
