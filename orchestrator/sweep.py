@@ -792,6 +792,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {"run_id": task["run_id"], "point": task["point"], "run": run}
     row.update(task["values"])
     t0 = time.perf_counter()
+    c0 = time.process_time()
     try:
         system = _WORKER_SYSTEMS.get(key)
         if system is None:
@@ -808,6 +809,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
                 "completed": False,
                 "error": f"{type(exc).__name__}: {exc}",
                 "wall_time_s": time.perf_counter() - t0,
+                "cpu_time_s": time.process_time() - c0,
                 "worker_pid": os.getpid(),
             }
         )
@@ -822,6 +824,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     metrics = flatten_metrics(run_metrics(exp, result))
     row["status"] = "ok" if result.completed else "failed"
     row.update(metrics)
+    row["cpu_time_s"] = time.process_time() - c0  # worker CPU time, incl. loading
     row["worker_pid"] = os.getpid()
     if task.get("traces"):
         row["_trace"] = {

@@ -30,7 +30,7 @@ from orchestrator.sweep import (
 from vargain.errors import ConfigurationError
 
 #: Columns that legitimately differ between two executions of the same run.
-VOLATILE = {"wall_time_s", "worker_pid"}
+VOLATILE = {"wall_time_s", "cpu_time_s", "worker_pid"}
 
 
 def _spec(**over: Any) -> dict[str, Any]:
