@@ -497,6 +497,9 @@ class PlantCore:
         Returns the new ``q``, ``q'`` and whether every joint was held throughout (the
         state is then exactly unchanged).
         """
+        fast = self._substep_moving(q, dq, tau, dt)
+        if fast is not None:
+            return fast
         dq = dq.copy()
         remaining = dt
         for _ in range(2 * self.n + 2):
@@ -522,6 +525,38 @@ class PlantCore:
         q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, self._fc * sgn)
         dq1[(~stuck) & (sgn * dq1 < 0.0)] = 0.0
         return q1, dq1, False
+
+    def _substep_moving(
+        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """Fast path of :meth:`_substep_stick_slip` when every joint moves throughout.
+
+        If every ``|q'_i| > _V_STICK`` (no joint stuck, none snapped) the general
+        path selects the all-free mode with ``sgn = sign(q')`` and, when no joint
+        reverses inside the substep, returns the plain RK4 step.  This does the same
+        arithmetic in the same order (so bit-identical results) without the mode
+        bookkeeping; it returns ``None`` when a stop event may occur, and the caller
+        then runs the general path from the unchanged inputs.
+        """
+        if np.abs(dq).min() <= _V_STICK:
+            return None
+        fv = self._fv
+        fd = self.robot.forward_dynamics
+        sgn = np.sign(dq)
+        kin = self._fc * sgn
+        half = 0.5 * dt
+        a1 = fd(q, dq, tau - fv * dq - kin)
+        v2 = dq + half * a1
+        a2 = fd(q + half * dq, v2, tau - fv * v2 - kin)
+        v3 = dq + half * a2
+        a3 = fd(q + half * v2, v3, tau - fv * v3 - kin)
+        v4 = dq + dt * a3
+        a4 = fd(q + dt * v3, v4, tau - fv * v4 - kin)
+        s = dt / 6.0
+        dq_new = dq + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        if (sgn * dq_new).min() <= 0.0:
+            return None
+        return q + s * (dq + 2.0 * v2 + 2.0 * v3 + v4), dq_new, False
 
     def _locate_stop(
         self,

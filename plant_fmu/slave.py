@@ -58,6 +58,8 @@ class PlantSlave(VargainSlave):
         self._flat: dict[str, Any] = record_to_flat(template, skip=("robot",))
         self._tau = np.zeros(n)
         self._core: Any = None
+        self._qm: Any = None
+        self._qm_of: Any = None
 
         for i in range(n):
             self.add_real(
@@ -129,7 +131,12 @@ class PlantSlave(VargainSlave):
                 return float(self._flat[indexed("dq0", i)])
             return 0.0
         if name == "q":
-            return float(core.q_measured[i])
+            # q_measured rounds the whole vector: compute it once per new state
+            # (PlantCore.step and set_state replace ``core.q``, never mutate it).
+            if self._qm_of is not core.q:
+                self._qm = core.q_measured
+                self._qm_of = core.q
+            return float(self._qm[i])
         if name == "dq":
             return float(core.dq[i])
         return float(core.tau_applied[i])

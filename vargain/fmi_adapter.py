@@ -221,6 +221,27 @@ class VargainSlave(Fmi2Slave):
             self._depends_on[out] = ins
             self._initial_depends_on[out] = init
 
+    # ------------------------------------------------------------------ hot path
+    def get_real(self, vrs: list[int]) -> list[float]:
+        """FMI getReal with a cached ``vr -> getter`` table of the Real variables.
+
+        Same result and errors as pythonfmu's loop, without an ``isinstance``
+        test and two attribute look-ups per variable.
+        """
+        getters = self.__dict__.get("_real_getters")
+        if getters is None or self._real_getters_nvars != len(self.vars):
+            getters = self._build_real_getters()
+        try:
+            return [float(getters[vr]()) for vr in vrs]
+        except KeyError:
+            return super().get_real(vrs)  # raises pythonfmu's TypeError for the bad vr
+
+    def _build_real_getters(self) -> dict[int, Callable[[], float]]:
+        getters = {vr: v.getter for vr, v in self.vars.items() if isinstance(v, Real)}
+        self._real_getters = getters
+        self._real_getters_nvars = len(self.vars)
+        return getters
+
     # ------------------------------------------------------------------ logging
     def log_error(self, message: str) -> None:
         """Log ``message`` with ``fmi2Error`` status (category logStatusError)."""
