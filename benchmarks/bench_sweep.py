@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -74,6 +75,9 @@ def measure(n_workers: int, spec: Any, fmu_dir: Path) -> dict[str, float]:
                     raise RuntimeError(f"benchmark runs failed: {failed}")
                 out[f"{phase}_s"] = dt
                 out[f"{phase}_runs_per_s"] = n_runs / dt
+                # CPU the workers got / (workers x elapsed): < 1 means idle or starved workers
+                cpu = sum(r.get("cpu_time_s") or 0.0 for r in table)
+                out[f"{phase}_cpu_share"] = cpu / (n_workers * dt)
     finally:
         client.close()
         cluster.close()
@@ -108,13 +112,21 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.stop_time:g} s simulated each"
     )
     print(
-        f"{'workers':>7}  {'cold runs/s':>11}  {'speed-up':>8}  {'warm runs/s':>11}  {'speed-up':>8}"
+        f"{'workers':>7}  {'cold runs/s':>11}  {'speed-up':>8}  {'warm runs/s':>11}  "
+        f"{'speed-up':>8}  worker CPU share (cold / warm)"
     )
     for r in results:
         print(
             f"{r['workers']:7.0f}  {r['cold_runs_per_s']:11.2f}  {r['cold_speedup']:7.2f}x  "
-            f"{r['warm_runs_per_s']:11.2f}  {r['warm_speedup']:7.2f}x"
+            f"{r['warm_runs_per_s']:11.2f}  {r['warm_speedup']:7.2f}x  "
+            f"{r['cold_cpu_share']:.2f} / {r['warm_cpu_share']:.2f}"
         )
+    load = os.getloadavg()
+    print(
+        f"{os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
+        "(other processes on the machine lower the speed-up; a worker CPU share well below "
+        "1 under a high load means the workers were starved)"
+    )
     return 0
 
 
