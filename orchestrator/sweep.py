@@ -1203,6 +1203,7 @@ def _execute(
         )
     last_flush = time.monotonic()
     n_failed = 0
+    n_skipped = len(rows)
     try:
         for fut in as_completed(list(futures)):
             r = futures.pop(fut)
@@ -1228,7 +1229,7 @@ def _execute(
             if on_row is not None:
                 on_row(row)
             if bar is not None:
-                bar.set_postfix(failed=n_failed, refresh=False)
+                bar.set_postfix(skipped=n_skipped, failed=n_failed, refresh=False)
                 bar.update(1)
             if time.monotonic() - last_flush > flush_every:
                 write_tables(out_dir, rows, spec.targets, csv=csv)
