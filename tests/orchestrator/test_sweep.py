@@ -504,3 +504,40 @@ def test_killed_cli_sweep_resumes_without_redoing_recorded_runs(
     assert sorted(before + second) == ids
     assert all(r["status"] == "ok" for r in table)
     assert (out / "report.md").is_file() and (out / "l2_distribution.png").is_file()
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_ctrl_c_keeps_the_rows_written_so_far(fmu_dir: Path, tmp_path: Path) -> None:
+    """SIGINT (KeyboardInterrupt) to ``vargain sweep``: exit status 130, and
+    results.parquet holds every row finished before the interruption."""
+    import tomli_w
+
+    spec_path = _write(
+        tmp_path / "int.toml",
+        tomli_w.dumps(
+            _spec(
+                name="int",
+                stop_time=1.0,
+                parameters=[{"target": "plant.payload", "values": [0.1 * i for i in range(10)]}],
+            )
+        ),
+    )
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "vargain.cli", "sweep", str(spec_path), "--out", str(out)]
+    cmd += ["--fmus", str(fmu_dir), "--workers", "2", "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rows_path = out / "rows.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if rows_path.is_file() and len(rows_path.read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.05)
+    if proc.poll() is None:
+        os.kill(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    rows = read_rows(rows_path)
+    assert proc.returncode == 130, err
+    assert "vargain: interrupted" in err
+    assert 2 <= len(rows) < 10
+    assert sorted(r["run_id"] for r in read_results(out)) == sorted(r["run_id"] for r in rows)
