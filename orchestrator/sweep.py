@@ -1104,8 +1104,14 @@ def run_sweep(
     out_dir = Path(out_dir)
     spec = validate_targets(spec, Path(fmu_dir))  # builds the FMUs here, once
     exp = resolved_experiment(spec, Path(fmu_dir))
+    # Worker cache key: the experiment with its FMU files (a rebuilt FMU is a new system).
+    assert exp.reference is not None and exp.plant is not None
+    fmu_files = sorted(
+        {exp.reference.fmu, exp.plant.fmu, *(exp.controller(r).fmu for r in spec.runs)}
+    )
+    stamp = [(f, os.stat(f).st_mtime_ns, os.stat(f).st_size) for f in fmu_files]
     exp_key = hashlib.sha256(
-        json.dumps(experiment_to_dict(exp), sort_keys=True).encode()
+        json.dumps([experiment_to_dict(exp), stamp], sort_keys=True).encode()
     ).hexdigest()[:16]
     runs = expand(spec)
     own = client is None
