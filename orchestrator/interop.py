@@ -294,7 +294,12 @@ def run_libcosim_ssp(
     stop = loaded.stop_time if stop_time is None else float(stop_time)
     names = signals or _signals_like_master(loaded.spec)
     units = _units_of(loaded.spec, names)
-    execution = execution_mod.CosimExecution.from_ssp_file(str(Path(ssp).resolve()))
+    try:
+        execution = execution_mod.CosimExecution.from_ssp_file(str(Path(ssp).resolve()))
+    except AssertionError:  # libcosimpy asserts on a null execution
+        from libcosimpy._internal import get_last_error_message
+
+        raise SimulationError(f"libcosim cannot load {ssp}: {get_last_error_message()}") from None
     slaves, refs = _slave_tables(execution)
     recorder = _Recorder(execution, slaves, refs)
     recorder.watch(names)
