@@ -78,6 +78,7 @@ def measure(n_workers: int, spec: Any, fmu_dir: Path) -> dict[str, float]:
                 # CPU the workers got / (workers x elapsed): < 1 means idle or starved workers
                 cpu = sum(r.get("cpu_time_s") or 0.0 for r in table)
                 out[f"{phase}_cpu_share"] = cpu / (n_workers * dt)
+                out[f"{phase}_cpu_per_run_s"] = cpu / n_runs
     finally:
         client.close()
         cluster.close()
@@ -113,13 +114,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"{'workers':>7}  {'cold runs/s':>11}  {'speed-up':>8}  {'warm runs/s':>11}  "
-        f"{'speed-up':>8}  worker CPU share (cold / warm)"
+        f"{'speed-up':>8}  worker CPU share (cold / warm)  CPU s per run (cold / warm)"
     )
     for r in results:
         print(
             f"{r['workers']:7.0f}  {r['cold_runs_per_s']:11.2f}  {r['cold_speedup']:7.2f}x  "
             f"{r['warm_runs_per_s']:11.2f}  {r['warm_speedup']:7.2f}x  "
             f"{r['cold_cpu_share']:.2f} / {r['warm_cpu_share']:.2f}"
+            f"                    {r['cold_cpu_per_run_s']:.3f} / {r['warm_cpu_per_run_s']:.3f}"
         )
     load = os.getloadavg()
     print(
