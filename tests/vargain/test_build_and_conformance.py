@@ -195,6 +195,10 @@ _SUBPROCESS = textwrap.dedent(
 
     def under_repo(p):
         p = os.path.realpath(p or os.getcwd())
+        # the checkout itself, but not a virtual environment that lives inside
+        # it (CI creates .venv in the clone): third-party packages must stay
+        if "site-packages" in p or "dist-packages" in p:
+            return False
         return p == repo or p.startswith(repo + os.sep)
 
     sys.meta_path[:] = [f for f in sys.meta_path if "editable" not in repr(f).lower()]
