@@ -14,9 +14,17 @@ from pathlib import Path
 
 import pytest
 
+# Import the real packages first: tests/vargain, tests/plant_fmu, ... are folders
+# without __init__.py and would otherwise be found as namespace packages once
+# tests/ is on sys.path (the editable-install finder comes after PathFinder).
+import controller_fmu  # noqa: E402, F401
+import orchestrator  # noqa: E402, F401
+import plant_fmu  # noqa: E402, F401
+import vargain  # noqa: E402, F401
+
 _TESTS = str(Path(__file__).resolve().parent)
 if _TESTS not in sys.path:
-    sys.path.insert(0, _TESTS)
+    sys.path.append(_TESTS)
 
 import fmu_helpers  # noqa: E402
 
