@@ -259,3 +259,86 @@ def test_fmu_binary_does_not_link_libpython(fmu_dir: Path, tmp_path: Path) -> No
             ["nm", "-D", "--undefined-only", str(lib)], capture_output=True, text=True, check=True
         ).stdout
         assert "Py_Initialize" in nm or "PyObject_Call" in nm
+
+
+_C_HOST = r"""
+#include <dlfcn.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include "fmi2Functions.h"
+static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2String c,
+                   fmi2String m, ...) {
+  va_list ap; va_start(ap, m); vfprintf(stderr, m, ap); fprintf(stderr, "\n"); va_end(ap);
+}
+#define SYM(T, name) T* name##_ = (T*)dlsym(h, #name)
+int main(int argc, char** argv) {
+  void* h = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+  if (!h) { printf("dlopen failed: %s\n", dlerror()); fflush(stdout); return 2; }
+  SYM(fmi2InstantiateTYPE, fmi2Instantiate); SYM(fmi2SetupExperimentTYPE, fmi2SetupExperiment);
+  SYM(fmi2EnterInitializationModeTYPE, fmi2EnterInitializationMode);
+  SYM(fmi2ExitInitializationModeTYPE, fmi2ExitInitializationMode);
+  SYM(fmi2SetRealTYPE, fmi2SetReal); SYM(fmi2GetRealTYPE, fmi2GetReal);
+  SYM(fmi2DoStepTYPE, fmi2DoStep); SYM(fmi2TerminateTYPE, fmi2Terminate);
+  SYM(fmi2FreeInstanceTYPE, fmi2FreeInstance);
+  fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
+  fmi2Component c = fmi2Instantiate_("pd", fmi2CoSimulation, argv[2], argv[3], &cb, 0, 0);
+  if (!c) { printf("instantiate failed\n"); fflush(stdout); return 3; }
+  fmi2SetupExperiment_(c, 0, 0.0, 0.0, 0, 0.0);
+  fmi2EnterInitializationMode_(c);
+  fmi2ValueReference in[] = {0, 1, 2, 3, 4, 5, 6, 7};
+  fmi2Real v[] = {0.0, 0.0, 0.0, 0.0, 0.5, 0.2, 0.0, 0.0};
+  fmi2SetReal_(c, in, 8, v);
+  fmi2ExitInitializationMode_(c);
+  fmi2Status s = fmi2DoStep_(c, 0.0, 0.0025, 1);
+  fmi2ValueReference out[] = {8, 9}; fmi2Real tau[2];
+  fmi2GetReal_(c, out, 2, tau);
+  printf("status %d tau %.9g %.9g\n", s, tau[0], tau[1]);
+  fflush(stdout);
+  fmi2Terminate_(c); fmi2FreeInstance_(c);
+  return 0;
+}
+"""
+
+
+@pytest.mark.fmu
+def test_c_host_needs_ld_preload(fmu_dir: Path, tmp_path: Path) -> None:
+    """A pure C host cannot load the FMU without libpython preloaded; with it, it works.
+
+    (The host may still abort at process exit, see docs/interop.md: only its
+    output is checked.)
+    """
+    import os
+    import sysconfig
+
+    import fmpy
+    from fmpy import read_model_description
+
+    libdir, ldlib = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY")
+    libpython = Path(libdir or "") / (ldlib or "")
+    if shutil.which("gcc") is None or not sys.platform.startswith("linux"):
+        pytest.skip("needs gcc on Linux")
+    if not (libpython.is_file() and libpython.suffix.startswith(".so")):
+        pytest.skip("this Python has no shared libpython to preload")
+    fmu = fmu_dir / "pd2.fmu"
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(tmp_path / "pd2")
+    md = read_model_description(str(fmu), validate=False)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    assert [vr[f"{n}[{i}]"] for n in ("q", "dq", "qd", "dqd") for i in (1, 2)] == list(range(8))
+    assert (vr["tau[1]"], vr["tau[2]"]) == (8, 9)
+    src = tmp_path / "host.c"
+    src.write_text(_C_HOST)
+    exe = tmp_path / "host"
+    include = Path(fmpy.__file__).parent / "c-code"
+    subprocess.run(["gcc", f"-I{include}", "-o", str(exe), str(src), "-ldl"], check=True)
+    so = next((tmp_path / "pd2" / "binaries" / "linux64").glob("*.so"))
+    args = [str(exe), str(so), md.guid, (tmp_path / "pd2" / "resources").as_uri()]
+    env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
+    bare = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120, check=False)
+    assert bare.returncode == 2
+    assert "undefined symbol: _Py" in bare.stdout
+    env["LD_PRELOAD"] = str(libpython)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+    pre = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120, check=False)
+    assert "status 0 tau 95 34" in pre.stdout, pre.stdout + pre.stderr  # Kp e = (190*0.5, 170*0.2)
