@@ -532,7 +532,7 @@ class System:
                     # vargain FMUs log parameter errors instead of failing the call
                     # (see vargain.fmi_adapter); treat them as a failed initialization.
                     raise SimulationError(
-                        f"{comp.name}: initialization failed: {errors[-1]}",
+                        errors[-1] if errors[-1].startswith(comp.name) else f"{comp.name}: {errors[-1]}",
                         component=comp.name,
                         time=start_time,
                     )

@@ -209,9 +209,36 @@ _SUBPROCESS = textwrap.dedent(
         if m.split(".")[0] in ("vargain", "plant_fmu", "controller_fmu", "orchestrator"):
             del sys.modules[m]
     importlib.invalidate_caches()
+    import importlib.machinery
     import importlib.util
-    for pkg in ("vargain", "plant_fmu", "controller_fmu", "orchestrator"):
-        assert importlib.util.find_spec(pkg) is None, f"{pkg} still importable from the host"
+
+    OURS = ("vargain", "plant_fmu", "controller_fmu", "orchestrator")
+
+    class HideInstalledCopies:
+        # A non-editable install puts our packages in site-packages: hide
+        # those, so that only a copy shipped in an FMU's resources/ can load.
+
+        def find_spec(self, name, path=None, target=None):
+            if path is None and name in OURS:
+                paths = [p for p in sys.path if "site-packages" not in p
+                         and "dist-packages" not in p]
+                return importlib.machinery.PathFinder.find_spec(name, paths)
+            return None
+
+    class Deny:
+        def find_spec(self, name, path=None, target=None):
+            if path is None and name in OURS:
+                raise ModuleNotFoundError(f"No module named {name!r} (hidden)")
+            return None
+
+    sys.meta_path[:0] = [HideInstalledCopies()]
+    sys.meta_path.insert(1, Deny())
+    for pkg in OURS:
+        try:
+            found = importlib.util.find_spec(pkg)
+        except ModuleNotFoundError:
+            found = None
+        assert found is None, f"{pkg} still importable from the host"
 
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
