@@ -264,6 +264,7 @@ def run_libcosim_ssp(
     *,
     signals: list[str] | None = None,
     step_size: float | None = None,
+    _keep_alive: list[Any] | None = None,
 ) -> SimulationResult:
     """Run an ``.ssp`` with ``CosimExecution.from_ssp_file`` and record every step.
 
@@ -304,7 +305,10 @@ def run_libcosim_ssp(
     recorder = _Recorder(execution, slaves, refs)
     recorder.watch(names)
     n_steps = int(round(stop / h))
-    return _step_and_collect(execution, recorder, n_steps, to_ns(h), units)
+    result = _step_and_collect(execution, recorder, n_steps, to_ns(h), units)
+    if _keep_alive is not None:
+        _keep_alive.append((execution, recorder))
+    return result
 
 
 def run_libcosim_spec(
@@ -312,6 +316,7 @@ def run_libcosim_spec(
     stop_time: float,
     *,
     parameters: dict[str, dict[str, Any]] | None = None,
+    _keep_alive: list[Any] | None = None,
 ) -> SimulationResult:
     """Build ``spec`` through libcosimpy's API and run it with libcosim's fixed-step algorithm.
 
@@ -378,9 +383,25 @@ def run_libcosim_spec(
     recorder.watch(names)
     n_steps = int(round(stop_time / spec.step_size))
     result = _step_and_collect(execution, recorder, n_steps, h_ns, _units_of(spec, names))
-    del execution
-    keep.clear()
+    if _keep_alive is not None:
+        _keep_alive.append((execution, recorder, keep))
     return result
+
+
+def run_libcosim_both(
+    ssp: Path | str, spec: SystemSpec, stop_time: float
+) -> tuple[SimulationResult, SimulationResult]:
+    """:func:`run_libcosim_ssp` and :func:`run_libcosim_spec` in one process.
+
+    The first execution is kept alive until the second has finished, so that
+    its unzip folders (which provide the shared Python modules, see
+    :func:`run_isolated`) still exist.  Call it through :func:`run_isolated`.
+    """
+    alive: list[Any] = []
+    from_ssp = run_libcosim_ssp(ssp, stop_time, _keep_alive=alive)
+    from_api = run_libcosim_spec(spec, stop_time, _keep_alive=alive)
+    alive.clear()
+    return from_ssp, from_api
 
 
 # ---------------------------------------------------------------------- fmpy SSP

@@ -58,8 +58,7 @@ def test_libcosim_equals_jacobi(fmu_dir: Path, ssp_dir: Path, experiment: str, r
     spec = system_spec(exp, run, fmu_dir, mode="jacobi")
     jacobi = simulate(spec, STOP)
     ssp = export_ssp(exp, run, ssp_dir / f"{experiment}-{run}.ssp", fmu_dir, stop_time=STOP)
-    from_ssp = interop.run_isolated("run_libcosim_ssp", str(ssp)).value
-    from_api = interop.run_isolated("run_libcosim_spec", spec, STOP).value
+    from_ssp, from_api = interop.run_isolated("run_libcosim_both", str(ssp), spec, STOP).value
     n = int(round(STOP / spec.step_size)) + 1
     for lc in (from_ssp, from_api):
         assert lc.names == jacobi.names
