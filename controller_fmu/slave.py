@@ -25,6 +25,7 @@ result never depends on how often the host reads the outputs.
 
 from __future__ import annotations
 
+import re
 from typing import Any, ClassVar
 
 import numpy as np
@@ -130,8 +131,12 @@ class ControllerSlave(VargainSlave):
         for var in flatten_record(self._template):
             if var.field in ("kp0", "kp", "k_pl", "k_pu") and "kp" not in units:
                 units["kp"] = var.unit
-            if var.field in ("kv0", "kv", "k_vl", "k_vu") and "kv" not in units:
-                units["kv"] = var.unit
+            if var.field in ("kv0", "kv", "k_vl", "k_vu", "d") and "kv" not in units:
+                units["kv"] = var.unit  # "d": the offset of k_v = c|dq| + d (eq. 33)
+        if "kp" not in units:
+            # PDv/SINHv: k_p = exp(-a|e| + b) (eq. 30) carries the unit of the law's
+            # proportional term: N.m/rad for PDv (eq. 4), N.m for SINHv (eq. 7).
+            units["kp"] = "N.m" if self.law_name == "sinhv" else "N.m/rad"
         return units
 
     def _add_parameter(self, var: Any) -> None:
@@ -182,8 +187,15 @@ class ControllerSlave(VargainSlave):
             raise ValueError(
                 f"sample_period must be finite and > 0; got sample_period={self.sample_period!r}"
             )
-        params = flat_to_record(self._template, self._flat)
-        self._law = make_law(self.law_name, params)
+        try:
+            params = flat_to_record(self._template, self._flat)
+            self._law = make_law(self.law_name, params)
+        except ValueError as exc:
+            # Name the FMI parameter the user set (Kp[1]), not the record field.
+            message = re.sub(
+                r"\b(kp|kv|ki)(\[\d+\])", lambda m: FMI_PARAMETER_NAMES[m.group(1)] + m.group(2), str(exc)
+            )
+            raise type(exc)(message) from None
         self._law.reset()
         self._committed = None
         self._fresh = False

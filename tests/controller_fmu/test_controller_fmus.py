@@ -295,10 +295,6 @@ def test_pd2_negative_gain(fmu_dir, open_slave) -> None:
     _host_still_works(open_slave, fmu_dir, "pd2")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "controller_fmu/slave.py: parameter errors name the record field (kp[1]) instead of the "
-    "FMI parameter the user set (Kp[1]); kp[1] is also the name of an OUTPUT of the same FMU. "
-    "Fix: in ControllerSlave._initialize map field names back with fmi_name() in the message."))
 def test_pd2_negative_gain_message_uses_fmi_name(fmu_dir, open_slave) -> None:
     text = _init_fails(open_slave, fmu_dir, "pd2", {"Kp[1]": -5.0})
     assert "Kp[1]" in text

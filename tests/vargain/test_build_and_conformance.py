@@ -70,11 +70,7 @@ _GAIN_UNIT_BUG = (
     "k_pu and kv0/kv/k_vl/k_vu; PDv/SINHv records (a, b, c, d) match none, so the kp[i]/kv[i] "
     "outputs get no unit (should be N.m/rad resp. N.m for kp, N.m.s/rad for kv, from field d)"
 )
-UNIT_CASES = [
-    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=_GAIN_UNIT_BUG))
-    if n in ("pdv3", "sinhv3") else n
-    for n in ALL_FMUS
-]
+UNIT_CASES = list(ALL_FMUS)  # the gain-unit defect above is fixed (PDv/SINHv kp, kv units)
 
 
 @pytest.mark.parametrize("name", ["pdv3", "sinhv3"])
