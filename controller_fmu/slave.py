@@ -29,11 +29,11 @@ import re
 from typing import Any, ClassVar
 
 import numpy as np
-from pythonfmu import Fmi2Causality, Fmi2Variability
+from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 
 from vargain.fmi_adapter import VargainSlave, indexed
-from vargain.records import flat_to_record, flatten_record, record_to_flat
+from vargain.records import flat_to_record, flatten_record, renamed
 
 #: Law parameters whose field names collide with the gain outputs ``kp[i]``,
 #: ``kv[i]`` take the papers' matrix names K_p, K_v, K_i (eqs. 34-35, Table 6).
@@ -42,8 +42,7 @@ FMI_PARAMETER_NAMES = {"kp": "Kp", "kv": "Kv", "ki": "Ki"}
 
 def fmi_name(flat_name: str) -> str:
     """FMI variable name of a flattened law parameter (``kp[1]`` -> ``Kp[1]``)."""
-    base, bracket, rest = flat_name.partition("[")
-    return FMI_PARAMETER_NAMES.get(base, base) + bracket + rest
+    return renamed(flat_name, FMI_PARAMETER_NAMES)
 
 
 _SIGNALS_IN = (
@@ -74,7 +73,6 @@ class ControllerSlave(VargainSlave):
         n = self.n_joints
         self.description = f"{self.law_name} control law for {n} joints (vargain)"
         self._template = params_cls.default(n)
-        self._flat: dict[str, Any] = record_to_flat(self._template)
         self.sample_period = 0.0025
         self._inputs = {name: np.zeros(n) for name, _, _ in _SIGNALS_IN}
         self._out_tau = np.zeros(n)
@@ -109,7 +107,7 @@ class ControllerSlave(VargainSlave):
                     unit=unit,
                     description=desc,
                 )
-        if "sample_period" not in self._flat:
+        if not hasattr(self._template, "sample_period"):  # laws whose T is not a record field
             self.add_real(
                 "sample_period",
                 Fmi2Causality.parameter,
@@ -118,8 +116,7 @@ class ControllerSlave(VargainSlave):
                 unit="s",
                 description="sample period T of the law; doStep sizes must equal it (s)",
             )
-        for var in flatten_record(self._template):
-            self._add_parameter(var)
+        self.add_record_parameters(self._template, skip=("n",), rename=FMI_PARAMETER_NAMES)
         self.declare_dependencies(
             [indexed(o, i) for o, _, _ in _SIGNALS_OUT for i in range(n)],
             [indexed(s, i) for s, _, _ in _SIGNALS_IN for i in range(n)],
@@ -139,43 +136,10 @@ class ControllerSlave(VargainSlave):
             units["kp"] = "N.m" if self.law_name == "sinhv" else "N.m/rad"
         return units
 
-    def _add_parameter(self, var: Any) -> None:
-        name = var.name
-        fmi = fmi_name(name)
-
-        def getter(name: str = name) -> Any:
-            return self._flat[name]
-
-        def setter(value: Any, name: str = name) -> None:
-            self._flat[name] = value
-            if self._law is not None:
-                self._retune(name)
-
-        if var.kind == "real":
-            self.add_real(
-                fmi,
-                Fmi2Causality.parameter,
-                getter=getter,
-                setter=setter,
-                unit=var.unit,
-                description=var.description,
-                variability=Fmi2Variability.fixed,
-            )
-        elif var.kind == "integer":
-            self.add_integer(fmi, getter, setter, description=var.description)
-        elif var.kind == "boolean":
-            self.add_boolean(fmi, getter, setter, description=var.description)
-        else:
-            self.add_string(fmi, getter, setter, description=var.description)
-
     def _set_input(self, array: np.ndarray, i: int, value: float) -> None:
         array[i] = value
         self._fresh = False
         self._sampled = False
-
-    def _retune(self, name: str) -> None:
-        # Parameters are 'fixed': FMI forbids setting them after initialization.
-        self.log_error(f"parameter {name} is fixed and cannot change after initialization")
 
     # ------------------------------------------------------------------ core
     def _initialize(self) -> None:
@@ -193,7 +157,9 @@ class ControllerSlave(VargainSlave):
         except ValueError as exc:
             # Name the FMI parameter the user set (Kp[1]), not the record field.
             message = re.sub(
-                r"\b(kp|kv|ki)(\[\d+\])", lambda m: FMI_PARAMETER_NAMES[m.group(1)] + m.group(2), str(exc)
+                r"\b(kp|kv|ki)(\[\d+\])",
+                lambda m: FMI_PARAMETER_NAMES[m.group(1)] + m.group(2),
+                str(exc),
             )
             raise type(exc)(message) from None
         self._law.reset()

@@ -23,7 +23,7 @@ from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 
 from vargain.fmi_adapter import VargainSlave, indexed
-from vargain.records import flat_to_record, flatten_record, record_to_flat
+from vargain.records import flat_to_record, renamed
 
 _UNITS = {
     "a": "rad",
@@ -49,8 +49,7 @@ FMI_PARAMETER_NAMES = {"qd": "setpoint"}
 
 
 def _fmi_name(flat_name: str) -> str:
-    base, bracket, rest = flat_name.partition("[")
-    return FMI_PARAMETER_NAMES.get(base, base) + bracket + rest
+    return renamed(flat_name, FMI_PARAMETER_NAMES)
 
 
 def default_reference_params(kind: str, n: int) -> Any:
@@ -79,7 +78,6 @@ class ReferenceSlave(VargainSlave):
         n = self.n_joints
         self.description = f"{self.reference_kind} joint reference, {n} joints (vargain)"
         self._template = default_reference_params(self.reference_kind, n)
-        self._flat: dict[str, Any] = record_to_flat(self._template, skip=())
         self._ref: Any = None
         self._time = 0.0
         self._values = np.zeros((3, n))
@@ -92,37 +90,9 @@ class ReferenceSlave(VargainSlave):
                     unit=unit,
                     description=f"reference {name} of joint {i + 1}",
                 )
-        for var in flatten_record(self._template, skip=()):
-            self._add_parameter(var)
+        self.add_record_parameters(self._template, rename=FMI_PARAMETER_NAMES, units=_UNITS)
         outputs = [indexed(o, i) for o in ("qd", "dqd", "ddqd") for i in range(n)]
         self.declare_dependencies(outputs, [])
-
-    def _add_parameter(self, var: Any) -> None:
-        name = var.name
-        fmi = _fmi_name(name)
-        unit = _UNITS.get(var.field, var.unit)
-
-        def getter(name: str = name) -> Any:
-            return self._flat[name]
-
-        def setter(value: Any, name: str = name) -> None:
-            self._flat[name] = value
-
-        if var.kind == "real":
-            self.add_real(
-                fmi,
-                Fmi2Causality.parameter,
-                getter,
-                setter,
-                unit=unit,
-                description=var.description,
-            )
-        elif var.kind == "integer":
-            self.add_integer(fmi, getter, setter, description=var.description)
-        elif var.kind == "boolean":
-            self.add_boolean(fmi, getter, setter, description=var.description)
-        else:
-            self.add_string(fmi, getter, setter, description=var.description)
 
     def setup_experiment(
         self, start_time: float, stop_time: Any = None, tolerance: Any = None

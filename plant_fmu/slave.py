@@ -32,7 +32,7 @@ from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 
 from vargain.fmi_adapter import VargainSlave, indexed
-from vargain.records import flat_to_record, flatten_record, record_to_flat
+from vargain.records import flat_to_record
 
 _UNITS = {"q0": "rad", "dq0": "rad/s", "payload": "kg", "encoder_counts_per_rev": None}
 
@@ -55,7 +55,6 @@ class PlantSlave(VargainSlave):
         if template.q0 is None or template.dq0 is None:
             template = dataclasses.replace(template, q0=tuple([0.0] * n), dq0=tuple([0.0] * n))
         self._template = template
-        self._flat: dict[str, Any] = record_to_flat(template, skip=("robot",))
         self._tau = np.zeros(n)
         self._core: Any = None
         self._qm: Any = None
@@ -83,36 +82,9 @@ class PlantSlave(VargainSlave):
                     unit=unit,
                     description=desc,
                 )
-        for var in flatten_record(template, skip=("robot",)):
-            self._add_parameter(var)
+        self.add_record_parameters(template, skip=("robot",), units=_UNITS)
         outputs = [indexed(o, i) for o in ("q", "dq", "tau_applied") for i in range(n)]
         self.declare_dependencies(outputs, [])
-
-    def _add_parameter(self, var: Any) -> None:
-        name = var.name
-        unit = _UNITS.get(var.field, var.unit)
-
-        def getter(name: str = name) -> Any:
-            return self._flat[name]
-
-        def setter(value: Any, name: str = name) -> None:
-            self._flat[name] = value
-
-        if var.kind == "real":
-            self.add_real(
-                name,
-                Fmi2Causality.parameter,
-                getter,
-                setter,
-                unit=unit,
-                description=var.description,
-            )
-        elif var.kind == "integer":
-            self.add_integer(name, getter, setter, description=var.description)
-        elif var.kind == "boolean":
-            self.add_boolean(name, getter, setter, description=var.description)
-        else:
-            self.add_string(name, getter, setter, description=var.description)
 
     # ------------------------------------------------------------------ core
     def _initialize(self) -> None:

@@ -42,6 +42,8 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
 from pythonfmu.enums import Fmi2Status
 from pythonfmu.variables import Boolean, Integer, Real, String
 
+from vargain.records import flatten_record, record_to_flat, renamed
+
 # Module dictionaries pinned against pythonfmu 0.7.0's extra Py_DECREF (see above).
 _PINNED_MODULE_DICTS: list[dict[str, Any]] = []
 
@@ -98,6 +100,8 @@ class VargainSlave(Fmi2Slave):
         self._depends_on: dict[str, tuple[str, ...]] = {}
         self._initial_depends_on: dict[str, tuple[str, ...] | None] = {}
         self._names: dict[str, int] = {}
+        self._flat: dict[str, Any] = {}
+        self._initialized = False
 
     # ------------------------------------------------------------------ variables
     def _register(self, var: Any, unit: str | None) -> None:
@@ -138,70 +142,71 @@ class VargainSlave(Fmi2Slave):
             unit,
         )
 
-    def add_integer(
+    def add_parameter(
         self,
         name: str,
-        getter: Callable[[], int],
-        setter: Callable[[int], None],
+        kind: str,
+        getter: Callable[[], Any],
+        setter: Callable[[Any], None],
         *,
+        unit: str | None = None,
         description: str | None = None,
-        variability: Fmi2Variability = Fmi2Variability.fixed,
     ) -> None:
-        """Register an Integer parameter."""
-        self._register(
-            Integer(
-                name,
-                causality=Fmi2Causality.parameter,
-                variability=variability,
-                description=description,
-                getter=getter,
-                setter=setter,
-            ),
-            None,
+        """Register a fixed parameter of FMI type ``kind`` (real/integer/boolean/string)."""
+        types = {"real": Real, "integer": Integer, "boolean": Boolean, "string": String}
+        var = types[kind](
+            name,
+            causality=Fmi2Causality.parameter,
+            variability=Fmi2Variability.fixed,
+            description=description,
+            getter=getter,
+            setter=setter,
         )
+        self._register(var, unit if kind == "real" else None)
 
-    def add_boolean(
+    def add_record_parameters(
         self,
-        name: str,
-        getter: Callable[[], bool],
-        setter: Callable[[bool], None],
+        record: Any,
         *,
-        description: str | None = None,
-        variability: Fmi2Variability = Fmi2Variability.fixed,
+        skip: tuple[str, ...] = (),
+        rename: dict[str, str] | None = None,
+        units: dict[str, str | None] | None = None,
     ) -> None:
-        """Register a Boolean parameter."""
-        self._register(
-            Boolean(
-                name,
-                causality=Fmi2Causality.parameter,
-                variability=variability,
-                description=description,
-                getter=getter,
-                setter=setter,
-            ),
-            None,
-        )
+        """Expose every field of a frozen parameter record as fixed FMI parameters.
 
-    def add_string(
-        self,
-        name: str,
-        getter: Callable[[], str],
-        setter: Callable[[str], None],
-        *,
-        description: str | None = None,
-    ) -> None:
-        """Register a String parameter (fixed)."""
-        self._register(
-            String(
-                name,
-                causality=Fmi2Causality.parameter,
-                variability=Fmi2Variability.fixed,
-                description=description,
-                getter=getter,
-                setter=setter,
-            ),
-            None,
-        )
+        The values live in ``self._flat`` (flat name -> value, see
+        :mod:`vargain.records`); the core is built from them at
+        ``fmi2ExitInitializationMode``.  ``rename`` maps field names to FMI base
+        names where a field would collide with an output (``kp`` -> ``Kp``);
+        ``units`` overrides a field's unit.  Setting a parameter after
+        initialization is refused with an ``fmi2Error`` log message (FMI 2.0:
+        ``fixed`` parameters may only change before initialization).
+        """
+        rename = rename or {}
+        units = units or {}
+        self._flat = record_to_flat(record, skip=skip)
+        for var in flatten_record(record, skip=skip):
+            fmi = renamed(var.name, rename)
+
+            def getter(name: str = var.name) -> Any:
+                return self._flat[name]
+
+            def setter(value: Any, name: str = var.name, fmi: str = fmi) -> None:
+                if self._initialized:
+                    self.log_error(
+                        f"parameter {fmi} is fixed and cannot change after initialization"
+                    )
+                    return
+                self._flat[name] = value
+
+            self.add_parameter(
+                fmi,
+                var.kind,
+                getter,
+                setter,
+                unit=units.get(var.field, var.unit),
+                description=var.description,
+            )
 
     def declare_dependencies(
         self,
@@ -290,6 +295,7 @@ class VargainSlave(Fmi2Slave):
         except Exception as exc:  # noqa: BLE001 - the adapter boundary must contain everything
             self._init_error = f"initialization failed: {exc}"
             self.log_error(self._init_error)
+        self._initialized = True
 
     def _initialize(self) -> None:  # pragma: no cover
         raise NotImplementedError

@@ -81,6 +81,12 @@ def flatten_record(record: Any, *, skip: tuple[str, ...] = ("n",)) -> list[FlatV
     return out
 
 
+def renamed(flat_name: str, rename: dict[str, str]) -> str:
+    """Apply a field-name map to a flat name: ``renamed("kp[1]", {"kp": "Kp"}) == "Kp[1]"``."""
+    base, bracket, rest = flat_name.partition("[")
+    return rename.get(base, base) + bracket + rest
+
+
 def record_to_flat(record: Any, *, skip: tuple[str, ...] = ("n",)) -> dict[str, Any]:
     """Map every flat variable name of ``record`` to its value."""
     values: dict[str, Any] = {}

@@ -44,12 +44,14 @@ def _inputs(n: int, steps: int, seed: int, big: bool = False) -> list[dict[str, 
     for k in range(steps):
         t = k * H
         qd = np.array([0.8 * math.sin(1.3 * t + i) + 0.3 * i for i in range(n)])
-        out.append({
-            "q": qd - rng.uniform(-scale, scale, n),
-            "dq": rng.uniform(-2.0, 2.0, n),
-            "qd": qd,
-            "dqd": rng.uniform(-0.5, 0.5, n),
-        })
+        out.append(
+            {
+                "q": qd - rng.uniform(-scale, scale, n),
+                "dq": rng.uniform(-2.0, 2.0, n),
+                "qd": qd,
+                "dqd": rng.uniform(-0.5, 0.5, n),
+            }
+        )
     return out
 
 
@@ -66,7 +68,7 @@ def drive(slave, n: int, seq, *, reads: int = 1) -> dict[str, np.ndarray]:
         rows.append(vals)
         slave.doStep(k * H, H)
     r = np.array(rows)
-    return {"tau": r[:, :n], "kp": r[:, n:2 * n], "kv": r[:, 2 * n:]}
+    return {"tau": r[:, :n], "kp": r[:, n : 2 * n], "kv": r[:, 2 * n :]}
 
 
 def _open_init(open_slave, fmu_dir: Path, name: str, params: dict, inst: str = "ctrl"):
@@ -93,8 +95,13 @@ def test_pd2_table6_measured_velocity(fmu_dir, open_slave) -> None:
 
 
 def test_pd2_backward_difference_and_custom_gains(fmu_dir, open_slave) -> None:
-    params = {"Kp[1]": 50.0, "Kp[2]": 20.0, "Kv[1]": 3.0, "Kv[2]": 1.0,
-              "velocity_source": "backward_difference"}
+    params = {
+        "Kp[1]": 50.0,
+        "Kp[2]": 20.0,
+        "Kv[1]": 3.0,
+        "Kv[2]": 1.0,
+        "velocity_source": "backward_difference",
+    }
     s = _open_init(open_slave, fmu_dir, "pd2", params)
     seq = _inputs(2, 40, seed=11)
     out = drive(s, 2, seq)
@@ -112,17 +119,26 @@ def test_pd3_with_gravity_compensation(fmu_dir, open_slave) -> None:
     seq = _inputs(3, 60, seed=12)
     out = drive(s, 3, seq)
     kp, kv = np.array([18.0, 110.0, 11.0]), np.array([6.0, 25.0, 1.5])
-    want = np.array([kp * (u["qd"] - u["q"]) + kv * (u["dqd"] - u["dq"]) + g_rotradi3(u["q"])
-                     for u in seq])
+    want = np.array(
+        [kp * (u["qd"] - u["q"]) + kv * (u["dqd"] - u["dq"]) + g_rotradi3(u["q"]) for u in seq]
+    )
     _assert_close(out["tau"], want, "pd3 tau")
 
 
 # ---------------------------------------------------------------------- PDv, SINHv
 VG_PARAMS = {
-    "a[1]": 1.2, "a[2]": 0.8, "a[3]": 2.0,
-    "b[1]": 4.0, "b[2]": 5.5, "b[3]": 3.0,
-    "c[1]": 0.1, "c[2]": 0.1, "c[3]": 0.01,
-    "d[1]": 15.0, "d[2]": 60.0, "d[3]": 1.25,
+    "a[1]": 1.2,
+    "a[2]": 0.8,
+    "a[3]": 2.0,
+    "b[1]": 4.0,
+    "b[2]": 5.5,
+    "b[3]": 3.0,
+    "c[1]": 0.1,
+    "c[2]": 0.1,
+    "c[3]": 0.01,
+    "d[1]": 15.0,
+    "d[2]": 60.0,
+    "d[3]": 1.25,
     "velocity_source": "measured",
 }
 
@@ -169,8 +185,11 @@ def test_pid3_with_anti_windup_clamp(fmu_dir, open_slave) -> None:
     for u in seq[:600]:
         u["q"] = u["qd"] - np.array([2.0, -2.0, 1.5])
     out = drive(s, 3, seq)
-    kp, ki, kv = np.array([18.0, 110.0, 11.0]), np.array([4.0, 25.0, 2.5]), \
-        np.array([6.0, 25.0, 1.5])
+    kp, ki, kv = (
+        np.array([18.0, 110.0, 11.0]),
+        np.array([4.0, 25.0, 2.5]),
+        np.array([6.0, 25.0, 1.5]),
+    )
     z_max = 0.2 * np.array([50.0, 150.0, 15.0]) / ki  # |K_i z| <= 0.2 tau_max
     z = np.zeros(3)
     want, clamped = [], np.zeros(3, dtype=bool)
@@ -188,8 +207,9 @@ def test_tanh3(fmu_dir, open_slave) -> None:
     seq = _inputs(3, 60, seed=15, big=True)
     out = drive(s, 3, seq)
     kp, kv = np.array([35.0, 85.0, 9.0]), np.array([6.0, 20.0, 1.5])
-    want = np.array([kp * np.tanh(u["qd"] - u["q"]) - kv * np.tanh(u["dq"]) + g_rotradi3(u["q"])
-                     for u in seq])  # eq. (35)
+    want = np.array(
+        [kp * np.tanh(u["qd"] - u["q"]) - kv * np.tanh(u["dq"]) + g_rotradi3(u["q"]) for u in seq]
+    )  # eq. (35)
     _assert_close(out["tau"], want, "tanh3 tau")
 
 
@@ -203,10 +223,19 @@ def _sof_sequence(steps: int) -> list[dict[str, np.ndarray]]:
     for k in range(steps):
         t = k * H
         qd, dqd, _ = traj.evaluate(t)
-        err = np.array([0.7854, 0.0872]) * math.exp(-2.0 * t) * np.array(
-            [math.cos(7 * t), math.cos(5 * t + 0.3)])
-        seq.append({"q": qd - err, "dq": dqd + 0.01 * np.array([math.sin(9 * t), 0.0]),
-                    "qd": qd, "dqd": dqd})
+        err = (
+            np.array([0.7854, 0.0872])
+            * math.exp(-2.0 * t)
+            * np.array([math.cos(7 * t), math.cos(5 * t + 0.3)])
+        )
+        seq.append(
+            {
+                "q": qd - err,
+                "dq": dqd + 0.01 * np.array([math.sin(9 * t), 0.0]),
+                "qd": qd,
+                "dqd": dqd,
+            }
+        )
     return seq
 
 
@@ -258,8 +287,13 @@ def test_pd2_through_fmpy_simulate_fmu(fmu_dir) -> None:
         table[n] = [u[sig][i] for u in seq]
         assert j >= 0
     res = simulate_fmu(
-        str(fmu_dir / "pd2.fmu"), start_time=0.0, stop_time=steps * H, step_size=H,
-        output_interval=H, input=table, output=["tau[1]", "tau[2]"],
+        str(fmu_dir / "pd2.fmu"),
+        start_time=0.0,
+        stop_time=steps * H,
+        step_size=H,
+        output_interval=H,
+        input=table,
+        output=["tau[1]", "tau[2]"],
         start_values={"velocity_source": "measured"},
     )
     kp, kv = np.array([190.0, 170.0]), np.array([10.0, 10.0])
@@ -420,3 +454,22 @@ def test_feedthrough_reads_and_resets_at_same_instant(fmu_dir, open_slave) -> No
     assert np.array_equal(rows[:, :2], ref["tau"])
     assert np.array_equal(rows[:, 2:4], ref["kp"])
     assert np.array_equal(rows[:, 4:], ref["kv"])
+
+
+@pytest.mark.parametrize(
+    ("fmu", "param", "value"), [("sofpd2", "k_pu", 900.0), ("plant_cicese2", "payload", 1.0)]
+)
+def test_fixed_parameter_cannot_change_after_initialization(fmu_dir, open_slave, fmu, param, value):
+    """FMI 2.0 'fixed' parameters: a set after initialization is refused with a
+    logged error and leaves the value (and the core built from it) unchanged."""
+    from fmu_helpers import get_reals, initialize, messages, set_values
+
+    slave = open_slave(fmu_dir / f"{fmu}.fmu", "fixed")
+    initialize(slave)
+    before = get_reals(slave, [param])[0]
+    set_values(slave, {param: value})
+    assert get_reals(slave, [param])[0] == before
+    assert any(
+        f"parameter {param} is fixed and cannot change after initialization" in m
+        for m in messages(slave)
+    )
