@@ -71,7 +71,7 @@ class LawOutput:
     kv: np.ndarray
 
 
-def param(default: Any, unit: str, description: str) -> Any:
+def param(default: Any, unit: str, description: str, *, kw_only: Any = dataclasses.MISSING) -> Any:
     """Return a dataclass field carrying the FMI ``unit`` and ``description``.
 
     Parameters
@@ -82,13 +82,17 @@ def param(default: Any, unit: str, description: str) -> Any:
         Unit string for the FMI model description, e.g. ``"N.m/rad"``.
     description : str
         Human-readable description, citing the paper equation/table.
+    kw_only : bool
+        Keyword-only field (to override a field of :class:`GravityFields`).
 
     Returns
     -------
     dataclasses.Field
         Field with ``metadata={"unit": unit, "description": description}``.
     """
-    return dataclasses.field(default=default, metadata={"unit": unit, "description": description})
+    return dataclasses.field(
+        default=default, metadata={"unit": unit, "description": description}, kw_only=kw_only
+    )
 
 
 def required(unit: str, description: str) -> Any:
@@ -106,8 +110,9 @@ def check_n(n: int) -> int:
     return check_int("n", n, 1)
 
 
-def coerce_vector(obj: object, name: str, n: int, *, nonneg: bool = False,
-                  positive: bool = False) -> tuple[float, ...]:
+def coerce_vector(
+    obj: object, name: str, n: int, *, nonneg: bool = False, positive: bool = False
+) -> tuple[float, ...]:
     """Validate and coerce field ``name`` of ``obj`` to a length-``n`` float tuple.
 
     Parameters
@@ -138,9 +143,7 @@ def coerce_vector(obj: object, name: str, n: int, *, nonneg: bool = False,
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise ParameterError(
-            f"{name} must have {n} entries (one per joint); got shape {arr.shape}"
-        )
+        raise ParameterError(f"{name} must have {n} entries (one per joint); got shape {arr.shape}")
     for i, v in enumerate(arr):
         jname = f"{name}[{i + 1}]"
         if positive:
@@ -206,6 +209,50 @@ def check_sample_period_matches(h: float, sample_period: float) -> None:
             f"h must equal sample_period={sample_period:g} s for this law (its tuning "
             f"is per sample); got h={h:g}"
         )
+
+
+def check_gravity_fields(obj: Any) -> None:
+    """Validate the common ``robot``/``gravity_payload``/``gravity_scale`` fields."""
+    robot = obj.robot
+    if not isinstance(robot, str) or not robot:
+        raise ParameterError(f"robot must be a non-empty string; got robot={robot!r}")
+    check_positive("gravity_payload", obj.gravity_payload, strict=False)
+    check_finite("gravity_scale", obj.gravity_scale)
+
+
+@dataclasses.dataclass(frozen=True)
+class LawFields:
+    """The fields every law record shares: the joint count ``n`` (first, as
+    the records' contract says) and where the joint velocity comes from.
+
+    ``velocity_source`` is keyword-only, so a law's own positional fields
+    follow ``n``.  Law records call :meth:`_check_shared` from their
+    ``__post_init__``.
+    """
+
+    n: int = required("1", "number of joints")
+    velocity_source: str = param(
+        DEFAULT_VELOCITY_SOURCE,
+        "",
+        "joint velocity: 'measured' or 'backward_difference'",
+        kw_only=True,
+    )
+
+    def _check_shared(self) -> None:
+        check_choice("velocity_source", self.velocity_source, VELOCITY_SOURCES)
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class GravityFields(LawFields):
+    """Shared fields of the laws with a gravity term g(q) (see ``gravity.py``)."""
+
+    robot: str = param("rotradi3", "", "robot model used for the gravity term g(q)")
+    gravity_payload: float = param(0.0, "kg", "payload assumed by the gravity compensation")
+    gravity_scale: float = param(1.0, "1", "multiplier on g(q) (deliberate model mismatch)")
+
+    def _check_shared(self) -> None:
+        super()._check_shared()
+        check_gravity_fields(self)
 
 
 class VelocityEstimator:

@@ -22,17 +22,14 @@ Defaults
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from controller_fmu.laws.base import (
-    DEFAULT_VELOCITY_SOURCE,
-    VELOCITY_SOURCES,
     ControlLaw,
+    GravityFields,
     LawOutput,
     check_bool,
-    check_choice,
     check_n,
     coerce_vector,
     param,
@@ -40,7 +37,6 @@ from controller_fmu.laws.base import (
 )
 from controller_fmu.laws.gravity import GravityFn, evaluate_gravity, make_gravity
 from vargain.errors import ParameterError
-from vargain.validation import check_finite, check_positive
 
 #: Table 6 of the SOF-PD paper.
 TABLE6_KP: tuple[float, float] = (190.0, 170.0)
@@ -48,15 +44,6 @@ TABLE6_KV: tuple[float, float] = (10.0, 10.0)
 #: Placeholder manual tuning for rotradi3 (see module docs).
 ROTRADI_PD_KP: tuple[float, float, float] = (18.0, 110.0, 11.0)
 ROTRADI_PD_KV: tuple[float, float, float] = (6.0, 25.0, 1.5)
-
-
-def check_gravity_fields(obj: Any) -> None:
-    """Validate the common ``robot``/``gravity_payload``/``gravity_scale`` fields."""
-    robot = obj.robot
-    if not isinstance(robot, str) or not robot:
-        raise ParameterError(f"robot must be a non-empty string; got robot={robot!r}")
-    check_positive("gravity_payload", obj.gravity_payload, strict=False)
-    check_finite("gravity_scale", obj.gravity_scale)
 
 
 def default_robot(n: int, robot: str | None, law: str) -> str:
@@ -78,29 +65,22 @@ def default_robot(n: int, robot: str | None, law: str) -> str:
 
 
 @dataclass(frozen=True)
-class PdParams:
+class PdParams(GravityFields):
     """Parameters of the classic PD (Table 6)."""
 
-    n: int = required("1", "number of joints")
     kp: tuple[float, ...] = required("N.m/rad", "proportional gains k_pi (SOF-PD Table 6)")
     kv: tuple[float, ...] = required("N.m.s/rad", "derivative gains k_vi (SOF-PD Table 6)")
     gravity_compensation: bool = param(
         False, "", "add g(q) to the torque (False in the SOF-PD paper)"
     )
-    robot: str = param("cicese2", "", "robot model used for the gravity term g(q)")
-    gravity_payload: float = param(0.0, "kg", "payload assumed by the gravity compensation")
-    gravity_scale: float = param(1.0, "1", "multiplier on g(q) (deliberate model mismatch)")
-    velocity_source: str = param(
-        DEFAULT_VELOCITY_SOURCE, "", "joint velocity: 'measured' or 'backward_difference'"
-    )
+    robot: str = param("cicese2", "", "robot model used for the gravity term g(q)", kw_only=True)
 
     def __post_init__(self) -> None:
         n = check_n(self.n)
         coerce_vector(self, "kp", n, nonneg=True)
         coerce_vector(self, "kv", n, nonneg=True)
         check_bool("gravity_compensation", self.gravity_compensation)
-        check_gravity_fields(self)
-        check_choice("velocity_source", self.velocity_source, VELOCITY_SOURCES)
+        self._check_shared()
 
     @classmethod
     def default(cls, n: int = 2, robot: str | None = None) -> PdParams:
@@ -108,9 +88,7 @@ class PdParams:
         robot = default_robot(n, robot, "PdParams")
         if robot == "cicese2":
             return cls(n=2, kp=TABLE6_KP, kv=TABLE6_KV, robot=robot)
-        return cls(
-            n=3, kp=ROTRADI_PD_KP, kv=ROTRADI_PD_KV, gravity_compensation=True, robot=robot
-        )
+        return cls(n=3, kp=ROTRADI_PD_KP, kv=ROTRADI_PD_KV, gravity_compensation=True, robot=robot)
 
 
 class PdLaw(ControlLaw):

@@ -34,11 +34,9 @@ from typing import Any
 import numpy as np
 
 from controller_fmu.laws.base import (
-    DEFAULT_VELOCITY_SOURCE,
-    VELOCITY_SOURCES,
     ControlLaw,
+    GravityFields,
     LawOutput,
-    check_choice,
     check_n,
     coerce_vector,
     param,
@@ -48,7 +46,6 @@ from controller_fmu.laws.gravity import GravityFn, evaluate_gravity, make_gravit
 from controller_fmu.laws.pd import (
     ROTRADI_PD_KP,
     ROTRADI_PD_KV,
-    check_gravity_fields,
     default_robot,
 )
 from vargain.errors import ParameterError
@@ -59,22 +56,15 @@ ROTRADI_TAU_MAX: tuple[float, float, float] = (50.0, 150.0, 15.0)
 
 
 @dataclass(frozen=True)
-class PidParams:
+class PidParams(GravityFields):
     """Parameters of the PID regulator (eq. 34)."""
 
-    n: int = required("1", "number of joints")
     kp: tuple[float, ...] = required("N.m/rad", "proportional gains K_p (eq. 34)")
     ki: tuple[float, ...] = required("N.m/(rad.s)", "integral gains K_i (eq. 34)")
     kv: tuple[float, ...] = required("N.m.s/rad", "derivative gains K_v (eq. 34)")
     tau_max: tuple[float, ...] = required("N.m", "actuator limits used by the anti-windup clamp")
     integral_fraction: float = param(
         0.2, "1", "anti-windup: |K_i z| is clamped to integral_fraction*tau_max"
-    )
-    robot: str = param("rotradi3", "", "robot model used for the gravity term g(q)")
-    gravity_payload: float = param(0.0, "kg", "payload assumed by the gravity compensation")
-    gravity_scale: float = param(1.0, "1", "multiplier on g(q) (deliberate model mismatch)")
-    velocity_source: str = param(
-        DEFAULT_VELOCITY_SOURCE, "", "joint velocity: 'measured' or 'backward_difference'"
     )
 
     def __post_init__(self) -> None:
@@ -84,8 +74,7 @@ class PidParams:
         coerce_vector(self, "kv", n, nonneg=True)
         coerce_vector(self, "tau_max", n, positive=True)
         check_range("integral_fraction", self.integral_fraction, 0.0, 1.0)
-        check_gravity_fields(self)
-        check_choice("velocity_source", self.velocity_source, VELOCITY_SOURCES)
+        self._check_shared()
 
     @classmethod
     def default(cls, n: int = 3, robot: str | None = None) -> PidParams:

@@ -117,9 +117,8 @@ from typing import Any
 import numpy as np
 
 from controller_fmu.laws.base import (
-    DEFAULT_VELOCITY_SOURCE,
-    VELOCITY_SOURCES,
     ControlLaw,
+    LawFields,
     LawOutput,
     check_choice,
     check_n,
@@ -186,20 +185,22 @@ def _check_table(name: str, table: Any) -> tuple[tuple[float, ...], ...]:
     try:
         arr = np.asarray(table, dtype=float)
     except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a 4x4 table of numbers; got {name}={table!r}") from None
+        raise ParameterError(
+            f"{name} must be a 4x4 table of numbers; got {name}={table!r}"
+        ) from None
     if arr.shape != (4, 4):
-        raise ParameterError(f"{name} must be a 4x4 table (rows e_QI, columns de_QI); "
-                             f"got shape {arr.shape}")
+        raise ParameterError(
+            f"{name} must be a 4x4 table (rows e_QI, columns de_QI); got shape {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)):
         raise ParameterError(f"{name} must be finite; got {name}={arr.tolist()}")
     return tuple(tuple(float(v) for v in row) for row in arr)
 
 
 @dataclass(frozen=True)
-class SofpdParams:
+class SofpdParams(LawFields):
     """Parameters of the SOF-PD controller (see the module docs for each default)."""
 
-    n: int = required("1", "number of joints")
     kp0: tuple[float, ...] = required("N.m/rad", "initial P gains (Table 5)")
     kv0: tuple[float, ...] = required("N.m.s/rad", "initial D gains (Table 5)")
     scale_e: tuple[float, ...] = required("1/rad", "scaling factor of e before Q_I/Q_F (§2.1)")
@@ -229,9 +230,6 @@ class SofpdParams:
     d_kp: float = param(0.3, "N.m/rad", "reverse scaling factor d_k of the P gains (eq. 1)")
     d_kv: float = param(0.003, "N.m.s/rad", "reverse scaling factor d_k of the D gains (eq. 1)")
     sample_period: float = param(0.0025, "s", "sample period T the tuning is designed for (§4.3)")
-    velocity_source: str = param(
-        DEFAULT_VELOCITY_SOURCE, "", "joint velocity: 'measured' or 'backward_difference'"
-    )
 
     def __post_init__(self) -> None:
         n = check_n(self.n)
@@ -263,7 +261,7 @@ class SofpdParams:
             self, "past_buffer_depth", check_int("past_buffer_depth", self.past_buffer_depth, 1)
         )
         check_choice("rule_buffer_init", self.rule_buffer_init, RULE_INITS)
-        check_choice("velocity_source", self.velocity_source, VELOCITY_SOURCES)
+        self._check_shared()
 
     @classmethod
     def default(cls, n: int = 2, robot: str | None = None) -> SofpdParams:
@@ -363,9 +361,18 @@ class SofTuner:
         dk = (grades[u] * self.rules[u] + grades[u1] * self.rules[u1]) / 2.0
         k_new = min(max(self.k + dk * self.d_k, self.k_low), self.k_high)  # eq. (1), Assn. 3.1
         self.last = {
-            "k_q": k_q, "p_index": p_index, "past": past, "rule": rule,
-            "rules": list(self.rules), "mu_e": mu_e, "mu_de": mu_de, "G": grades,
-            "u": u, "u1": u1, "dk": dk, "k": k_new,
+            "k_q": k_q,
+            "p_index": p_index,
+            "past": past,
+            "rule": rule,
+            "rules": list(self.rules),
+            "mu_e": mu_e,
+            "mu_de": mu_de,
+            "G": grades,
+            "u": u,
+            "u1": u1,
+            "dk": dk,
+            "k": k_new,
         }
         self.k = k_new
         return k_new
@@ -407,13 +414,31 @@ class SofpdLaw(ControlLaw):
         super().__init__(params)
         p = params
         self.p_tuners = [
-            SofTuner(p.performance_index_p, p.kp0[i], p.k_pl, p.k_pu, p.scale_kp, p.d_kp,
-                     p.membership_width, p.past_buffer_depth, p.rule_buffer_init)
+            SofTuner(
+                p.performance_index_p,
+                p.kp0[i],
+                p.k_pl,
+                p.k_pu,
+                p.scale_kp,
+                p.d_kp,
+                p.membership_width,
+                p.past_buffer_depth,
+                p.rule_buffer_init,
+            )
             for i in range(self.n)
         ]
         self.v_tuners = [
-            SofTuner(p.performance_index_d, p.kv0[i], p.k_vl, p.k_vu, p.scale_kv, p.d_kv,
-                     p.membership_width, p.past_buffer_depth, p.rule_buffer_init)
+            SofTuner(
+                p.performance_index_d,
+                p.kv0[i],
+                p.k_vl,
+                p.k_vu,
+                p.scale_kv,
+                p.d_kv,
+                p.membership_width,
+                p.past_buffer_depth,
+                p.rule_buffer_init,
+            )
             for i in range(self.n)
         ]
         self._e_prev: list[float] | None = None

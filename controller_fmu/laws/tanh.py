@@ -20,18 +20,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller_fmu.laws.base import (
-    DEFAULT_VELOCITY_SOURCE,
-    VELOCITY_SOURCES,
     ControlLaw,
+    GravityFields,
     LawOutput,
-    check_choice,
     check_n,
     coerce_vector,
-    param,
     required,
 )
 from controller_fmu.laws.gravity import GravityFn, evaluate_gravity, make_gravity
-from controller_fmu.laws.pd import check_gravity_fields, default_robot
+from controller_fmu.laws.pd import default_robot
 from vargain.errors import ParameterError
 
 ROTRADI_TANH_KP: tuple[float, float, float] = (35.0, 85.0, 9.0)
@@ -39,25 +36,17 @@ ROTRADI_TANH_KV: tuple[float, float, float] = (6.0, 20.0, 1.5)
 
 
 @dataclass(frozen=True)
-class TanhParams:
+class TanhParams(GravityFields):
     """Parameters of the Tanh regulator (eq. 35)."""
 
-    n: int = required("1", "number of joints")
     kp: tuple[float, ...] = required("N.m", "proportional gains K_p of eq. 35 (torque bound)")
     kv: tuple[float, ...] = required("N.m", "derivative gains K_v of eq. 35 (torque bound)")
-    robot: str = param("rotradi3", "", "robot model used for the gravity term g(q)")
-    gravity_payload: float = param(0.0, "kg", "payload assumed by the gravity compensation")
-    gravity_scale: float = param(1.0, "1", "multiplier on g(q) (deliberate model mismatch)")
-    velocity_source: str = param(
-        DEFAULT_VELOCITY_SOURCE, "", "joint velocity: 'measured' or 'backward_difference'"
-    )
 
     def __post_init__(self) -> None:
         n = check_n(self.n)
         coerce_vector(self, "kp", n, nonneg=True)
         coerce_vector(self, "kv", n, nonneg=True)
-        check_gravity_fields(self)
-        check_choice("velocity_source", self.velocity_source, VELOCITY_SOURCES)
+        self._check_shared()
 
     @classmethod
     def default(cls, n: int = 3, robot: str | None = None) -> TanhParams:

@@ -37,11 +37,9 @@ from controller_fmu.gain_design import (
     shape_function,
 )
 from controller_fmu.laws.base import (
-    DEFAULT_VELOCITY_SOURCE,
-    VELOCITY_SOURCES,
     ControlLaw,
+    GravityFields,
     LawOutput,
-    check_choice,
     check_n,
     coerce_vector,
     param,
@@ -49,7 +47,6 @@ from controller_fmu.laws.base import (
 )
 from controller_fmu.laws.gravity import GravityFn, evaluate_gravity, make_gravity
 from vargain.errors import ParameterError
-from vargain.validation import check_finite, check_positive
 
 #: §6.2 derivative-gain constants for Rotradi (base, shoulder, elbow).
 ROTRADI_C: tuple[float, float, float] = (0.1, 0.1, 0.01)
@@ -57,7 +54,7 @@ ROTRADI_D: tuple[float, float, float] = (15.0, 60.0, 1.25)
 
 
 @dataclass(frozen=True)
-class VariableGainParams:
+class VariableGainParams(GravityFields):
     """Parameters shared by PDv and SINHv (use the subclasses).
 
     Defaults (``default(3)``): ``a``, ``b`` designed by §6.1 for the set-point
@@ -65,7 +62,6 @@ class VariableGainParams:
     inferred ``k_pu = (200, 600, 200)`` N m/rad; ``c``, ``d`` of §6.2.
     """
 
-    n: int = required("1", "number of joints")
     a: tuple[float, ...] = required("1/rad", "decay rate a_i of k_pi = exp(-a_i|e_i|+b_i) (eq. 30)")
     b: tuple[float, ...] = required("1", "b_i = log(k_pu,i) of eq. 30/31 (k_pi <= exp(b_i))")
     c: tuple[float, ...] = param(
@@ -73,14 +69,6 @@ class VariableGainParams:
     )
     d: tuple[float, ...] = param(
         ROTRADI_D, "N.m.s/rad", "offset d_i of k_vi = c_i|dq_i| + d_i (eq. 33, §6.2)"
-    )
-    robot: str = param("rotradi3", "", "robot model used for the gravity term g(q)")
-    gravity_payload: float = param(0.0, "kg", "payload assumed by the gravity compensation")
-    gravity_scale: float = param(
-        1.0, "1", "multiplier on g(q) (1 = nominal; deliberate model mismatch otherwise)"
-    )
-    velocity_source: str = param(
-        DEFAULT_VELOCITY_SOURCE, "", "joint velocity: 'measured' or 'backward_difference'"
     )
 
     SHAPE: ClassVar[str] = "pd"
@@ -92,11 +80,7 @@ class VariableGainParams:
         coerce_vector(self, "b", n)
         coerce_vector(self, "c", n, nonneg=True)
         coerce_vector(self, "d", n, positive=True)
-        if not isinstance(self.robot, str) or not self.robot:
-            raise ParameterError(f"robot must be a non-empty string; got robot={self.robot!r}")
-        check_positive("gravity_payload", self.gravity_payload, strict=False)
-        check_finite("gravity_scale", self.gravity_scale)
-        check_choice("velocity_source", self.velocity_source, VELOCITY_SOURCES)
+        self._check_shared()
 
     @property
     def k_pu(self) -> tuple[float, ...]:
