@@ -33,7 +33,7 @@ from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 
 from vargain.fmi_adapter import VargainSlave, indexed
-from vargain.records import flat_to_record, flatten_record, renamed
+from vargain.records import flat_to_record, renamed
 
 #: Law parameters whose field names collide with the gain outputs ``kp[i]``,
 #: ``kv[i]`` take the papers' matrix names K_p, K_v, K_i (eqs. 34-35, Table 6).
@@ -96,7 +96,8 @@ class ControllerSlave(VargainSlave):
                     unit=unit,
                     description=desc,
                 )
-        gain_units = self._gain_units()
+        kp_unit, kv_unit = type(self._template).GAIN_UNITS
+        gain_units = {"kp": kp_unit, "kv": kv_unit}
         for name, unit, desc in _SIGNALS_OUT:
             unit = gain_units.get(name, unit)
             for i in range(n):
@@ -123,19 +124,6 @@ class ControllerSlave(VargainSlave):
         )
 
     # ------------------------------------------------------------------ helpers
-    def _gain_units(self) -> dict[str, str | None]:
-        units: dict[str, str | None] = {}
-        for var in flatten_record(self._template):
-            if var.field in ("kp0", "kp", "k_pl", "k_pu") and "kp" not in units:
-                units["kp"] = var.unit
-            if var.field in ("kv0", "kv", "k_vl", "k_vu", "d") and "kv" not in units:
-                units["kv"] = var.unit  # "d": the offset of k_v = c|dq| + d (eq. 33)
-        if "kp" not in units:
-            # PDv/SINHv: k_p = exp(-a|e| + b) (eq. 30) carries the unit of the law's
-            # proportional term: N.m/rad for PDv (eq. 4), N.m for SINHv (eq. 7).
-            units["kp"] = "N.m" if self.law_name == "sinhv" else "N.m/rad"
-        return units
-
     def _set_input(self, array: np.ndarray, i: int, value: float) -> None:
         array[i] = value
         self._fresh = False

@@ -40,7 +40,7 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -229,6 +229,11 @@ class LawFields:
     follow ``n``.  Law records call :meth:`_check_shared` from their
     ``__post_init__``.
     """
+
+    #: Units of the gains the law reports as ``kp`` and ``kv`` (the FMU's
+    #: outputs ``kp[i]``, ``kv[i]``): those of the proportional and derivative
+    #: terms' coefficients in the law's equation.
+    GAIN_UNITS: ClassVar[tuple[str, str]] = ("N.m/rad", "N.m.s/rad")
 
     n: int = required("1", "number of joints")
     velocity_source: str = param(

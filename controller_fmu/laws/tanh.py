@@ -16,6 +16,7 @@ step to (pi/2, pi/4, pi/4) the initial torque is 32.1 / 55.8 / 5.9 N m.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -38,6 +39,8 @@ ROTRADI_TANH_KV: tuple[float, float, float] = (6.0, 20.0, 1.5)
 @dataclass(frozen=True)
 class TanhParams(GravityFields):
     """Parameters of the Tanh regulator (eq. 35)."""
+
+    GAIN_UNITS: ClassVar[tuple[str, str]] = ("N.m", "N.m")  # both multiply a tanh
 
     kp: tuple[float, ...] = required("N.m", "proportional gains K_p of eq. 35 (torque bound)")
     kv: tuple[float, ...] = required("N.m", "derivative gains K_v of eq. 35 (torque bound)")

@@ -165,6 +165,7 @@ class SinhvParams(VariableGainParams):
     """SINH regulator with variable gains (eq. 7)."""
 
     SHAPE: ClassVar[str] = "sinh"
+    GAIN_UNITS: ClassVar[tuple[str, str]] = ("N.m", "N.m.s/rad")  # k_p multiplies sinh(e)
 
 
 class VariableGainLaw(ControlLaw):

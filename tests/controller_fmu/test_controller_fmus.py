@@ -473,3 +473,22 @@ def test_fixed_parameter_cannot_change_after_initialization(fmu_dir, open_slave,
         f"parameter {param} is fixed and cannot change after initialization" in m
         for m in messages(slave)
     )
+
+
+@pytest.mark.parametrize(
+    ("fmu", "kp_unit", "kv_unit"),
+    [
+        ("sofpd2", "N.m/rad", "N.m.s/rad"),  # eq. (3): Kp q~ + Kv dq~
+        ("pd3", "N.m/rad", "N.m.s/rad"),
+        ("pdv3", "N.m/rad", "N.m.s/rad"),  # eq. (4)
+        ("sinhv3", "N.m", "N.m.s/rad"),  # eq. (7): Kp sinh(q~)
+        ("pid3", "N.m/rad", "N.m.s/rad"),  # eq. (34)
+        ("tanh3", "N.m", "N.m"),  # eq. (35): Kp tanh(q~) - Kv tanh(dq)
+    ],
+)
+def test_gain_output_units_follow_each_law_equation(fmu_dir, fmu, kp_unit, kv_unit):
+    from fmpy import read_model_description
+
+    md = read_model_description(str(fmu_dir / f"{fmu}.fmu"))
+    units = {v.name: v.unit for v in md.modelVariables}
+    assert units["kp[1]"] == kp_unit and units["kv[1]"] == kv_unit
