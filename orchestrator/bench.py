@@ -10,7 +10,7 @@ Figures (each a median over ``--repeats`` runs in one process):
   of the sampled loop) plus the recording;
 * ``boundary`` — the same cores (:class:`plant_fmu.plant.PlantCore`, the law
   of :func:`controller_fmu.laws.make_law`, the reference of
-  :mod:`orchestrator.references`) stepped in one plain Python loop with the
+  :mod:`reference_fmu.references`) stepped in one plain Python loop with the
   sampled semantics, no FMI: FMU wall time / plain wall time;
 * ``libcosim`` — libcosim (libcosimpy) running the same FMUs with its
   fixed-step Jacobi algorithm, against our master in ``jacobi`` mode (run in a
@@ -178,11 +178,11 @@ def make_cores(exp_name: str, run: str, fmu_dir: Path) -> tuple[Any, Any, Any]:
 
     from controller_fmu.laws import LAWS, make_law
     from controller_fmu.slave import fmi_name as ctrl_fmi_name
-    from orchestrator.reference_slave import _fmi_name as ref_fmi_name
-    from orchestrator.reference_slave import default_reference_params
-    from orchestrator.references import make_reference
     from plant_fmu.model import load_robot
     from plant_fmu.plant import PlantCore, PlantParams
+    from reference_fmu.references import make_reference
+    from reference_fmu.slave import _fmi_name as ref_fmi_name
+    from reference_fmu.slave import default_reference_params
     from vargain.build import spec_by_name
     from vargain.records import flat_to_record, record_to_flat
 
@@ -215,7 +215,7 @@ def make_cores(exp_name: str, run: str, fmu_dir: Path) -> tuple[Any, Any, Any]:
     flat = fill(flat, params, ctrl_fmi_name)
     law = make_law(a["law_name"], flat_to_record(tpl, flat))
     law.reset()
-    # reference (as orchestrator.reference_slave.ReferenceSlave)
+    # reference (as reference_fmu.slave.ReferenceSlave)
     a = attrs("reference")
     tpl = default_reference_params(a["reference_kind"], a["n_joints"])
     flat = fill(record_to_flat(tpl, skip=()), comps["reference"].parameters, ref_fmi_name)

@@ -232,8 +232,8 @@ def sofpd_inputs_from_robot(
     -------
     SofpdBoundInputs
     """
-    from orchestrator.references import Table3Trajectory
     from orchestrator.robot_constants import robot_constants
+    from reference_fmu.references import Table3Trajectory
 
     c = robot_constants(robot)
     m = Table3Trajectory().maxima(horizon=horizon, definition=maxima_definition)  # type: ignore[arg-type]

@@ -120,7 +120,7 @@ def write_figures_and_report(
         plt.close(fig)
         figs.append("l2.png")
     if exp.cartesian and ok:
-        from orchestrator.references import planar_fk
+        from reference_fmu.references import planar_fk
 
         fig, ax = plt.subplots(figsize=(5, 5))
         first = ok[0].result

@@ -50,7 +50,7 @@ k_g                 40.334     40.334     sup_q ||g(q)||_2 = sqrt((A+B)^2 + B^2)
                                           |g_i| maxima 42.12)
 ==================  =========  =========  ==================================================
 
-Trajectory maxima: see :mod:`orchestrator.references` (``0.3985`` = sup norm,
+Trajectory maxima: see :mod:`reference_fmu.references` (``0.3985`` = sup norm,
 reproduced; ``0.6012`` only with the signed maximum or a horizon of 1.13-1.44 s;
 the sup norm is ``0.6931``).
 """
@@ -64,7 +64,7 @@ from typing import Any, Protocol
 import numpy as np
 from scipy.optimize import minimize
 
-from orchestrator.references import Table3Trajectory
+from reference_fmu.references import Table3Trajectory
 from vargain.errors import ParameterError
 from vargain.validation import check_int
 
@@ -415,7 +415,7 @@ def trajectory_constants(
     horizon : float
         Horizon, s.
     definition : {"sup", "euclidean", "signed"}
-        See :meth:`orchestrator.references.Table3Trajectory.maxima`.
+        See :meth:`reference_fmu.references.Table3Trajectory.maxima`.
 
     Returns
     -------

@@ -100,7 +100,7 @@ def tracking_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
 
 def cartesian_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
     """Tip position error in the shoulder/elbow plane (m), shape (N+1, 2)."""
-    from orchestrator.references import planar_fk
+    from reference_fmu.references import planar_fk
 
     qd = result.signal("reference", "qd", exp.n)
     q = result.signal("plant", "q", exp.n)

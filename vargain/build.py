@@ -3,7 +3,7 @@
 Each FMU gets a generated entry script that defines exactly one
 :class:`pythonfmu.Fmi2Slave` subclass (the adapter classes of
 :mod:`plant_fmu.slave`, :mod:`controller_fmu.slave` and
-:mod:`orchestrator.reference_slave` do the mapping); the shared packages are
+:mod:`reference_fmu.slave` do the mapping); the shared packages are
 shipped as modules in the FMU's ``resources/`` folder, never copied into the
 script.  ``resources/requirements.txt`` lists the third-party packages the FMU
 imports (install them with ``pythonfmu deploy``), and
@@ -35,10 +35,7 @@ CONTROLLER_FMUS = (
     ("tanh", 3),
 )
 
-REPO_PACKAGES = ("vargain", "plant_fmu", "controller_fmu", "orchestrator")
-
-#: Modules of the shared ``vargain`` package that FMUs need (no CLI, no build).
-_VARGAIN_FMU_MODULES = ("__init__.py", "errors.py", "validation.py", "fmi_adapter.py", "records.py")
+REPO_PACKAGES = ("vargain", "plant_fmu", "controller_fmu", "reference_fmu", "orchestrator")
 
 
 @dataclass(frozen=True)
@@ -97,11 +94,11 @@ def fmu_specs() -> list[FmuSpec]:
         specs.append(
             FmuSpec(
                 name=f"reference_{kind}{n if kind == 'setpoint' else ''}",
-                base_module="orchestrator.reference_slave",
+                base_module="reference_fmu.slave",
                 base_class="ReferenceSlave",
                 attributes={"reference_kind": kind, "n_joints": n},
-                packages=("vargain", "plant_fmu", "orchestrator"),
-                requirements=("numpy>=1.26", "pin>=3.0"),
+                packages=("vargain", "reference_fmu"),
+                requirements=("numpy>=1.26",),
                 description=f"{kind} reference, {n} joints",
             )
         )
@@ -122,11 +119,11 @@ def _package_root(package: str) -> Path:
 
 
 def _package_files(package: str) -> list[Path]:
+    # Whole packages, never a subset: an FMU's resources/ folder is put first on
+    # the host's sys.path, so a partial copy of a package would shadow the
+    # host's own (a complete copy of the same build is harmless).  The host-only
+    # ``orchestrator`` package is never shipped.
     root = _package_root(package)
-    if package == "vargain":
-        return [root / m for m in _VARGAIN_FMU_MODULES]
-    if package == "orchestrator":
-        return [root / "__init__.py", root / "references.py", root / "reference_slave.py"]
     files = []
     for path in sorted(root.rglob("*")):
         if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".urdf"):

@@ -216,7 +216,7 @@ def test_tanh3(fmu_dir, open_slave) -> None:
 # ---------------------------------------------------------------------- SOF-PD
 def _sof_sequence(steps: int) -> list[dict[str, np.ndarray]]:
     """Table 3 reference with a decaying, oscillating tracking error (tuners active)."""
-    from orchestrator.references import Table3Trajectory
+    from reference_fmu.references import Table3Trajectory
 
     traj = Table3Trajectory()
     seq = []

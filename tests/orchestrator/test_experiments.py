@@ -99,9 +99,10 @@ def test_rerun_gives_bit_identical_summary_and_traces(tmp_path, fmu_dir):
     exp = load_experiment("sofpd-vs-pd")
     a = run_experiment(exp, tmp_path / "a", fmu_dir=fmu_dir, stop_time=1.0, plots=False)
     b = run_experiment(exp, tmp_path / "b", fmu_dir=fmu_dir, stop_time=1.0, plots=False)
-    strip = lambda s: {
-        k: {m: v for m, v in r.items() if m != "wall_time_s"} for k, r in s["runs"].items()
-    }  # noqa: E731
+
+    def strip(s):
+        return {k: {m: v for m, v in r.items() if m != "wall_time_s"} for k, r in s["runs"].items()}
+
     assert json.dumps(strip(a), sort_keys=True) == json.dumps(strip(b), sort_keys=True)  # NaN-safe
     for run in ("sofpd", "pd"):
         assert (tmp_path / "a" / f"{run}.csv").read_bytes() == (

@@ -176,8 +176,13 @@ def test_requirements_shipped(fmu_dir: Path, name: str) -> None:
         files = zf.namelist()
     pkgs = {re.split(r"[<>=!~ ;\[]", line.strip())[0].lower()
             for line in req.splitlines() if line.strip() and not line.startswith("#")}
-    assert {"numpy", "pin"} <= pkgs
-    assert "resources/vargain/fmi_adapter.py" in files
+    # exactly what the FMU imports: pinocchio for the robot models (plants, and
+    # controllers for g(q)); the references need numpy only
+    assert pkgs == ({"numpy"} if name.startswith("reference_") else {"numpy", "pin"})
+    # whole packages (a partial copy first on sys.path would shadow the host's),
+    # and never the host-only orchestrator
+    assert "resources/vargain/fmi_adapter.py" in files and "resources/vargain/cli.py" in files
+    assert not any(f.startswith("resources/orchestrator/") for f in files)
 
 
 # ---------------------------------------------------------------------- self-contained

@@ -1,4 +1,4 @@
-"""Tests for orchestrator.references (pure Python, no FMI)."""
+"""Tests for reference_fmu.references (pure Python, no FMI)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from orchestrator.references import (
+from reference_fmu.references import (
     REFERENCE_KINDS,
     CartesianCircle,
     CircleParams,

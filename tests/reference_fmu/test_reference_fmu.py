@@ -1,4 +1,4 @@
-"""Built reference FMUs against ``orchestrator.references`` at the same times.
+"""Built reference FMUs against ``reference_fmu.references`` at the same times.
 
 Outputs after initialization belong to t_0; after ``fmi2DoStep(t_k, h)`` to
 t_k + h (see ``orchestrator/reference_slave.py``).
@@ -50,7 +50,7 @@ CASES = [
 
 @pytest.mark.parametrize(("name", "n", "params", "kind", "kwargs"), CASES)
 def test_reference_fmu_matches_python(fmu_dir, open_slave, name, n, params, kind, kwargs):
-    from orchestrator.references import make_reference
+    from reference_fmu.references import make_reference
 
     s = open_slave(fmu_dir / f"{name}.fmu", "ref")
     fh.initialize(s, params)
@@ -102,7 +102,7 @@ def test_reference_table3_fmu_state(fmu_dir, open_slave) -> None:
 
 
 def _expected_at(k: int) -> np.ndarray:
-    from orchestrator.references import make_reference
+    from reference_fmu.references import make_reference
 
     qd, dqd, ddqd = make_reference("table3").evaluate(k * H)
     return np.concatenate([qd, dqd, ddqd])

@@ -1,4 +1,4 @@
-"""FMI adapter of the reference generators (:mod:`orchestrator.references`).
+"""FMI adapter of the reference generators (:mod:`reference_fmu.references`).
 
 An FMU script names the kind and the joint count::
 
@@ -54,7 +54,7 @@ def _fmi_name(flat_name: str) -> str:
 
 def default_reference_params(kind: str, n: int) -> Any:
     """Default parameter record of a reference kind (the papers' tasks)."""
-    from orchestrator.references import CircleParams, SetpointParams, Table3Params
+    from reference_fmu.references import CircleParams, SetpointParams, Table3Params
 
     if kind == "table3":
         return Table3Params()
@@ -100,7 +100,7 @@ class ReferenceSlave(VargainSlave):
         self._time = float(start_time)
 
     def _initialize(self) -> None:
-        from orchestrator.references import make_reference
+        from reference_fmu.references import make_reference
 
         record = flat_to_record(self._template, self._flat, skip=())
         fields = {f.name: getattr(record, f.name) for f in dataclasses.fields(record)}
