@@ -658,7 +658,12 @@ class System:
         except _FmuCallError as exc:
             f = fmus[exc.component]
             f.failed = True
-            error = f"{exc.component}: {exc.function} failed at t={exc.time:.6g} s{f.last_errors()}"
+            f.fatal = exc.status >= 4  # then the instance is leaked, never called again
+            status = {2: "discard", 3: "error", 4: "fatal"}.get(exc.status, str(exc.status))
+            error = (
+                f"{exc.component}: {exc.function} failed ({status}) at t={exc.time:.6g} s"
+                f"{f.last_errors()}"
+            )
             values = values[:k]
             times = times[:k]
         except _SignalError as exc:

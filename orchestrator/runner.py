@@ -20,6 +20,8 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,7 +31,7 @@ import numpy as np
 from orchestrator.experiments import Experiment, load_experiment
 from orchestrator.master import Component, SimulationResult, System, SystemSpec, connections_from
 from orchestrator.metrics import l2_norm, l2_per_joint, value_range
-from vargain.errors import ConfigurationError
+from vargain.errors import ConfigurationError, OutputError
 
 TAU_MAX = {"cicese2": (150.0, 15.0), "rotradi3": (50.0, 150.0, 15.0)}
 
@@ -314,17 +316,34 @@ def run_experiment(
         metrics = run_metrics(exp, result)
         metrics["label"] = run.label
         summary["runs"][run.name] = metrics
-        write_csv(out_dir / f"{run.name}.csv", exp, result)
+        with _writing(out_dir / f"{run.name}.csv", summary):
+            write_csv(out_dir / f"{run.name}.csv", exp, result)
         outcomes.append(RunOutcome(run.name, run.label, result, metrics))
-        _write_json(out_dir / "summary.json", summary)
+        with _writing(out_dir / "summary.json", summary):
+            _write_json(out_dir / "summary.json", summary)
     complete = all(o.metrics["completed"] for o in outcomes)
     summary["claims"] = check_claims(exp, summary["runs"]) if complete else []
-    _write_json(out_dir / "summary.json", summary)
+    with _writing(out_dir / "summary.json", summary):
+        _write_json(out_dir / "summary.json", summary)
     if plots:
         from orchestrator.report import write_figures_and_report
 
-        write_figures_and_report(exp, outcomes, summary, out_dir)
+        with _writing(out_dir / "figures and report.md", summary):
+            write_figures_and_report(exp, outcomes, summary, out_dir)
     return summary
+
+
+@contextmanager
+def _writing(path: Path, summary: dict[str, Any]) -> Iterator[None]:
+    """Turn an OSError while writing ``path`` into an OutputError naming it."""
+    try:
+        yield
+    except OSError as exc:
+        done = ", ".join(summary["runs"]) or "none"
+        raise OutputError(
+            f"cannot write {path}: {exc.strerror or exc}; runs finished before: {done} "
+            f"(files already written in {path.parent} are kept)"
+        ) from None
 
 
 def _check_writable(out_dir: Path) -> None:

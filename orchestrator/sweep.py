@@ -814,13 +814,6 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
             }
         )
         return row
-    if not result.completed:
-        # A call that failed during the run may have returned fmi2Fatal (the master
-        # does not record which): never reset such an instance, let the next
-        # initialize replace it (System.initialize frees/leaks fatal instances).
-        for f in system.fmus.values():
-            if f.failed:
-                f.fatal = True
     metrics = flatten_metrics(run_metrics(exp, result))
     row["status"] = "ok" if result.completed else "failed"
     row.update(metrics)

@@ -20,7 +20,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from vargain.errors import ConfigurationError, ParameterError, SimulationError
+from vargain.errors import ConfigurationError, OutputError, ParameterError, SimulationError
 
 DEFAULT_FMU_DIR = Path("fmus")
 
@@ -159,6 +159,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except SimulationError as exc:
         print(f"vargain: simulation failed: {exc}", file=sys.stderr)
+        return 1
+    except OutputError as exc:
+        print(f"vargain: output error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("vargain: interrupted", file=sys.stderr)

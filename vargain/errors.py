@@ -41,3 +41,10 @@ class SimulationError(RuntimeError):
         self.component = component
         self.variable = variable
         self.time = time
+
+
+class OutputError(OSError):
+    """Results could not be written (full disk, unwritable folder, ...).
+
+    The message names the file; everything written before it stays on disk.
+    """

@@ -260,3 +260,20 @@ def test_diverging_loop_stops_with_partial_results(integrator_fmu, fmus):
         # the same system still runs afterwards
         ok = system.run(0.05, parameters={"controller": {"Kp[1]": K}})
         assert ok.completed
+
+
+def test_python_exception_inside_an_fmu_stops_the_run_with_a_diagnosis(integrator_fmu, fmus):
+    """A Python exception inside the plant FMU becomes an fmi2Discard with a log
+    message; the run stops naming component, call, time and the FMU's message,
+    keeps the samples before the fault, and the same system runs again."""
+    spec = _loop_spec(integrator_fmu, fmus, "sampled")
+    with System(spec) as system:
+        res = system.run(1.0, parameters={"plant": {"fail_at": 0.25}})
+        assert not res.completed
+        assert "plant: fmi2DoStep failed (discard) at t=0.25 s" in res.error
+        assert "injected fault at t=0.25" in res.error
+        assert len(res.time) == 100 and res.time[-1] == pytest.approx(0.2475)
+        k = np.arange(len(res.time))
+        np.testing.assert_allclose(res["plant.q[1]"], R - (1 - H * K) ** k * (R - X0), atol=1e-12)
+        again = system.run(0.1)
+        assert again.completed and len(again.time) == 41
