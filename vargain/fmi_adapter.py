@@ -247,6 +247,23 @@ class VargainSlave(Fmi2Slave):
         self._real_getters_nvars = len(self.vars)
         return getters
 
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        """FMI setReal with a cached ``vr -> setter`` table (the mirror of :meth:`get_real`)."""
+        setters = self.__dict__.get("_real_setters")
+        if setters is None or self._real_setters_nvars != len(self.vars):
+            setters = {
+                vr: v.setter
+                for vr, v in self.vars.items()
+                if isinstance(v, Real) and v.setter is not None
+            }
+            self._real_setters = setters
+            self._real_setters_nvars = len(self.vars)
+        try:
+            for vr, value in zip(vrs, values):  # noqa: B905 - pythonfmu's lengths always match
+                setters[vr](value)
+        except KeyError:
+            super().set_real(vrs, values)  # pythonfmu's behaviour for a bad vr
+
     # ------------------------------------------------------------------ logging
     def log_error(self, message: str) -> None:
         """Log ``message`` with ``fmi2Error`` status (category logStatusError)."""

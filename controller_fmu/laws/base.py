@@ -186,6 +186,8 @@ def check_input(name: str, value: object, n: int) -> np.ndarray:
         arr = np.array(value, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         raise ParameterError(f"{name} must be {n} real numbers; got {name}={value!r}") from None
+    if arr.shape == (n,) and math.isfinite(arr.sum()):  # fast path: a NaN/inf makes the sum so
+        return arr
     if arr.shape != (n,):
         raise ParameterError(f"{name} must have {n} entries (one per joint); got {arr.size}")
     bad = ~np.isfinite(arr)

@@ -340,32 +340,20 @@ class SofTuner:
         self.past = [kq0] * self.depth
         r0 = kq0 if self.rule_init == "gain" else 0.0
         self.rules = [r0] * N_RULES
-        self.last: dict[str, Any] = {}
+        self._last: tuple[Any, ...] | None = None
 
-    def update(self, e_qi: int, de_qi: int, e_qf: float, de_qf: float) -> float:
-        """Run one sample of the tuner and return the new gain ``k(t)``.
-
-        The intermediate values of this sample are kept in :attr:`last`.
-        """
-        k_q = quantize_f(self.scale_k * self.k)
-        p_index = self.table[e_qi - 1][de_qi - 1]
-        past = self.past.pop(0)
-        self.past.append(k_q)
-        rule = p_index + past
-        self.rules = [rule] + self.rules[:-1]
-        mu_e = [triangle(e_qf, r, self.width) for r in self.rules]
-        mu_de = [triangle(de_qf, r, self.width) for r in self.rules]
-        grades = [min(a, b) for a, b in zip(mu_e, mu_de, strict=True)]
-        order = sorted(range(N_RULES), key=lambda j: (-grades[j], j))  # ties: newest rule
-        u, u1 = order[0], order[1]
-        dk = (grades[u] * self.rules[u] + grades[u1] * self.rules[u1]) / 2.0
-        k_new = min(max(self.k + dk * self.d_k, self.k_low), self.k_high)  # eq. (1), Assn. 3.1
-        self.last = {
+    @property
+    def last(self) -> dict[str, Any]:
+        """Every intermediate value of the last sample (for inspection and tests)."""
+        if self._last is None:
+            return {}
+        k_q, p_index, past, rule, rules, mu_e, mu_de, grades, u, u1, dk, k_new = self._last
+        return {
             "k_q": k_q,
             "p_index": p_index,
             "past": past,
             "rule": rule,
-            "rules": list(self.rules),
+            "rules": list(rules),
             "mu_e": mu_e,
             "mu_de": mu_de,
             "G": grades,
@@ -374,6 +362,37 @@ class SofTuner:
             "dk": dk,
             "k": k_new,
         }
+
+    def update(self, e_qi: int, de_qi: int, e_qf: float, de_qf: float) -> float:
+        """Run one sample of the tuner and return the new gain ``k(t)``.
+
+        The intermediate values of this sample are kept (see :attr:`last`).
+        The arithmetic is written out for speed (this runs 2n times per 2.5 ms
+        sample) but is operation for operation that of :func:`triangle` and of
+        a stable sort of the grades.
+        """
+        k_q = quantize_f(self.scale_k * self.k)
+        p_index = self.table[e_qi - 1][de_qi - 1]
+        past = self.past.pop(0)
+        self.past.append(k_q)
+        rule = p_index + past
+        rules = self.rules = [rule, *self.rules[:-1]]
+        w = self.width
+        mu_e = [max(0.0, 1.0 - abs(e_qf - r) / w) for r in rules]
+        mu_de = [max(0.0, 1.0 - abs(de_qf - r) / w) for r in rules]
+        grades = [a if a < b else b for a, b in zip(mu_e, mu_de, strict=True)]  # min
+        # the two largest grades; ties go to the newest rule (smallest index)
+        u = 0
+        for j in range(1, N_RULES):
+            if grades[j] > grades[u]:
+                u = j
+        u1 = -1
+        for j in range(N_RULES):
+            if j != u and (u1 < 0 or grades[j] > grades[u1]):
+                u1 = j
+        dk = (grades[u] * rules[u] + grades[u1] * rules[u1]) / 2.0
+        k_new = min(max(self.k + dk * self.d_k, self.k_low), self.k_high)  # eq. (1), Assn. 3.1
+        self._last = (k_q, p_index, past, rule, rules, mu_e, mu_de, grades, u, u1, dk, k_new)
         self.k = k_new
         return k_new
 
@@ -467,14 +486,17 @@ class SofpdLaw(ControlLaw):
         self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float
     ) -> LawOutput:
         e = qd - q
-        e_prev = e.tolist() if self._e_prev is None else self._e_prev
-        kp = np.empty(self.n)
-        kv = np.empty(self.n)
+        e_list = e.tolist()
+        e_prev = e_list if self._e_prev is None else self._e_prev
+        kp_list = []
+        kv_list = []
         for i in range(self.n):
-            inputs = self.input_section(i, float(e[i]), float(e[i]) - e_prev[i])
-            kp[i] = self.p_tuners[i].update(*inputs)
-            kv[i] = self.v_tuners[i].update(*inputs)
-        self._e_prev = e.tolist()
+            inputs = self.input_section(i, e_list[i], e_list[i] - e_prev[i])
+            kp_list.append(self.p_tuners[i].update(*inputs))
+            kv_list.append(self.v_tuners[i].update(*inputs))
+        self._e_prev = e_list
+        kp = np.array(kp_list)
+        kv = np.array(kv_list)
         tau = kp * e + kv * (dqd - v)  # eq. (3)
         return LawOutput(tau=tau, kp=kp, kv=kv)
 
