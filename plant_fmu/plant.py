@@ -255,6 +255,9 @@ class PlantCore:
         counts = np.broadcast_to(np.asarray(p.encoder_counts_per_rev, dtype=float), (n,))
         self._resolution = 2.0 * math.pi / counts
         self._tau_max = self.robot.tau_max.copy()
+        self._fv_list = self._fv.tolist()
+        self._fc_list = self._fc.tolist()
+        self._aba = self.robot.forward_dynamics
         self._zeros = np.zeros(n)
         self.reset()
 
@@ -538,25 +541,42 @@ class PlantCore:
         bookkeeping; it returns ``None`` when a stop event may occur, and the caller
         then runs the general path from the unchanged inputs.
         """
-        if np.abs(dq).min() <= _V_STICK:
+        # Plain Python floats: for n <= 3 joints this is several times faster than
+        # numpy on 2-element arrays, and IEEE float arithmetic in the same order
+        # gives the same bits as the numpy expressions of the general path.
+        dqs = dq.tolist()
+        if min(abs(v) for v in dqs) <= _V_STICK:
             return None
-        fv = self._fv
-        fd = self.robot.forward_dynamics
-        sgn = np.sign(dq)
-        kin = self._fc * sgn
+        qs = q.tolist()
+        taus = tau.tolist()
+        fv = self._fv_list
+        kin = [fc if v > 0.0 else -fc for fc, v in zip(self._fc_list, dqs, strict=True)]
+        aba = self._aba
         half = 0.5 * dt
-        a1 = fd(q, dq, tau - fv * dq - kin)
-        v2 = dq + half * a1
-        a2 = fd(q + half * dq, v2, tau - fv * v2 - kin)
-        v3 = dq + half * a2
-        a3 = fd(q + half * v2, v3, tau - fv * v3 - kin)
-        v4 = dq + dt * a3
-        a4 = fd(q + dt * v3, v4, tau - fv * v4 - kin)
+
+        def accel(qq: list[float], vv: list[float]) -> list[float]:
+            t = [ta - f * v - k for ta, f, v, k in zip(taus, fv, vv, kin, strict=True)]
+            return aba(np.array(qq), np.array(vv), np.array(t)).tolist()
+
+        a1 = accel(qs, dqs)
+        v2 = [v + half * a for v, a in zip(dqs, a1, strict=True)]
+        a2 = accel([x + half * v for x, v in zip(qs, dqs, strict=True)], v2)
+        v3 = [v + half * a for v, a in zip(dqs, a2, strict=True)]
+        a3 = accel([x + half * v for x, v in zip(qs, v2, strict=True)], v3)
+        v4 = [v + dt * a for v, a in zip(dqs, a3, strict=True)]
+        a4 = accel([x + dt * v for x, v in zip(qs, v3, strict=True)], v4)
         s = dt / 6.0
-        dq_new = dq + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        if (sgn * dq_new).min() <= 0.0:
+        dq_new = [
+            v + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            for v, b1, b2, b3, b4 in zip(dqs, a1, a2, a3, a4, strict=True)
+        ]
+        if min((v if k > 0.0 else -v) for v, k in zip(dq_new, kin, strict=True)) <= 0.0:
             return None
-        return q + s * (dq + 2.0 * v2 + 2.0 * v3 + v4), dq_new, False
+        q_new = [
+            x + s * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
+            for x, w1, w2, w3, w4 in zip(qs, dqs, v2, v3, v4, strict=True)
+        ]
+        return np.array(q_new), np.array(dq_new), False
 
     def _locate_stop(
         self,
