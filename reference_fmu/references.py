@@ -280,6 +280,8 @@ class Table3Trajectory:
         self._c = np.asarray(p.c)
         self._w = np.asarray(p.omega)
         self._beta = np.asarray(p.beta)
+        self._a_list, self._b_list, self._c_list = list(p.a), list(p.b), list(p.c)
+        self._w_list, self._beta_list = list(p.omega), list(p.beta)
 
     def _parts(self, t: ArrayLike) -> tuple[np.ndarray, ...]:
         tt = np.asarray(t, dtype=float)[..., None]
@@ -306,24 +308,46 @@ class Table3Trajectory:
         s, ds, dds, sn, cs = self._parts(t)
         w = self._w
         return (
-            (self._b + self._c * sn) * dds
-            + 2.0 * self._c * w * cs * ds
-            - self._c * w**2 * sn * s
+            (self._b + self._c * sn) * dds + 2.0 * self._c * w * cs * ds - self._c * w**2 * sn * s
         )
 
     def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Return ``(qd, dqd, ddqd)`` at time ``t`` (s)."""
+        """Return ``(qd, dqd, ddqd)`` at time ``t`` (s).
+
+        One pass over the shared parts, written per joint in plain floats (this
+        runs every 2.5 ms sample); exp/sin/cos and the powers of t are the numpy
+        evaluations of :meth:`_parts`, and the rest repeats its expressions in the
+        same order, so the values equal those of :meth:`position`,
+        :meth:`velocity` and :meth:`acceleration` to the bit.
+        """
         t = _check_time(t)
-        # One pass over the shared parts (same expressions as position/velocity/
-        # acceleration, so the values are bit-identical).
-        s, ds, dds, sn, cs = self._parts(t)
-        c, w = self._c, self._w
-        amp = self._b + c * sn
-        return (
-            self._a + amp * s,
-            amp * ds + c * w * cs * s,
-            amp * dds + 2.0 * c * w * cs * ds - c * w**2 * sn * s,
-        )
+        tt = np.array([t])
+        e = np.exp(-self._beta * tt**3).tolist()
+        wt = self._w * tt
+        sn = np.sin(wt).tolist()
+        cs = np.cos(wt).tolist()
+        t2 = float((tt**2)[0])
+        t4 = float((tt**4)[0])
+        qd, dqd, ddqd = [], [], []
+        for a, b, c, w, beta, ei, sni, csi in zip(
+            self._a_list,
+            self._b_list,
+            self._c_list,
+            self._w_list,
+            self._beta_list,
+            e,
+            sn,
+            cs,
+            strict=True,
+        ):
+            s = 1.0 - ei
+            ds = 3.0 * beta * t2 * ei
+            dds = (6.0 * beta * t - 9.0 * beta**2 * t4) * ei
+            amp = b + c * sni
+            qd.append(a + amp * s)
+            dqd.append(amp * ds + c * w * csi * s)
+            ddqd.append(amp * dds + 2.0 * c * w * csi * ds - c * w**2 * sni * s)
+        return np.array(qd), np.array(dqd), np.array(ddqd)
 
     def maxima(
         self,
@@ -457,9 +481,7 @@ def planar_jacobian(q2: float, q3: float, l1: float = 0.45, l2: float = 0.45) ->
     return np.array([[l1 * c2 + l2 * c23, l2 * c23], [l1 * s2 + l2 * s23, l2 * s23]])
 
 
-def _jacobian_dot(
-    q2: float, q3: float, dq2: float, dq3: float, l1: float, l2: float
-) -> np.ndarray:
+def _jacobian_dot(q2: float, q3: float, dq2: float, dq3: float, l1: float, l2: float) -> np.ndarray:
     c2, s2 = math.cos(q2), math.sin(q2)
     c23, s23 = math.cos(q2 + q3), math.sin(q2 + q3)
     w23 = dq2 + dq3
@@ -728,9 +750,7 @@ def make_reference(kind: str, **params: object) -> Reference:
         "circle": (CircleParams, lambda p: CartesianCircle(p)),  # type: ignore[arg-type]
     }
     if kind not in builders:
-        raise ParameterError(
-            f"kind must be one of {', '.join(REFERENCE_KINDS)}; got kind={kind!r}"
-        )
+        raise ParameterError(f"kind must be one of {', '.join(REFERENCE_KINDS)}; got kind={kind!r}")
     cls, build = builders[kind]
     try:
         record = cls(**params)

@@ -272,3 +272,15 @@ def test_factory_errors() -> None:
         make_reference("circle", colour="red")
     with pytest.raises(ParameterError, match="period"):
         make_reference("circle", period=0.0)
+
+
+def test_table3_evaluate_equals_position_velocity_acceleration_to_the_bit():
+    """The fast per-sample evaluate repeats the array formulas exactly."""
+    from reference_fmu.references import Table3Trajectory
+
+    traj = Table3Trajectory()
+    for t in np.linspace(0.0, 60.0, 2001):
+        qd, dqd, ddqd = traj.evaluate(float(t))
+        assert np.array_equal(qd, traj.position(t))
+        assert np.array_equal(dqd, traj.velocity(t))
+        assert np.array_equal(ddqd, traj.acceleration(t))
