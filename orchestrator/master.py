@@ -194,7 +194,9 @@ class LoadedFmu:
             instanceName=self.name,
         )
         try:
-            self.slave.instantiate(callbacks=cb, loggingOn=True)  # pythonfmu drops every message otherwise
+            self.slave.instantiate(
+                callbacks=cb, loggingOn=True
+            )  # pythonfmu drops every message otherwise
         except Exception as exc:  # noqa: BLE001 - fmpy raises a bare Exception here
             self.slave = None
             raise SimulationError(
@@ -532,7 +534,9 @@ class System:
                     # vargain FMUs log parameter errors instead of failing the call
                     # (see vargain.fmi_adapter); treat them as a failed initialization.
                     raise SimulationError(
-                        errors[-1] if errors[-1].startswith(comp.name) else f"{comp.name}: {errors[-1]}",
+                        errors[-1]
+                        if errors[-1].startswith(comp.name)
+                        else f"{comp.name}: {errors[-1]}",
                         component=comp.name,
                         time=start_time,
                     )
@@ -567,12 +571,15 @@ class System:
         start_time: float = 0.0,
         parameters: dict[str, dict[str, Any]] | None = None,
         progress: Callable[[float], None] | None = None,
+        record_every: int = 1,
     ) -> SimulationResult:
         """Initialize and run to ``stop_time``; return every recorded signal.
 
-        A fault during the run does not raise: the returned result has
-        ``completed=False``, ``error`` set, and the signals up to the fault.
-        Initialization errors raise :class:`SimulationError`.
+        ``record_every`` keeps every k-th communication point (and the last
+        one) in the result, for long runs with flat memory; every point is
+        still checked for faults.  A fault during the run does not raise: the
+        returned result has ``completed=False``, ``error`` set, and the signals
+        up to the fault.  Initialization errors raise :class:`SimulationError`.
         """
         h = self.spec.step_size
         n_steps = int(round((stop_time - start_time) / h))
@@ -581,10 +588,20 @@ class System:
                 f"stop_time must be at least one step after start_time; got "
                 f"start_time={start_time}, stop_time={stop_time}, step_size={h}"
             )
+        if isinstance(record_every, bool) or not isinstance(record_every, int) or record_every < 1:
+            raise ConfigurationError(
+                f"record_every must be an integer >= 1; got record_every={record_every!r}"
+            )
         self.initialize(start_time, stop_time, parameters)
         n_sig = len(self.signal_names)
-        values = np.empty((n_steps + 1, n_sig))
-        times = start_time + h * np.arange(n_steps + 1)
+        every = record_every
+        rec_steps = np.arange(0, n_steps + 1, every)
+        if rec_steps[-1] != n_steps:
+            rec_steps = np.append(rec_steps, n_steps)
+        values = np.empty((len(rec_steps), n_sig))
+        times = start_time + h * rec_steps
+        scratch = np.empty(n_sig)
+        j = 0  # next row of ``values``
         jacobi = self.spec.mode == "jacobi"
         order = self.order
         fmus = self.fmus
@@ -603,8 +620,9 @@ class System:
         report_every = max(1, n_steps // 100)
         try:
             for k in range(n_steps + 1):
-                t = times[k]
-                row = values[k]
+                t = start_time + h * k
+                recording = k % every == 0 or k == n_steps
+                row = values[j] if recording else scratch
                 if jacobi:
                     phase = "getReal"
                     for name in order:
@@ -644,6 +662,8 @@ class System:
                     row[c0 : c0 + arr[2]] = arr[1]
                 if not np.all(np.abs(row) <= limit):
                     raise _SignalError(self._bad_signal(row, limit), t)
+                if recording:
+                    j += 1
                 if k == n_steps:
                     break
                 phase = "doStep"
@@ -664,16 +684,19 @@ class System:
                 f"{exc.component}: {exc.function} failed ({status}) at t={exc.time:.6g} s"
                 f"{f.last_errors()}"
             )
-            values = values[:k]
-            times = times[:k]
+            values, times = values[:j], times[:j]
         except _SignalError as exc:
             error = f"{exc.message} at t={exc.time:.6g} s (limit {limit:g}); run stopped"
-            values = values[: k + 1]
-            times = times[: k + 1]
+            # keep the offending sample as the last row
+            if recording:
+                values, times = values[: j + 1], times[: j + 1]
+            else:
+                values = np.vstack([values[:j], scratch])
+                times = np.append(times[:j], exc.time)
         except Exception as exc:  # noqa: BLE001 - never lose the recorded signals
-            error = f"{comp_name}: {phase} raised {type(exc).__name__}: {exc} at t={times[k]:.6g} s"
-            values = values[:k]
-            times = times[:k]
+            t_fail = start_time + h * k
+            error = f"{comp_name}: {phase} raised {type(exc).__name__}: {exc} at t={t_fail:.6g} s"
+            values, times = values[:j], times[:j]
         wall = _time.perf_counter() - t0
         if progress is not None:
             progress(float(times[-1]) if len(times) else start_time)

@@ -272,8 +272,21 @@ def test_python_exception_inside_an_fmu_stops_the_run_with_a_diagnosis(integrato
         assert not res.completed
         assert "plant: fmi2DoStep failed (discard) at t=0.25 s" in res.error
         assert "injected fault at t=0.25" in res.error
-        assert len(res.time) == 100 and res.time[-1] == pytest.approx(0.2475)
+        # every sample transferred before the failing doStep is kept, t = 0 ... 0.25 s
+        assert len(res.time) == 101 and res.time[-1] == pytest.approx(0.25)
         k = np.arange(len(res.time))
         np.testing.assert_allclose(res["plant.q[1]"], R - (1 - H * K) ** k * (R - X0), atol=1e-12)
         again = system.run(0.1)
         assert again.completed and len(again.time) == 41
+
+
+def test_record_every_decimates_the_traces_not_the_simulation(integrator_fmu, fmus):
+    spec = _loop_spec(integrator_fmu, fmus, "sampled")
+    with System(spec) as system:
+        full = system.run(0.5)
+        every = system.run(0.5, record_every=7)
+        with pytest.raises(ConfigurationError, match="record_every must be an integer >= 1"):
+            system.run(0.5, record_every=0)
+    rows = list(range(0, 201, 7)) + [200]  # every 7th point and the last one
+    np.testing.assert_array_equal(every.time, full.time[rows])
+    np.testing.assert_array_equal(every.values, full.values[rows])
