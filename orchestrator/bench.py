@@ -59,8 +59,9 @@ def _peak_rss_mb() -> float:
 
 
 # ---------------------------------------------------------------------- RTF
-def bench_rtf(exp_name: str, run: str, mode: str, fmu_dir: Path, repeats: int,
-              stop: float | None = None) -> dict[str, Any]:
+def bench_rtf(
+    exp_name: str, run: str, mode: str, fmu_dir: Path, repeats: int, stop: float | None = None
+) -> dict[str, Any]:
     from orchestrator.master import System
 
     exp, spec = _spec(exp_name, run, fmu_dir, mode)
@@ -74,9 +75,16 @@ def bench_rtf(exp_name: str, run: str, mode: str, fmu_dir: Path, repeats: int,
             walls.append(r.wall_time)
     wall = statistics.median(walls)
     n_steps = round(stop / spec.step_size)
-    return {"experiment": exp_name, "run": run, "mode": mode, "stop_time": stop,
-            "wall_s": wall, "rtf": stop / wall, "us_per_step": wall / n_steps * 1e6,
-            "walls": walls}
+    return {
+        "experiment": exp_name,
+        "run": run,
+        "mode": mode,
+        "stop_time": stop,
+        "wall_s": wall,
+        "rtf": stop / wall,
+        "us_per_step": wall / n_steps * 1e6,
+        "walls": walls,
+    }
 
 
 # ---------------------------------------------------------------------- breakdown
@@ -157,8 +165,13 @@ def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict
         ),
         "recording + loop": per_step["recording"] + per_step["loop overhead"],
     }
-    return {"experiment": exp_name, "run": run, "us_per_step_total": total / n_steps * 1e6,
-            "calls_us_per_step": per_step, "groups_us_per_step": groups}
+    return {
+        "experiment": exp_name,
+        "run": run,
+        "us_per_step_total": total / n_steps * 1e6,
+        "calls_us_per_step": per_step,
+        "groups_us_per_step": groups,
+    }
 
 
 # ---------------------------------------------------------------------- plain loop
@@ -220,8 +233,9 @@ def make_cores(exp_name: str, run: str, fmu_dir: Path) -> tuple[Any, Any, Any]:
     tpl = default_reference_params(a["reference_kind"], a["n_joints"])
     flat = fill(record_to_flat(tpl, skip=()), comps["reference"].parameters, ref_fmi_name)
     rec = flat_to_record(tpl, flat, skip=())
-    ref = make_reference(a["reference_kind"],
-                         **{f.name: getattr(rec, f.name) for f in dataclasses.fields(rec)})
+    ref = make_reference(
+        a["reference_kind"], **{f.name: getattr(rec, f.name) for f in dataclasses.fields(rec)}
+    )
     return plant, law, ref
 
 
@@ -241,8 +255,9 @@ def plain_loop(plant: Any, law: Any, ref: Any, h: float, n_steps: int) -> tuple[
     return time.perf_counter() - t0, qs
 
 
-def bench_boundary(exp_name: str, run: str, fmu_dir: Path, repeats: int,
-                   stop: float | None = None) -> dict[str, Any]:
+def bench_boundary(
+    exp_name: str, run: str, fmu_dir: Path, repeats: int, stop: float | None = None
+) -> dict[str, Any]:
     from orchestrator.master import System
 
     exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
@@ -258,8 +273,14 @@ def bench_boundary(exp_name: str, run: str, fmu_dir: Path, repeats: int,
             fmu.append(r.wall_time)
     q_fmu = r.signal("plant", "q", plant.n)
     p, f = statistics.median(plain), statistics.median(fmu)
-    return {"experiment": exp_name, "run": run, "plain_wall_s": p, "fmu_wall_s": f,
-            "ratio": f / p, "max_abs_q_difference": float(np.max(np.abs(q_fmu - qs)))}
+    return {
+        "experiment": exp_name,
+        "run": run,
+        "plain_wall_s": p,
+        "fmu_wall_s": f,
+        "ratio": f / p,
+        "max_abs_q_difference": float(np.max(np.abs(q_fmu - qs))),
+    }
 
 
 # ---------------------------------------------------------------------- libcosim
@@ -307,25 +328,45 @@ print(json.dumps({"walls": walls, "ok": bool(ok)}))
 """
 
 
-def bench_libcosim(exp_name: str, run: str, fmu_dir: Path, repeats: int,
-                   stop: float) -> dict[str, Any]:
+def bench_libcosim(
+    exp_name: str, run: str, fmu_dir: Path, repeats: int, stop: float
+) -> dict[str, Any]:
     try:
         import libcosimpy  # noqa: F401
     except ImportError as exc:
         return {"available": False, "error": str(exc)}
     proc = subprocess.run(
-        [sys.executable, "-c", _LIBCOSIM_CHILD, exp_name, run, str(fmu_dir), str(stop),
-         str(repeats)],
-        capture_output=True, text=True, timeout=1800, check=False,
+        [
+            sys.executable,
+            "-c",
+            _LIBCOSIM_CHILD,
+            exp_name,
+            run,
+            str(fmu_dir),
+            str(stop),
+            str(repeats),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=1800,
+        check=False,
     )
     if proc.returncode != 0:
         return {"available": True, "error": (proc.stderr or proc.stdout)[-2000:]}
     data = json.loads(proc.stdout.strip().splitlines()[-1])
     lib = statistics.median(data["walls"]) * (round(stop / 0.0025)) / (round(stop / 0.0025) - 1)
     ours = bench_rtf(exp_name, run, "jacobi", fmu_dir, repeats, stop)
-    return {"available": True, "experiment": exp_name, "run": run, "stop_time": stop,
-            "libcosim_wall_s": lib, "libcosim_rtf": stop / lib, "ours_jacobi_wall_s":
-            ours["wall_s"], "ours_jacobi_rtf": ours["rtf"], "speedup": lib / ours["wall_s"]}
+    return {
+        "available": True,
+        "experiment": exp_name,
+        "run": run,
+        "stop_time": stop,
+        "libcosim_wall_s": lib,
+        "libcosim_rtf": stop / lib,
+        "ours_jacobi_wall_s": ours["wall_s"],
+        "ours_jacobi_rtf": ours["rtf"],
+        "speedup": lib / ours["wall_s"],
+    }
 
 
 # ---------------------------------------------------------------------- memory
@@ -341,8 +382,48 @@ def bench_memory(fmu_dir: Path, runs: int = 100, stop: float = 1.0) -> dict[str,
             system.run(stop)
         gc.collect()
         rss1 = _rss_mb()
-    return {"runs": runs, "stop_time": stop, "rss_start_mb": rss0, "rss_end_mb": rss1,
-            "rss_growth_mb": rss1 - rss0, "peak_rss_mb": _peak_rss_mb()}
+    return {
+        "runs": runs,
+        "stop_time": stop,
+        "rss_start_mb": rss0,
+        "rss_end_mb": rss1,
+        "rss_growth_mb": rss1 - rss0,
+        "peak_rss_mb": _peak_rss_mb(),
+    }
+
+
+def bench_long_run(fmu_dir: Path, stop: float = 3600.0, record_every: int = 400) -> dict[str, Any]:
+    """One long run of sofpd-vs-pd/sofpd (default 1 h simulated, 1.44 M steps).
+
+    Records every ``record_every``-th point (1 s by default) and samples the
+    RSS at every 1 % of progress: memory must stay flat.
+    """
+    from orchestrator.master import System
+
+    _, spec = _spec("sofpd-vs-pd", "sofpd", fmu_dir)
+    samples: list[tuple[float, float]] = []
+    with System(spec) as system:
+        system.run(1.0)  # warm-up: imports, caches
+        gc.collect()
+        rss0 = _rss_mb()
+        res = system.run(
+            stop, record_every=record_every, progress=lambda t: samples.append((t, _rss_mb()))
+        )
+    rss = [r for _, r in samples]
+    return {
+        "stop_time": stop,
+        "steps": int(round(stop / spec.step_size)),
+        "completed": res.completed,
+        "error": res.error,
+        "wall_s": res.wall_time,
+        "rtf": stop / res.wall_time,
+        "rss_start_mb": rss0,
+        "rss_max_mb": max(rss),
+        "rss_end_mb": rss[-1],
+        "rss_growth_mb": rss[-1] - rss0,
+        "rss_growth_second_half_mb": rss[-1] - rss[len(rss) // 2],
+        "rows_recorded": len(res.time),
+    }
 
 
 # ---------------------------------------------------------------------- machine
@@ -363,8 +444,13 @@ def machine_info() -> dict[str, Any]:
             pkgs[p] = version(p)
         except PackageNotFoundError:
             pkgs[p] = None
-    return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
-            "platform": platform.platform(), "packages": pkgs}
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "packages": pkgs,
+    }
 
 
 # ---------------------------------------------------------------------- CLI
@@ -373,15 +459,21 @@ def run_all(fmu_dir: Path, repeats: int = 5, quick: bool = False) -> dict[str, A
 
     build_all(Path(fmu_dir))
     short = 2.0 if quick else None
-    out: dict[str, Any] = {"machine": machine_info(), "rtf": [], "breakdown": [],
-                           "boundary": [], "libcosim": []}
+    out: dict[str, Any] = {
+        "machine": machine_info(),
+        "rtf": [],
+        "breakdown": [],
+        "boundary": [],
+        "libcosim": [],
+    }
     for exp_name, run in CASES:
         for mode in ("sampled", "jacobi"):
             out["rtf"].append(bench_rtf(exp_name, run, mode, fmu_dir, repeats, short))
         out["breakdown"].append(bench_breakdown(exp_name, run, fmu_dir, short or 5.0))
         out["boundary"].append(bench_boundary(exp_name, run, fmu_dir, repeats, short))
-    out["libcosim"].append(bench_libcosim("sofpd-vs-pd", "sofpd", fmu_dir,
-                                          min(repeats, 3), short or 5.0))
+    out["libcosim"].append(
+        bench_libcosim("sofpd-vs-pd", "sofpd", fmu_dir, min(repeats, 3), short or 5.0)
+    )
     out["memory"] = bench_memory(fmu_dir, runs=20 if quick else 100)
     return out
 
@@ -391,36 +483,64 @@ def format_table(res: dict[str, Any]) -> str:
     lines = [f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}", ""]
     lines.append(f"{'case':<28}{'mode':<9}{'stop s':>7}{'wall s':>9}{'RTF':>8}{'us/step':>9}")
     for r in res["rtf"]:
-        lines.append(f"{r['experiment'] + '/' + r['run']:<28}{r['mode']:<9}{r['stop_time']:>7g}"
-                     f"{r['wall_s']:>9.3f}{r['rtf']:>8.1f}{r['us_per_step']:>9.1f}")
+        lines.append(
+            f"{r['experiment'] + '/' + r['run']:<28}{r['mode']:<9}{r['stop_time']:>7g}"
+            f"{r['wall_s']:>9.3f}{r['rtf']:>8.1f}{r['us_per_step']:>9.1f}"
+        )
     for b in res["breakdown"]:
-        lines += ["", f"per-step breakdown, {b['experiment']}/{b['run']} (sampled), "
-                  f"{b['us_per_step_total']:.1f} us/step:"]
+        lines += [
+            "",
+            f"per-step breakdown, {b['experiment']}/{b['run']} (sampled), "
+            f"{b['us_per_step_total']:.1f} us/step:",
+        ]
         for k, v in b["groups_us_per_step"].items():
             lines.append(f"  {k:<36}{v:8.1f} us")
-        lines.append("  calls: " + ", ".join(f"{k} {v:.1f}" for k, v in
-                                               b["calls_us_per_step"].items()))
+        lines.append(
+            "  calls: " + ", ".join(f"{k} {v:.1f}" for k, v in b["calls_us_per_step"].items())
+        )
     lines.append("")
     for b in res["boundary"]:
-        lines.append(f"FMU boundary {b['experiment']}/{b['run']}: FMU {b['fmu_wall_s']:.3f} s / "
-                     f"plain {b['plain_wall_s']:.3f} s = {b['ratio']:.2f}x "
-                     f"(max |q_fmu - q_plain| = {b['max_abs_q_difference']:.1e} rad)")
+        lines.append(
+            f"FMU boundary {b['experiment']}/{b['run']}: FMU {b['fmu_wall_s']:.3f} s / "
+            f"plain {b['plain_wall_s']:.3f} s = {b['ratio']:.2f}x "
+            f"(max |q_fmu - q_plain| = {b['max_abs_q_difference']:.1e} rad)"
+        )
     for c in res["libcosim"]:
         if "speedup" in c:
-            lines.append(f"libcosim {c['experiment']}/{c['run']} ({c['stop_time']:g} s): "
-                         f"libcosim {c['libcosim_wall_s']:.3f} s, ours (jacobi) "
-                         f"{c['ours_jacobi_wall_s']:.3f} s: ours {c['speedup']:.2f}x faster")
+            lines.append(
+                f"libcosim {c['experiment']}/{c['run']} ({c['stop_time']:g} s): "
+                f"libcosim {c['libcosim_wall_s']:.3f} s, ours (jacobi) "
+                f"{c['ours_jacobi_wall_s']:.3f} s: ours {c['speedup']:.2f}x faster"
+            )
         else:
             lines.append(f"libcosim: not measured ({c.get('error', '')[:300]})")
     mm = res["memory"]
-    lines.append(f"memory: {mm['runs']} x {mm['stop_time']:g} s runs: RSS "
-                 f"{mm['rss_start_mb']:.1f} -> {mm['rss_end_mb']:.1f} MB "
-                 f"(growth {mm['rss_growth_mb']:+.1f} MB), peak RSS {mm['peak_rss_mb']:.1f} MB")
+    lines.append(
+        f"memory: {mm['runs']} x {mm['stop_time']:g} s runs: RSS "
+        f"{mm['rss_start_mb']:.1f} -> {mm['rss_end_mb']:.1f} MB "
+        f"(growth {mm['rss_growth_mb']:+.1f} MB), peak RSS {mm['peak_rss_mb']:.1f} MB"
+    )
     return "\n".join(lines)
 
 
 def bench_cli(args: Any) -> int:
-    """``vargain bench [--json] [--repeats N] [--quick] [--fmus DIR]``."""
+    """``vargain bench [--json] [--repeats N] [--quick] [--fmus DIR] [--long S]``."""
+    if getattr(args, "long", None):
+        from vargain.build import build_all
+
+        build_all(Path(args.fmus))
+        res = bench_long_run(Path(args.fmus), stop=float(args.long))
+        if args.json:
+            print(json.dumps(res, indent=1))
+        else:
+            print(
+                f"long run sofpd-vs-pd/sofpd: {res['stop_time']:g} s simulated, {res['steps']} "
+                f"steps, completed={res['completed']}, wall {res['wall_s']:.1f} s "
+                f"(RTF {res['rtf']:.1f}); RSS {res['rss_start_mb']:.1f} -> "
+                f"{res['rss_end_mb']:.1f} MB (max {res['rss_max_mb']:.1f}, growth "
+                f"{res['rss_growth_mb']:+.1f} MB, second half {res['rss_growth_second_half_mb']:+.1f} MB)"
+            )
+        return 0
     repeats = max(1, int(args.repeats))
     if args.quick:
         repeats = min(repeats, 2)

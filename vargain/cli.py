@@ -143,6 +143,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--fmus", default=str(DEFAULT_FMU_DIR))
     p.add_argument("--quick", action="store_true", help="fewer repeats and shorter runs")
+    p.add_argument(
+        "--long",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="instead: one long run (e.g. 3600 = 1 h, 1.44 M steps) with RSS sampling",
+    )
     p.set_defaults(func=_cmd_bench)
     return parser
 
