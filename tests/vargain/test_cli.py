@@ -109,3 +109,71 @@ def test_run_into_unwritable_folder_is_a_clear_error(tmp_path, fmu_dir, capsys):
     )
     assert code == 2
     assert "vargain: error:" in capsys.readouterr().err
+
+
+def _variant(tmp_path, mutate):
+    import tomli_w
+
+    from orchestrator.experiments import experiment_to_dict, load_experiment
+
+    data = experiment_to_dict(load_experiment("sofpd-vs-pd"))
+    data["stop_time"] = 0.05
+    data["metrics"]["windows"] = {}
+    data["claims"] = []
+    mutate(data, tmp_path)
+    path = tmp_path / "variant.toml"
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def _junk_fmu(d, tmp_path):
+    junk = tmp_path / "junk.fmu"
+    junk.write_text("not an archive")
+    d["plant"]["fmu"] = str(junk)
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize(
+    ("mutate", "code", "message"),
+    [
+        (lambda d, p: d["controllers"][0].update(fmu="sofpd9"), 2, "unknown FMU 'sofpd9'"),
+        (lambda d, p: d["plant"].update(fmu=str(p / "missing.fmu")), 2, "does not exist"),
+        (_junk_fmu, 2, "is not an FMU (not a zip archive)"),
+        (
+            lambda d, p: d.update(connections=["plant.q[*] -> controller.dq[*]"]),
+            2,
+            "unit mismatch rad -> rad/s",
+        ),
+        (
+            lambda d, p: d["controllers"][0].update(parameters={"k_pl": 1200.0, "k_pu": 1100.0}),
+            1,
+            "k_pl must be < k_pu; got k_pl=1200, k_pu=1100",
+        ),
+        (
+            lambda d, p: d["plant"].update(parameters={"payload": -1.0}),
+            1,
+            "payload must be >= 0; got payload=-1",
+        ),
+        (
+            lambda d, p: d["controllers"][0].update(parameters={"k_nope": 1.0}),
+            2,
+            "unknown parameter 'k_nope'",
+        ),
+    ],
+)
+def test_bad_experiment_inputs_on_the_cli(tmp_path, fmu_dir, mutate, code, message):
+    path = _variant(tmp_path, mutate)
+    proc = _run(
+        "run",
+        str(path),
+        "--fmus",
+        str(fmu_dir),
+        "--out",
+        str(tmp_path / "out"),
+        "--quiet",
+        "--no-plots",
+        cwd=tmp_path,
+    )
+    assert proc.returncode == code, proc.stderr
+    assert message in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
