@@ -186,5 +186,5 @@ def test_circle_variable_gains_track_better(tmp_path, fmu_dir):
 def test_run_refuses_an_unwritable_output_folder(tmp_path):
     target = tmp_path / "file"
     target.write_text("x")
-    with pytest.raises((ConfigurationError, OSError)):
+    with pytest.raises(ConfigurationError, match=r"cannot create output folder .*file/sub"):
         run_experiment(load_experiment("sofpd-vs-pd"), target / "sub", fmu_dir=Path("nowhere"))
