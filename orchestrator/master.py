@@ -415,7 +415,6 @@ class System:
             raise ConfigurationError("the system cannot run:\n  - " + "\n  - ".join(problems))
         self.order = _component_order(spec, self.fmus)
         self._prepare_transfers()
-        self.instantiated = False
 
     @staticmethod
     def _load(comp: Component, unzipdir: str | None) -> LoadedFmu:
@@ -550,7 +549,6 @@ class System:
                     component=comp.name,
                     time=start_time,
                 ) from None
-        self.instantiated = True
 
     def close(self) -> None:
         """Free every instance (safe after failures)."""

@@ -35,8 +35,6 @@ CONTROLLER_FMUS = (
     ("tanh", 3),
 )
 
-REPO_PACKAGES = ("vargain", "plant_fmu", "controller_fmu", "reference_fmu", "orchestrator")
-
 
 @dataclass(frozen=True)
 class FmuSpec:

@@ -269,10 +269,6 @@ class VargainSlave(Fmi2Slave):
         """Log ``message`` with ``fmi2Error`` status (category logStatusError)."""
         self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
 
-    def log_warning(self, message: str) -> None:
-        """Log ``message`` with ``fmi2Warning`` status."""
-        self.log(f"{self.instance_name}: {message}", Fmi2Status.warning)
-
     # ------------------------------------------------------------------ stepping
     def do_step(self, current_time: float, step_size: float) -> bool:
         """FMI doStep; never raises (see module docstring)."""
