@@ -100,17 +100,15 @@ def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict
         n_steps = round(stop / h)
         fmus, order = system.fmus, system.order
         out_arrays, in_early, in_late = system.out_arrays, system.in_early, system.in_late
-        caches = {n: a[1] for n, a in out_arrays.items()}
         acc: dict[str, float] = {}
 
         def add(key: str, dt: float) -> None:
             acc[key] = acc.get(key, 0.0) + dt
 
         def set_inputs(name: str, plan: Any) -> None:
-            vrs, vals, n, sources = plan
+            vrs, vals, n = plan[0], plan[1], plan[2]
             t0 = pc()
-            for j, (src, pos) in enumerate(sources):
-                vals[j] = caches[src][pos]
+            system.copy_inputs(plan)
             t1 = pc()
             f = fmus[name]
             f._set(f._c, vrs, n, vals)
@@ -119,7 +117,6 @@ def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict
             add(f"{name}.setReal", t2 - t1)
 
         values = np.empty((n_steps + 1, len(system.signal_names)))
-        cols = system._col
         t_start = pc()
         for k in range(n_steps + 1):
             t = k * h
@@ -137,9 +134,7 @@ def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict
                 set_inputs(name, plan)
             t0 = pc()
             row = values[k]
-            for name, arr in out_arrays.items():
-                c0 = cols[name]
-                row[c0 : c0 + arr[2]] = arr[1]
+            system.fill_row(row)
             np.all(np.abs(row) <= spec.divergence_limit)
             add("recording", pc() - t0)
             if k == n_steps:

@@ -465,6 +465,9 @@ class System:
                 needed[comp].append(var)
         self.out_names = needed
         self.out_arrays = {n: fmus[n].real_array(v) for n, v in needed.items() if v}
+        # numpy views of the ctypes value buffers (no copies): getReal writes into
+        # them, recording and input transfers read them
+        self.out_views = {n: np.ctypeslib.as_array(a[1]) for n, a in self.out_arrays.items()}
         # Per destination: its inputs and where each comes from (component, position).
         # ``in_plan`` sets every input at once (jacobi).  For the sampled sweep the
         # inputs are split: ``in_early`` come from components earlier in the
@@ -486,8 +489,13 @@ class System:
             ):
                 if group:
                     vrs, vals, n = fmus[dst].real_array([c.dst_var for c in group])
-                    sources = [(c.src, needed[c.src].index(c.src_var)) for c in group]
-                    target[dst] = (vrs, vals, n, sources)
+                    by_src: dict[str, tuple[list[int], list[int]]] = {}
+                    for j, c in enumerate(group):
+                        spos, dpos = by_src.setdefault(c.src, ([], []))
+                        spos.append(needed[c.src].index(c.src_var))
+                        dpos.append(j)
+                    copies = [(src, np.array(sp), np.array(dp)) for src, (sp, dp) in by_src.items()]
+                    target[dst] = (vrs, vals, n, np.ctypeslib.as_array(vals), copies)
         # Recorded columns: every needed output of every component, in spec order.
         self.signal_names = [f"{n}.{v}" for n in fmus for v in needed[n]]
         self.signal_units = []
@@ -607,9 +615,7 @@ class System:
         in_plan = self.in_plan
         in_early = self.in_early
         in_late = self.in_late
-        cols = self._col
         limit = self.spec.divergence_limit
-        caches: dict[str, Any] = {n: a[1] for n, a in out_arrays.items()}
         error: str | None = None
         k = 0
         t0 = _time.perf_counter()
@@ -636,14 +642,14 @@ class System:
                         comp_name = name
                         plan = in_plan.get(name)
                         if plan is not None:
-                            self._apply_inputs(name, plan, caches, t)
+                            self._apply_inputs(name, plan, t)
                 else:
                     for name in order:
                         comp_name = name
                         plan = in_early.get(name)
                         if plan is not None:
                             phase = "setReal"
-                            self._apply_inputs(name, plan, caches, t)
+                            self._apply_inputs(name, plan, t)
                         arr = out_arrays.get(name)
                         if arr is not None:
                             phase = "getReal"
@@ -654,10 +660,8 @@ class System:
                     phase = "setReal"
                     for name, plan in in_late.items():
                         comp_name = name
-                        self._apply_inputs(name, plan, caches, t)
-                for name, arr in out_arrays.items():
-                    c0 = cols[name]
-                    row[c0 : c0 + arr[2]] = arr[1]
+                        self._apply_inputs(name, plan, t)
+                self.fill_row(row)
                 if not np.all(np.abs(row) <= limit):
                     raise _SignalError(self._bad_signal(row, limit), t)
                 if recording:
@@ -708,10 +712,23 @@ class System:
             wall_time=wall,
         )
 
-    def _apply_inputs(self, name: str, plan: Any, caches: dict[str, Any], t: float) -> None:
-        vrs, vals, n, sources = plan
-        for j, (src, pos) in enumerate(sources):
-            vals[j] = caches[src][pos]
+    def copy_inputs(self, plan: Any) -> None:
+        """Gather a destination's input values from its sources' output buffers."""
+        views = self.out_views
+        view = plan[3]
+        for src, spos, dpos in plan[4]:
+            view[dpos] = views[src][spos]
+
+    def fill_row(self, row: np.ndarray) -> None:
+        """Copy every output buffer into one recorded row."""
+        cols = self._col
+        for name, view in self.out_views.items():
+            c0 = cols[name]
+            row[c0 : c0 + len(view)] = view
+
+    def _apply_inputs(self, name: str, plan: Any, t: float) -> None:
+        self.copy_inputs(plan)
+        vrs, vals, n = plan[0], plan[1], plan[2]
         f = self.fmus[name]
         st = f._set(f._c, vrs, n, vals)
         if st > 1:
