@@ -258,6 +258,7 @@ class PlantCore:
         self._fv_list = self._fv.tolist()
         self._fc_list = self._fc.tolist()
         self._aba = self.robot.forward_dynamics
+        self._buf_q, self._buf_v, self._buf_t = np.zeros(n), np.zeros(n), np.zeros(n)
         self._zeros = np.zeros(n)
         self.reset()
 
@@ -552,11 +553,14 @@ class PlantCore:
         fv = self._fv_list
         kin = [fc if v > 0.0 else -fc for fc, v in zip(self._fc_list, dqs, strict=True)]
         aba = self._aba
+        bq, bv, bt = self._buf_q, self._buf_v, self._buf_t  # reused aba arguments
         half = 0.5 * dt
 
         def accel(qq: list[float], vv: list[float]) -> list[float]:
-            t = [ta - f * v - k for ta, f, v, k in zip(taus, fv, vv, kin, strict=True)]
-            return aba(np.array(qq), np.array(vv), np.array(t)).tolist()
+            bq[:] = qq
+            bv[:] = vv
+            bt[:] = [ta - f * v - k for ta, f, v, k in zip(taus, fv, vv, kin, strict=True)]
+            return aba(bq, bv, bt).tolist()
 
         a1 = accel(qs, dqs)
         v2 = [v + half * a for v, a in zip(dqs, a1, strict=True)]
