@@ -131,9 +131,7 @@ def _read_joint_parameters(
         tau_max[i] = check_positive(f"{jname} effort limit", float(limit.get("effort")))
         dyn = elem.find("dynamics")
         if dyn is not None:
-            fv[i] = check_positive(
-                f"{jname} damping", float(dyn.get("damping", 0.0)), strict=False
-            )
+            fv[i] = check_positive(f"{jname} damping", float(dyn.get("damping", 0.0)), strict=False)
             fc[i] = check_positive(
                 f"{jname} friction", float(dyn.get("friction", 0.0)), strict=False
             )

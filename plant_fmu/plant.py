@@ -76,6 +76,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_fmu.model import ROBOTS, RobotModel, load_robot, robot_dof
+from plant_fmu.rk4_kernel import moving_kernel
 from vargain.errors import ParameterError
 from vargain.validation import as_vector, check_int, check_positive
 
@@ -140,9 +141,7 @@ class PlantParams:
             allowed = ", ".join(repr(r) for r in ROBOTS)
             raise ParameterError(f"robot must be one of {allowed}; got robot={self.robot!r}")
         n = robot_dof(self.robot)
-        if isinstance(self.substeps, bool) or not isinstance(
-            self.substeps, (int, np.integer)
-        ):
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)):
             raise ParameterError(
                 f"substeps must be an integer >= 1; got substeps={self.substeps!r}"
             )
@@ -153,9 +152,7 @@ class PlantParams:
                 raise ParameterError(f"{name} must be True or False; got {name}={value!r}")
             object.__setattr__(self, name, bool(value))
         object.__setattr__(self, "encoder_counts_per_rev", self._check_counts(n))
-        object.__setattr__(
-            self, "payload", check_positive("payload", self.payload, strict=False)
-        )
+        object.__setattr__(self, "payload", check_positive("payload", self.payload, strict=False))
         object.__setattr__(
             self,
             "friction_scale",
@@ -259,6 +256,7 @@ class PlantCore:
         self._fc_list = self._fc.tolist()
         self._aba = self.robot.forward_dynamics
         self._buf_q, self._buf_v, self._buf_t = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._kernel = moving_kernel(n, _V_STICK)
         self._zeros = np.zeros(n)
         self.reset()
 
@@ -347,12 +345,7 @@ class PlantCore:
             for _ in range(self.params.substeps):
                 q, dq = self._rk4_smooth(q, dq, tau_v, dt, fv)
         else:
-            for _ in range(self.params.substeps):
-                q, dq, held = self._substep_stick_slip(q, dq, tau_v, dt)
-                if held:
-                    # Every joint held for a whole substep: the next substeps start from
-                    # the same q, q' = 0 and tau, so they would hold too.
-                    break
+            q, dq = self._advance_stick_slip(q, dq, tau_v, dt)
             self.stuck = dq == 0.0
         self.q, self.dq = q, dq
         self.t += h
@@ -493,6 +486,33 @@ class PlantCore:
             dq_new[stuck] = 0.0
         return q_new, dq_new
 
+    def _advance_stick_slip(
+        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """All ``substeps`` substeps of one communication step (steps 1–3).
+
+        Substeps in which every joint slides throughout run in the unrolled kernel
+        of :mod:`plant_fmu.rk4_kernel` (the same arithmetic as the general path, so
+        bit-identical); the others take :meth:`_substep_stick_slip`.
+        """
+        count = self.params.substeps
+        kernel, aba, fv, fc = self._kernel, self._aba, self._fv_list, self._fc_list
+        bq, bv, bt = self._buf_q, self._buf_v, self._buf_t
+        qs, dqs, taus = q.tolist(), dq.tolist(), tau.tolist()
+        while True:
+            done, qs, dqs = kernel(qs, dqs, taus, dt, count, aba, bq, bv, bt, fv, fc)
+            q, dq = np.array(qs), np.array(dqs)
+            count -= done
+            if count == 0:
+                return q, dq
+            q, dq, held = self._substep_stick_slip(q, dq, tau, dt)
+            count -= 1
+            if held or count == 0:
+                # held: every joint held for a whole substep; the next substeps start
+                # from the same q, q' = 0 and tau, so they would hold too.
+                return q, dq
+            qs, dqs = q.tolist(), dq.tolist()
+
     def _substep_stick_slip(
         self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, dt: float
     ) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -501,9 +521,6 @@ class PlantCore:
         Returns the new ``q``, ``q'`` and whether every joint was held throughout (the
         state is then exactly unchanged).
         """
-        fast = self._substep_moving(q, dq, tau, dt)
-        if fast is not None:
-            return fast
         dq = dq.copy()
         remaining = dt
         for _ in range(2 * self.n + 2):
@@ -529,58 +546,6 @@ class PlantCore:
         q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, self._fc * sgn)
         dq1[(~stuck) & (sgn * dq1 < 0.0)] = 0.0
         return q1, dq1, False
-
-    def _substep_moving(
-        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, dt: float
-    ) -> tuple[np.ndarray, np.ndarray, bool] | None:
-        """Fast path of :meth:`_substep_stick_slip` when every joint moves throughout.
-
-        If every ``|q'_i| > _V_STICK`` (no joint stuck, none snapped) the general
-        path selects the all-free mode with ``sgn = sign(q')`` and, when no joint
-        reverses inside the substep, returns the plain RK4 step.  This does the same
-        arithmetic in the same order (so bit-identical results) without the mode
-        bookkeeping; it returns ``None`` when a stop event may occur, and the caller
-        then runs the general path from the unchanged inputs.
-        """
-        # Plain Python floats: for n <= 3 joints this is several times faster than
-        # numpy on 2-element arrays, and IEEE float arithmetic in the same order
-        # gives the same bits as the numpy expressions of the general path.
-        dqs = dq.tolist()
-        if min(abs(v) for v in dqs) <= _V_STICK:
-            return None
-        qs = q.tolist()
-        taus = tau.tolist()
-        fv = self._fv_list
-        kin = [fc if v > 0.0 else -fc for fc, v in zip(self._fc_list, dqs, strict=True)]
-        aba = self._aba
-        bq, bv, bt = self._buf_q, self._buf_v, self._buf_t  # reused aba arguments
-        half = 0.5 * dt
-
-        def accel(qq: list[float], vv: list[float]) -> list[float]:
-            bq[:] = qq
-            bv[:] = vv
-            bt[:] = [ta - f * v - k for ta, f, v, k in zip(taus, fv, vv, kin, strict=True)]
-            return aba(bq, bv, bt).tolist()
-
-        a1 = accel(qs, dqs)
-        v2 = [v + half * a for v, a in zip(dqs, a1, strict=True)]
-        a2 = accel([x + half * v for x, v in zip(qs, dqs, strict=True)], v2)
-        v3 = [v + half * a for v, a in zip(dqs, a2, strict=True)]
-        a3 = accel([x + half * v for x, v in zip(qs, v2, strict=True)], v3)
-        v4 = [v + dt * a for v, a in zip(dqs, a3, strict=True)]
-        a4 = accel([x + dt * v for x, v in zip(qs, v3, strict=True)], v4)
-        s = dt / 6.0
-        dq_new = [
-            v + s * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            for v, b1, b2, b3, b4 in zip(dqs, a1, a2, a3, a4, strict=True)
-        ]
-        if min((v if k > 0.0 else -v) for v, k in zip(dq_new, kin, strict=True)) <= 0.0:
-            return None
-        q_new = [
-            x + s * (w1 + 2.0 * w2 + 2.0 * w3 + w4)
-            for x, w1, w2, w3, w4 in zip(qs, dqs, v2, v3, v4, strict=True)
-        ]
-        return np.array(q_new), np.array(dq_new), False
 
     def _locate_stop(
         self,

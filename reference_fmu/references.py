@@ -252,6 +252,9 @@ def _maximize(
     return best_t, best_y
 
 
+_POWERS_3_4 = np.array([3.0, 4.0])
+
+
 class Table3Trajectory:
     """SOF-PD paper's desired trajectory (section 4.2, Table 3).
 
@@ -280,8 +283,14 @@ class Table3Trajectory:
         self._c = np.asarray(p.c)
         self._w = np.asarray(p.omega)
         self._beta = np.asarray(p.beta)
-        self._a_list, self._b_list, self._c_list = list(p.a), list(p.b), list(p.c)
-        self._w_list, self._beta_list = list(p.omega), list(p.beta)
+        self._neg_beta = -self._beta
+        # per-joint constant products of :meth:`evaluate`, each formed exactly as the
+        # leading factors of the expressions in _parts/velocity/acceleration
+        # (left to right), so the results are unchanged to the bit
+        self._coeffs = tuple(
+            (a, b, c, c * w, 2.0 * c * w, c * w**2, 3.0 * beta, 6.0 * beta, 9.0 * beta**2)
+            for a, b, c, w, beta in zip(p.a, p.b, p.c, p.omega, p.beta, strict=True)
+        )
 
     def _parts(self, t: ArrayLike) -> tuple[np.ndarray, ...]:
         tt = np.asarray(t, dtype=float)[..., None]
@@ -321,32 +330,23 @@ class Table3Trajectory:
         :meth:`velocity` and :meth:`acceleration` to the bit.
         """
         t = _check_time(t)
-        tt = np.array([t])
-        e = np.exp(-self._beta * tt**3).tolist()
-        wt = self._w * tt
+        t3, t4 = np.power(t, _POWERS_3_4).tolist()  # as tt**3, tt**4 (same numpy power)
+        t2 = t * t  # numpy's tt**2 is the square t * t
+        e = np.exp(self._neg_beta * t3).tolist()
+        wt = self._w * t
         sn = np.sin(wt).tolist()
         cs = np.cos(wt).tolist()
-        t2 = float((tt**2)[0])
-        t4 = float((tt**4)[0])
         qd, dqd, ddqd = [], [], []
-        for a, b, c, w, beta, ei, sni, csi in zip(
-            self._a_list,
-            self._b_list,
-            self._c_list,
-            self._w_list,
-            self._beta_list,
-            e,
-            sn,
-            cs,
-            strict=True,
+        for (a, b, c, cw, cw2x2, cw2, beta3, beta6, beta2x9), ei, sni, csi in zip(
+            self._coeffs, e, sn, cs, strict=True
         ):
             s = 1.0 - ei
-            ds = 3.0 * beta * t2 * ei
-            dds = (6.0 * beta * t - 9.0 * beta**2 * t4) * ei
+            ds = beta3 * t2 * ei  # 3.0 * beta * t2 * ei
+            dds = (beta6 * t - beta2x9 * t4) * ei  # (6 beta t - 9 beta^2 t^4) e
             amp = b + c * sni
             qd.append(a + amp * s)
-            dqd.append(amp * ds + c * w * csi * s)
-            ddqd.append(amp * dds + 2.0 * c * w * csi * ds - c * w**2 * sni * s)
+            dqd.append(amp * ds + cw * csi * s)
+            ddqd.append(amp * dds + cw2x2 * csi * ds - cw2 * sni * s)
         return np.array(qd), np.array(dqd), np.array(ddqd)
 
     def maxima(

@@ -173,6 +173,9 @@ def check_bool(name: str, value: object) -> bool:
     return bool(value)
 
 
+_FLOAT = np.dtype(float)
+
+
 def check_input(name: str, value: object, n: int) -> np.ndarray:
     """Validate a per-joint input signal; return a float copy of shape ``(n,)``.
 
@@ -182,11 +185,16 @@ def check_input(name: str, value: object, n: int) -> np.ndarray:
         If the shape is wrong or an entry is not finite; the message names the
         input and the (1-based) joint.
     """
-    try:
-        arr = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be {n} real numbers; got {name}={value!r}") from None
-    if arr.shape == (n,) and math.isfinite(arr.sum()):  # fast path: a NaN/inf makes the sum so
+    if type(value) is np.ndarray and value.dtype == _FLOAT and value.shape == (n,):
+        arr = value.copy()  # the usual case: a float vector of the right size
+    else:
+        try:
+            arr = np.array(value, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{name} must be {n} real numbers; got {name}={value!r}") from None
+    # fast path: a NaN or inf entry makes the sum non-finite (so may an overflow,
+    # which the entry-wise check below then clears)
+    if arr.shape == (n,) and math.isfinite(sum(arr.tolist())):
         return arr
     if arr.shape != (n,):
         raise ParameterError(f"{name} must have {n} entries (one per joint); got {arr.size}")

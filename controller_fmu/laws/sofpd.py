@@ -339,7 +339,7 @@ class SofTuner:
         kq0 = quantize_f(self.scale_k * self.k0)
         self.past = [kq0] * self.depth
         r0 = kq0 if self.rule_init == "gain" else 0.0
-        self.rules = [r0] * N_RULES
+        self.rules: tuple[float, ...] = (r0,) * N_RULES
         self._last: tuple[Any, ...] | None = None
 
     @property
@@ -354,9 +354,9 @@ class SofTuner:
             "past": past,
             "rule": rule,
             "rules": list(rules),
-            "mu_e": mu_e,
-            "mu_de": mu_de,
-            "G": grades,
+            "mu_e": list(mu_e),
+            "mu_de": list(mu_de),
+            "G": list(grades),
             "u": u,
             "u1": u1,
             "dk": dk,
@@ -367,31 +367,66 @@ class SofTuner:
         """Run one sample of the tuner and return the new gain ``k(t)``.
 
         The intermediate values of this sample are kept (see :attr:`last`).
-        The arithmetic is written out for speed (this runs 2n times per 2.5 ms
-        sample) but is operation for operation that of :func:`triangle` and of
-        a stable sort of the grades.
+        The arithmetic is written out for the paper's four rules R1..R4 (this
+        runs 2n times per 2.5 ms sample) but is operation for operation that of
+        :func:`quantize_f`, :func:`triangle` and a stable sort of the grades.
         """
-        k_q = quantize_f(self.scale_k * self.k)
-        p_index = self.table[e_qi - 1][de_qi - 1]
-        past = self.past.pop(0)
+        x = self.scale_k * self.k  # k_Q = Q_F(scale_k k), as quantize_f
+        if x > SF_MAX:
+            x = SF_MAX
+        elif x < -SF_MAX:
+            x = -SF_MAX
+        k_q = math.copysign(math.floor(2.0 * abs(x) + 0.5) / 2.0, x) + 0.0
+        p_index = self.table[e_qi - 1][de_qi - 1]  # Table 1 / Table 2
+        past = self.past.pop(0)  # past-states buffer output k_Q(t - D T)
         self.past.append(k_q)
         rule = p_index + past
-        rules = self.rules = [rule, *self.rules[:-1]]
+        r1, r2, r3, _ = self.rules
+        self.rules = (rule, r1, r2, r3)  # rule buffer R1..R4, R1 newest
         w = self.width
-        mu_e = [max(0.0, 1.0 - abs(e_qf - r) / w) for r in rules]
-        mu_de = [max(0.0, 1.0 - abs(de_qf - r) / w) for r in rules]
-        grades = [a if a < b else b for a, b in zip(mu_e, mu_de, strict=True)]  # min
+        # triangular memberships max(0, 1 - |x - R_j| / w), min inference G_j
+        m_e0 = 1.0 - abs(e_qf - rule) / w
+        m_e1 = 1.0 - abs(e_qf - r1) / w
+        m_e2 = 1.0 - abs(e_qf - r2) / w
+        m_e3 = 1.0 - abs(e_qf - r3) / w
+        m_d0 = 1.0 - abs(de_qf - rule) / w
+        m_d1 = 1.0 - abs(de_qf - r1) / w
+        m_d2 = 1.0 - abs(de_qf - r2) / w
+        m_d3 = 1.0 - abs(de_qf - r3) / w
+        mu_e = (
+            m_e0 if m_e0 > 0.0 else 0.0,
+            m_e1 if m_e1 > 0.0 else 0.0,
+            m_e2 if m_e2 > 0.0 else 0.0,
+            m_e3 if m_e3 > 0.0 else 0.0,
+        )
+        mu_de = (
+            m_d0 if m_d0 > 0.0 else 0.0,
+            m_d1 if m_d1 > 0.0 else 0.0,
+            m_d2 if m_d2 > 0.0 else 0.0,
+            m_d3 if m_d3 > 0.0 else 0.0,
+        )
+        grades = tuple(a if a < b else b for a, b in zip(mu_e, mu_de))  # noqa: B905 - 4 and 4
         # the two largest grades; ties go to the newest rule (smallest index)
-        u = 0
-        for j in range(1, N_RULES):
-            if grades[j] > grades[u]:
-                u = j
+        g0, g1, g2, g3 = grades
+        u, gu = 0, g0
+        if g1 > gu:
+            u, gu = 1, g1
+        if g2 > gu:
+            u, gu = 2, g2
+        if g3 > gu:
+            u, gu = 3, g3
         u1 = -1
-        for j in range(N_RULES):
-            if j != u and (u1 < 0 or grades[j] > grades[u1]):
-                u1 = j
-        dk = (grades[u] * rules[u] + grades[u1] * rules[u1]) / 2.0
-        k_new = min(max(self.k + dk * self.d_k, self.k_low), self.k_high)  # eq. (1), Assn. 3.1
+        gu1 = 0.0
+        for j, g in enumerate(grades):
+            if j != u and (u1 < 0 or g > gu1):
+                u1, gu1 = j, g
+        rules = self.rules
+        dk = (gu * rules[u] + gu1 * rules[u1]) / 2.0
+        k_new = self.k + dk * self.d_k  # eq. (1)
+        if k_new < self.k_low:  # Assumption 3.1
+            k_new = self.k_low
+        if k_new > self.k_high:
+            k_new = self.k_high
         self._last = (k_q, p_index, past, rule, rules, mu_e, mu_de, grades, u, u1, dk, k_new)
         self.k = k_new
         return k_new
@@ -411,7 +446,7 @@ class SofTuner:
             )
         self.k = float(state["k"])
         self.past = past
-        self.rules = rules
+        self.rules = tuple(rules)
 
 
 class SofpdLaw(ControlLaw):
@@ -461,6 +496,12 @@ class SofpdLaw(ControlLaw):
             for i in range(self.n)
         ]
         self._e_prev: list[float] | None = None
+        # hot-path copies of the constants (validated in SofpdParams)
+        self._tuner_pairs = tuple(zip(self.p_tuners, self.v_tuners, strict=True))
+        self._qi = (p.qi_z, p.qi_s, p.qi_m, p.qi_sign == "magnitude")
+        self._scale_e = p.scale_e
+        self._scale_de_i = p.scale_de_i
+        self._scale_de_f = p.scale_de_f
 
     def _check_h(self, h: float) -> None:
         check_sample_period_matches(h, self.params.sample_period)
@@ -468,37 +509,42 @@ class SofpdLaw(ControlLaw):
     def input_section(self, i: int, e: float, de: float) -> tuple[int, int, float, float]:
         """Scale and quantize joint ``i``'s ``e`` and ``de`` (§2.1).
 
+        Q_I is written out (operation for operation :func:`quantize_i`); Q_F is
+        :func:`quantize_f`.
+
         Returns
         -------
         tuple
             ``(e_QI, de_QI, e_QF, de_QF)``.
         """
-        p = self.params
-        xe = p.scale_e[i] * e
-        return (
-            quantize_i(xe, p.qi_z, p.qi_s, p.qi_m, p.qi_sign),
-            quantize_i(p.scale_de_i[i] * de, p.qi_z, p.qi_s, p.qi_m, p.qi_sign),
-            quantize_f(xe),
-            quantize_f(p.scale_de_f[i] * de),
-        )
+        qi_z, qi_s, qi_m, magnitude = self._qi
+        xe = self._scale_e[i] * e
+        xd = self._scale_de_i[i] * de
+        ve = abs(xe) if magnitude else xe
+        vd = abs(xd) if magnitude else xd
+        e_qi = 1 if ve < qi_z else 2 if ve < qi_s else 3 if ve < qi_m else 4
+        de_qi = 1 if vd < qi_z else 2 if vd < qi_s else 3 if vd < qi_m else 4
+        return e_qi, de_qi, quantize_f(xe), quantize_f(self._scale_de_f[i] * de)
 
     def _compute(
         self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float
     ) -> LawOutput:
-        e = qd - q
-        e_list = e.tolist()
+        e_list = (qd - q).tolist()
+        de_v = (dqd - v).tolist()
         e_prev = e_list if self._e_prev is None else self._e_prev
         kp_list = []
         kv_list = []
-        for i in range(self.n):
-            inputs = self.input_section(i, e_list[i], e_list[i] - e_prev[i])
-            kp_list.append(self.p_tuners[i].update(*inputs))
-            kv_list.append(self.v_tuners[i].update(*inputs))
+        tau_list = []
+        for i, (p_tuner, v_tuner) in enumerate(self._tuner_pairs):
+            e_i = e_list[i]
+            inputs = self.input_section(i, e_i, e_i - e_prev[i])
+            kp_i = p_tuner.update(*inputs)
+            kv_i = v_tuner.update(*inputs)
+            kp_list.append(kp_i)
+            kv_list.append(kv_i)
+            tau_list.append(kp_i * e_i + kv_i * de_v[i])  # eq. (3)
         self._e_prev = e_list
-        kp = np.array(kp_list)
-        kv = np.array(kv_list)
-        tau = kp * e + kv * (dqd - v)  # eq. (3)
-        return LawOutput(tau=tau, kp=kp, kv=kv)
+        return LawOutput(tau=np.array(tau_list), kp=np.array(kp_list), kv=np.array(kv_list))
 
     def _reset_extra(self) -> None:
         self._e_prev = None
