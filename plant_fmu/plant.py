@@ -269,6 +269,7 @@ class PlantCore:
         self.t = 0.0
         self.tau_applied = np.zeros(self.n)
         self.stuck = self.dq == 0.0 if self._coulomb else np.zeros(self.n, dtype=bool)
+        self._held_at: tuple[list[float], list[float]] | None = None
 
     def set_state(self, q: Sequence[float] | np.ndarray, dq: Sequence[float] | np.ndarray) -> None:
         """Overwrite the joint state (time is kept).
@@ -499,6 +500,10 @@ class PlantCore:
         kernel, aba, fv, fc = self._kernel, self._aba, self._fv_list, self._fc_list
         bq, bv, bt = self._buf_q, self._buf_v, self._buf_t
         qs, dqs, taus = q.tolist(), dq.tolist(), tau.tolist()
+        if self._held_at is not None and not any(dqs) and self._held_at == (qs, taus):
+            # At rest where the last step was held under the same torque: the result
+            # is a pure function of (q, q' = 0, tau), so it is held again.
+            return q, np.zeros(self.n)
         while True:
             done, qs, dqs = kernel(qs, dqs, taus, dt, count, aba, bq, bv, bt, fv, fc)
             q, dq = np.array(qs), np.array(dqs)
@@ -507,9 +512,12 @@ class PlantCore:
                 return q, dq
             q, dq, held = self._substep_stick_slip(q, dq, tau, dt)
             count -= 1
-            if held or count == 0:
-                # held: every joint held for a whole substep; the next substeps start
-                # from the same q, q' = 0 and tau, so they would hold too.
+            if held:
+                # every joint held for a whole substep; the next substeps start from
+                # the same q, q' = 0 and tau, so they would hold too
+                self._held_at = (q.tolist(), taus)
+                return q, dq
+            if count == 0:
                 return q, dq
             qs, dqs = q.tolist(), dq.tolist()
 

@@ -136,6 +136,22 @@ def test_torque_above_coulomb_moves_in_its_direction(joint, sign):
     assert sign * dqs[0, joint] > 0  # breaks away in the first step already
 
 
+def test_held_joint_breaks_away_when_the_torque_rises_after_holding():
+    """A held state is re-held only under the same torque (the plant's held-state reuse)."""
+    q0 = np.array([0.9, -0.6])
+    plant = PlantCore(PlantParams(q0=tuple(q0)))
+    hold = o.gravity(q0) + np.array([0.5, 0.0]) * o.FC
+    _run(plant, hold, 10)
+    assert np.all(plant.stuck) and np.array_equal(plant.q, q0)
+    push = hold + np.array([0.7, 0.0]) * o.FC  # 1.2 Fc above gravity at the base
+    qs, dqs = _run(plant, push, 5)
+    assert dqs[0, 0] > 0 and qs[-1, 0] > q0[0]
+    # and a fresh plant from the same state does the same, bit for bit
+    fresh = PlantCore(PlantParams(q0=tuple(q0)))
+    qs2, dqs2 = _run(fresh, push, 5)
+    assert np.array_equal(qs, qs2) and np.array_equal(dqs, dqs2)
+
+
 def test_rotradi3_base_holds_and_breaks_away():
     plant = PlantCore(PlantParams(robot="rotradi3"))
     qs, dqs = _run(plant, [0.99 * o.FC3[0], 0.0, 0.0], 400)
