@@ -25,6 +25,8 @@ result never depends on how often the host reads the outputs.
 
 from __future__ import annotations
 
+import functools
+import math
 import re
 from typing import Any, ClassVar
 
@@ -75,39 +77,38 @@ class ControllerSlave(VargainSlave):
         self._template = params_cls.default(n)
         self.sample_period = 0.0025
         self._inputs = {name: np.zeros(n) for name, _, _ in _SIGNALS_IN}
-        self._out_tau = np.zeros(n)
-        self._out_kp = np.zeros(n)
-        self._out_kv = np.zeros(n)
+        # outputs tau, kp, kv as lists of floats (rows of _SIGNALS_OUT)
+        self._outputs: list[list[float]] = [[0.0] * n, [0.0] * n, [0.0] * n]
         self._law: Any = None
         # _fresh: the outputs belong to the current inputs (no recompute on read).
         # _sampled: the law has been evaluated at the current communication point.
         self._fresh = False
         self._sampled = False
-        self._committed: dict[str, Any] | None = None
+        # law.snapshot() of the state committed by the last doStep (None: not taken)
+        self._committed: Any = None
         self._pending_error: str | None = None
 
         for name, unit, desc in _SIGNALS_IN:
-            for i in range(n):
-                self.add_real(
-                    indexed(name, i),
-                    Fmi2Causality.input,
-                    getter=lambda a=self._inputs[name], i=i: float(a[i]),
-                    setter=lambda v, a=self._inputs[name], i=i: self._set_input(a, i, v),
-                    unit=unit,
-                    description=desc,
-                )
+            self.add_real_vector(
+                name,
+                n,
+                Fmi2Causality.input,
+                store=self._inputs[name],
+                on_set=self._inputs_changed,
+                unit=unit,
+                description=desc,
+            )
         kp_unit, kv_unit = type(self._template).GAIN_UNITS
         gain_units = {"kp": kp_unit, "kv": kv_unit}
-        for name, unit, desc in _SIGNALS_OUT:
-            unit = gain_units.get(name, unit)
-            for i in range(n):
-                self.add_real(
-                    indexed(name, i),
-                    Fmi2Causality.output,
-                    getter=lambda name=name, i=i: self._output(name, i),
-                    unit=unit,
-                    description=desc,
-                )
+        for row, (name, unit, desc) in enumerate(_SIGNALS_OUT):
+            self.add_real_vector(
+                name,
+                n,
+                Fmi2Causality.output,
+                values=functools.partial(self._output_vector, row),
+                unit=gain_units.get(name, unit),
+                description=desc,
+            )
         if not hasattr(self._template, "sample_period"):  # laws whose T is not a record field
             self.add_real(
                 "sample_period",
@@ -124,8 +125,7 @@ class ControllerSlave(VargainSlave):
         )
 
     # ------------------------------------------------------------------ helpers
-    def _set_input(self, array: np.ndarray, i: int, value: float) -> None:
-        array[i] = value
+    def _inputs_changed(self) -> None:
         self._fresh = False
         self._sampled = False
 
@@ -158,30 +158,25 @@ class ControllerSlave(VargainSlave):
     def _compute(self) -> None:
         law = self._law
         if self._committed is None:
-            self._committed = law.get_state()
+            self._committed = law.snapshot()
         else:
-            law.set_state(self._committed)
+            law.restore(self._committed)
         ins = self._inputs
         out = law.step(ins["q"], ins["dq"], ins["qd"], ins["dqd"], self.sample_period)
-        self._out_tau[:] = out.tau
-        self._out_kp[:] = out.kp
-        self._out_kv[:] = out.kv
+        self._outputs = [out.tau.tolist(), out.kp.tolist(), out.kv.tolist()]
         self._fresh = True
         self._sampled = True
 
-    def _output(self, name: str, i: int) -> float:
+    def _output_vector(self, row: int) -> list[float]:
+        """Current ``tau`` (row 0), ``kp`` (1) or ``kv`` (2), evaluating the law if due."""
         if self._law is not None and not self._fresh:
             try:
                 self._compute()
             except Exception as exc:  # noqa: BLE001 - report at doStep; never raise into the host
                 self._pending_error = str(exc)
-                self._out_tau[:] = np.nan
+                self._outputs[0] = [math.nan] * self.n_joints
                 self._fresh = True
-        if name == "tau":
-            return float(self._out_tau[i])
-        if name == "kp":
-            return float(self._out_kp[i])
-        return float(self._out_kv[i])
+        return self._outputs[row]
 
     def _do_step(self, current_time: float, step_size: float) -> None:
         error = self._pending_error
@@ -203,15 +198,26 @@ class ControllerSlave(VargainSlave):
         self._sampled = False
 
     # ------------------------------------------------------------------ FMU state
+    def _committed_state(self) -> dict[str, Any] | None:
+        """The committed law state as JSON-able data (pythonfmu serialises FMU states)."""
+        law = self._law
+        if self._committed is None or law is None:
+            return None
+        current = law.snapshot()
+        law.restore(self._committed)
+        committed = law.get_state()
+        law.restore(current)
+        return committed
+
     def _get_fmu_state(self) -> dict[str, Any]:
         return {
             "flat": dict(self._flat),
             "sample_period": self.sample_period,
             "inputs": {k: v.tolist() for k, v in self._inputs.items()},
-            "outputs": [self._out_tau.tolist(), self._out_kp.tolist(), self._out_kv.tolist()],
+            "outputs": [list(row) for row in self._outputs],
             "fresh": self._fresh,
             "sampled": self._sampled,
-            "committed": self._committed,
+            "committed": self._committed_state(),
             "law": None if self._law is None else self._law.get_state(),
         }
 
@@ -220,11 +226,15 @@ class ControllerSlave(VargainSlave):
         self.sample_period = float(state["sample_period"])
         for k, v in state["inputs"].items():
             self._inputs[k][:] = v
-        self._out_tau[:], self._out_kp[:], self._out_kv[:] = state["outputs"]
+        self._outputs = [[float(v) for v in row] for row in state["outputs"]]
         if state["law"] is not None:
             if self._law is None:
                 self._initialize()
             self._law.set_state(state["law"])
-        self._committed = state["committed"]
+        self._committed = None
+        if state["committed"] is not None and self._law is not None:
+            self._law.set_state(state["committed"])
+            self._committed = self._law.snapshot()
+            self._law.set_state(state["law"])
         self._fresh = bool(state["fresh"])
         self._sampled = bool(state["sampled"])

@@ -117,6 +117,7 @@ def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict
             add(f"{name}.setReal", t2 - t1)
 
         values = np.empty((n_steps + 1, len(system.signal_names)))
+        magnitude = np.empty(len(system.signal_names))
         t_start = pc()
         for k in range(n_steps + 1):
             t = k * h
@@ -135,7 +136,7 @@ def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict
             t0 = pc()
             row = values[k]
             system.fill_row(row)
-            np.all(np.abs(row) <= spec.divergence_limit)
+            _ = np.abs(row, out=magnitude).max() <= spec.divergence_limit  # as System.run
             add("recording", pc() - t0)
             if k == n_steps:
                 break

@@ -494,7 +494,7 @@ class System:
                         spos, dpos = by_src.setdefault(c.src, ([], []))
                         spos.append(needed[c.src].index(c.src_var))
                         dpos.append(j)
-                    copies = [(src, np.array(sp), np.array(dp)) for src, (sp, dp) in by_src.items()]
+                    copies = [(src, _index(sp), _index(dp)) for src, (sp, dp) in by_src.items()]
                     target[dst] = (vrs, vals, n, np.ctypeslib.as_array(vals), copies)
         # Recorded columns: every needed output of every component, in spec order.
         self.signal_names = [f"{n}.{v}" for n in fmus for v in needed[n]]
@@ -607,6 +607,7 @@ class System:
         values = np.empty((len(rec_steps), n_sig))
         times = start_time + h * rec_steps
         scratch = np.empty(n_sig)
+        magnitude = np.empty(n_sig)
         j = 0  # next row of ``values``
         jacobi = self.spec.mode == "jacobi"
         order = self.order
@@ -662,7 +663,8 @@ class System:
                         comp_name = name
                         self._apply_inputs(name, plan, t)
                 self.fill_row(row)
-                if not np.all(np.abs(row) <= limit):
+                # max |x| <= limit for every signal; a NaN makes the max NaN, so fails too
+                if not np.abs(row, out=magnitude).max() <= limit:
                     raise _SignalError(self._bad_signal(row, limit), t)
                 if recording:
                     j += 1
@@ -740,6 +742,13 @@ class System:
         value = row[j]
         what = "is not finite" if not np.isfinite(value) else "diverged"
         return f"signal {self.signal_names[j]} {what} (value {value:g})"
+
+
+def _index(positions: list[int]) -> slice | np.ndarray:
+    """A slice for consecutive positions (cheaper numpy copies), else an index array."""
+    if positions == list(range(positions[0], positions[0] + len(positions))):
+        return slice(positions[0], positions[0] + len(positions))
+    return np.array(positions)
 
 
 class _FmuCallError(Exception):

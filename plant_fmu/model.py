@@ -32,8 +32,10 @@ No FMI code lives here.
 
 from __future__ import annotations
 
+import functools
 import math
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -303,6 +305,15 @@ class RobotModel:
             ``q''``, rad/s².
         """
         return pin.aba(self.pin_model, self._data, q, dq, tau)
+
+    def forward_dynamics_function(self) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+        """:meth:`forward_dynamics` as ``pinocchio.aba`` bound to this model and its data.
+
+        The same call without the Python frame of the method, for hot loops (the
+        plant's RK4 calls it 16 times per 2.5 ms step).  Shares this model's
+        ``pinocchio.Data``.
+        """
+        return functools.partial(pin.aba, self.pin_model, self._data)
 
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """Torque ``M q'' + C q' + g`` by RNEA, without friction.

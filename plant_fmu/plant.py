@@ -252,9 +252,10 @@ class PlantCore:
         counts = np.broadcast_to(np.asarray(p.encoder_counts_per_rev, dtype=float), (n,))
         self._resolution = 2.0 * math.pi / counts
         self._tau_max = self.robot.tau_max.copy()
+        self._neg_tau_max = -self._tau_max
         self._fv_list = self._fv.tolist()
         self._fc_list = self._fc.tolist()
-        self._aba = self.robot.forward_dynamics
+        self._aba = self.robot.forward_dynamics_function()
         self._buf_q, self._buf_v, self._buf_t = np.zeros(n), np.zeros(n), np.zeros(n)
         self._kernel = moving_kernel(n, _V_STICK)
         self._zeros = np.zeros(n)
@@ -336,8 +337,8 @@ class PlantCore:
         """
         tau_v = self._check_vector("tau", tau)
         h = check_positive("h", h)
-        if self.params.saturation:
-            np.clip(tau_v, -self._tau_max, self._tau_max, out=tau_v)
+        if self.params.saturation:  # clip to [-tau_max, tau_max] (two ufuncs: cheaper than clip)
+            np.minimum(np.maximum(tau_v, self._neg_tau_max, out=tau_v), self._tau_max, out=tau_v)
         self.tau_applied = tau_v
         dt = h / self.params.substeps
         q, dq = self.q, self.dq
@@ -539,7 +540,7 @@ class PlantCore:
             moving = dq != 0.0  # free joints already in motion (not just released)
             q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, kin)
             phi1 = sgn * dq1
-            if not np.any(moving & (phi1 <= 0.0)):
+            if not (moving & (phi1 <= 0.0)).any():
                 released_bad = (~stuck) & (~moving) & (phi1 <= 0.0)
                 if released_bad.any():
                     dq1[released_bad] = 0.0

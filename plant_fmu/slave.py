@@ -25,6 +25,7 @@ set before ``fmi2DoStep(t_k, h)``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, ClassVar
 
 import numpy as np
@@ -60,28 +61,27 @@ class PlantSlave(VargainSlave):
         self._qm: Any = None
         self._qm_of: Any = None
 
-        for i in range(n):
-            self.add_real(
-                indexed("tau", i),
-                Fmi2Causality.input,
-                getter=lambda i=i: float(self._tau[i]),
-                setter=lambda v, i=i: self._tau.__setitem__(i, v),
-                unit="N.m",
-                description="commanded joint torque (held over the step)",
-            )
+        self.add_real_vector(
+            "tau",
+            n,
+            Fmi2Causality.input,
+            store=self._tau,
+            unit="N.m",
+            description="commanded joint torque (held over the step)",
+        )
         for name, unit, desc in (
             ("q", "rad", "measured joint position"),
             ("dq", "rad/s", "joint velocity"),
             ("tau_applied", "N.m", "torque applied over the last step (after saturation)"),
         ):
-            for i in range(n):
-                self.add_real(
-                    indexed(name, i),
-                    Fmi2Causality.output,
-                    getter=lambda name=name, i=i: self._output(name, i),
-                    unit=unit,
-                    description=desc,
-                )
+            self.add_real_vector(
+                name,
+                n,
+                Fmi2Causality.output,
+                values=functools.partial(self._output_vector, name),
+                unit=unit,
+                description=desc,
+            )
         self.add_record_parameters(template, skip=("robot",), units=_UNITS)
         outputs = [indexed(o, i) for o in ("q", "dq", "tau_applied") for i in range(n)]
         self.declare_dependencies(outputs, [])
@@ -94,24 +94,23 @@ class PlantSlave(VargainSlave):
         self._core = PlantCore(params)
         self._core.reset()
 
-    def _output(self, name: str, i: int) -> float:
+    def _output_vector(self, name: str) -> list[float]:
+        """Current values of the output vector ``name`` (q, dq or tau_applied)."""
         core = self._core
         if core is None:  # before initialization: report the start values
-            if name == "q":
-                return float(self._flat[indexed("q0", i)])
-            if name == "dq":
-                return float(self._flat[indexed("dq0", i)])
-            return 0.0
+            if name in ("q", "dq"):
+                return [float(self._flat[indexed(f"{name}0", i)]) for i in range(self.n)]
+            return [0.0] * self.n
         if name == "q":
             # q_measured rounds the whole vector: compute it once per new state
             # (PlantCore.step and set_state replace ``core.q``, never mutate it).
             if self._qm_of is not core.q:
-                self._qm = core.q_measured
+                self._qm = core.q_measured.tolist()
                 self._qm_of = core.q
-            return float(self._qm[i])
+            return self._qm
         if name == "dq":
-            return float(core.dq[i])
-        return float(core.tau_applied[i])
+            return core.dq.tolist()
+        return core.tau_applied.tolist()
 
     def _do_step(self, current_time: float, step_size: float) -> None:
         self._core.step(self._tau, step_size)

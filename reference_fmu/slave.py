@@ -15,10 +15,10 @@ inputs, so nothing depends on anything but time and parameters.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, ClassVar
 
-import numpy as np
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 
@@ -80,16 +80,17 @@ class ReferenceSlave(VargainSlave):
         self._template = default_reference_params(self.reference_kind, n)
         self._ref: Any = None
         self._time = 0.0
-        self._values = np.zeros((3, n))
+        # qd, dqd, ddqd at the current time, as lists of floats
+        self._values: list[list[float]] = [[0.0] * n, [0.0] * n, [0.0] * n]
         for row, (name, unit) in enumerate((("qd", "rad"), ("dqd", "rad/s"), ("ddqd", "rad/s2"))):
-            for i in range(n):
-                self.add_real(
-                    indexed(name, i),
-                    Fmi2Causality.output,
-                    getter=lambda row=row, i=i: float(self._values[row, i]),
-                    unit=unit,
-                    description=f"reference {name} of joint {i + 1}",
-                )
+            self.add_real_vector(
+                name,
+                n,
+                Fmi2Causality.output,
+                values=functools.partial(self._output_vector, row),
+                unit=unit,
+                description=f"reference {name} of joint {{joint}}",
+            )
         self.add_record_parameters(self._template, rename=FMI_PARAMETER_NAMES, units=_UNITS)
         outputs = [indexed(o, i) for o in ("qd", "dqd", "ddqd") for i in range(n)]
         self.declare_dependencies(outputs, [])
@@ -109,9 +110,10 @@ class ReferenceSlave(VargainSlave):
 
     def _evaluate(self, t: float) -> None:
         qd, dqd, ddqd = self._ref.evaluate(t)
-        self._values[0] = qd
-        self._values[1] = dqd
-        self._values[2] = ddqd
+        self._values = [qd.tolist(), dqd.tolist(), ddqd.tolist()]
+
+    def _output_vector(self, row: int) -> list[float]:
+        return self._values[row]
 
     def _do_step(self, current_time: float, step_size: float) -> None:
         self._time = current_time + step_size

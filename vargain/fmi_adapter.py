@@ -32,9 +32,10 @@ FMU build.
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
 
@@ -71,6 +72,22 @@ UNIT_DEFINITIONS: dict[str, dict[str, int]] = {
 }
 
 
+def _item(store: Any, i: int) -> float:
+    return float(store[i])
+
+
+def _item_of(values: Callable[[], Sequence[float]], i: int) -> float:
+    return float(values()[i])
+
+
+def _set_and_notify(
+    setter: Callable[[float], None], on_set: Callable[[], None] | None, value: float
+) -> None:
+    setter(value)
+    if on_set is not None:
+        on_set()
+
+
 def indexed(name: str, i: int) -> str:
     """Structured FMI name of the ``i``-th (0-based) element: ``q[1]`` for ``i=0``."""
     return f"{name}[{i + 1}]"
@@ -102,6 +119,11 @@ class VargainSlave(Fmi2Slave):
         self._names: dict[str, int] = {}
         self._flat: dict[str, Any] = {}
         self._initialized = False
+        # vector variables: vr -> (values source, index) / (setter, on_set callback)
+        self._vector_out: dict[int, tuple[Callable[[], Sequence[float]], int]] = {}
+        self._vector_in: dict[int, tuple[Callable[[float], None], Callable[[], None] | None]] = {}
+        self._get_plans: dict[tuple[int, ...], Callable[[], list[float]]] = {}
+        self._set_plans: dict[tuple[int, ...], Callable[[list[float]], None]] = {}
 
     # ------------------------------------------------------------------ variables
     def _register(self, var: Any, unit: str | None) -> None:
@@ -111,6 +133,8 @@ class VargainSlave(Fmi2Slave):
             self._units[var.name] = unit
         self._names[var.name] = len(self.vars)
         self.register_variable(var, nested=False)
+        self._get_plans.clear()
+        self._set_plans.clear()
 
     def add_real(
         self,
@@ -141,6 +165,58 @@ class VargainSlave(Fmi2Slave):
             ),
             unit,
         )
+
+    def add_real_vector(
+        self,
+        name: str,
+        n: int,
+        causality: Fmi2Causality,
+        *,
+        values: Callable[[], Sequence[float]] | None = None,
+        store: Any = None,
+        on_set: Callable[[], None] | None = None,
+        unit: str | None = None,
+        description: str | None = None,
+    ) -> None:
+        """Register the Real variables ``name[1]`` .. ``name[n]`` of one signal vector.
+
+        Outputs give ``values``, a callable returning the current ``n`` floats:
+        one ``fmi2GetReal`` calls it once for all the elements it reads.
+        Inputs give ``store``, a mutable sequence of ``n`` floats the elements
+        are written into, and optionally ``on_set``, called once after every
+        ``fmi2SetReal`` that wrote into it.  The variables are ordinary
+        scalars to pythonfmu and the host; only the hot path is vectorised.
+        A ``{joint}`` in ``description`` becomes the element's 1-based index.
+        """
+        template = description
+        for i in range(n):
+            var_name = indexed(name, i)
+            if template is not None:
+                description = template.replace("{joint}", str(i + 1))
+            if causality == Fmi2Causality.input:
+                if store is None:
+                    raise ValueError(f"input vector {name} needs a store")
+                setter = functools.partial(store.__setitem__, i)
+                self.add_real(
+                    var_name,
+                    causality,
+                    getter=functools.partial(_item, store, i),
+                    setter=functools.partial(_set_and_notify, setter, on_set),
+                    unit=unit,
+                    description=description,
+                )
+                self._vector_in[self._names[var_name]] = (setter, on_set)
+            else:
+                if values is None:
+                    raise ValueError(f"output vector {name} needs a values source")
+                self.add_real(
+                    var_name,
+                    causality,
+                    getter=functools.partial(_item_of, values, i),
+                    unit=unit,
+                    description=description,
+                )
+                self._vector_out[self._names[var_name]] = (values, i)
 
     def add_parameter(
         self,
@@ -228,41 +304,82 @@ class VargainSlave(Fmi2Slave):
 
     # ------------------------------------------------------------------ hot path
     def get_real(self, vrs: list[int]) -> list[float]:
-        """FMI getReal with a cached ``vr -> getter`` table of the Real variables.
+        """FMI getReal through a plan cached per requested ``vrs``.
 
-        Same result and errors as pythonfmu's loop, without an ``isinstance``
-        test and two attribute look-ups per variable.
+        Consecutive elements of one vector variable (:meth:`add_real_vector`)
+        are read with one call of its source; any other Real with its getter.
+        Same values and errors as pythonfmu's loop (a bad or non-Real ``vr``
+        gets pythonfmu's ``TypeError``).
         """
-        getters = self.__dict__.get("_real_getters")
-        if getters is None or self._real_getters_nvars != len(self.vars):
-            getters = self._build_real_getters()
-        try:
-            return [float(getters[vr]()) for vr in vrs]
-        except KeyError:
-            return super().get_real(vrs)  # raises pythonfmu's TypeError for the bad vr
+        plan = self._get_plans.get(tuple(vrs))
+        if plan is None:
+            try:
+                plan = self._get_plans[tuple(vrs)] = self._plan_get(vrs)
+            except KeyError:
+                return super().get_real(vrs)
+        return plan()
 
-    def _build_real_getters(self) -> dict[int, Callable[[], float]]:
-        getters = {vr: v.getter for vr, v in self.vars.items() if isinstance(v, Real)}
-        self._real_getters = getters
-        self._real_getters_nvars = len(self.vars)
-        return getters
+    def _plan_get(self, vrs: list[int]) -> Callable[[], list[float]]:
+        runs: list[tuple[Callable[[], Any], list[int] | None]] = []
+        for vr in vrs:
+            member = self._vector_out.get(vr)
+            if member is None:
+                var = self.vars[vr]  # KeyError for an unknown vr
+                if not isinstance(var, Real):
+                    raise KeyError(vr)
+                runs.append((var.getter, None))
+            elif runs and runs[-1][0] is member[0] and runs[-1][1] is not None:
+                runs[-1][1].append(member[1])
+            else:
+                runs.append((member[0], [member[1]]))
+        frozen = tuple((src, None if idx is None else tuple(idx)) for src, idx in runs)
+
+        def plan() -> list[float]:
+            out: list[float] = []
+            for src, idx in frozen:
+                if idx is None:
+                    out.append(float(src()))
+                else:
+                    vals = src()
+                    out.extend([vals[i] for i in idx])
+            return out
+
+        return plan
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
-        """FMI setReal with a cached ``vr -> setter`` table (the mirror of :meth:`get_real`)."""
-        setters = self.__dict__.get("_real_setters")
-        if setters is None or self._real_setters_nvars != len(self.vars):
-            setters = {
-                vr: v.setter
-                for vr, v in self.vars.items()
-                if isinstance(v, Real) and v.setter is not None
-            }
-            self._real_setters = setters
-            self._real_setters_nvars = len(self.vars)
-        try:
-            for vr, value in zip(vrs, values):  # noqa: B905 - pythonfmu's lengths always match
-                setters[vr](value)
-        except KeyError:
-            super().set_real(vrs, values)  # pythonfmu's behaviour for a bad vr
+        """FMI setReal through a plan cached per ``vrs`` (the mirror of :meth:`get_real`)."""
+        plan = self._set_plans.get(tuple(vrs))
+        if plan is None:
+            try:
+                plan = self._set_plans[tuple(vrs)] = self._plan_set(vrs)
+            except KeyError:
+                super().set_real(vrs, values)  # pythonfmu's behaviour for a bad vr
+                return
+        plan(values)
+
+    def _plan_set(self, vrs: list[int]) -> Callable[[list[float]], None]:
+        setters: list[Callable[[float], None]] = []
+        callbacks: list[Callable[[], None]] = []
+        for vr in vrs:
+            member = self._vector_in.get(vr)
+            if member is None:
+                var = self.vars[vr]  # KeyError for an unknown vr
+                if not isinstance(var, Real) or var.setter is None:
+                    raise KeyError(vr)
+                setters.append(var.setter)
+            else:
+                setters.append(member[0])
+                if member[1] is not None and member[1] not in callbacks:
+                    callbacks.append(member[1])
+        frozen_setters, frozen_callbacks = tuple(setters), tuple(callbacks)
+
+        def plan(values: list[float]) -> None:
+            for setter, value in zip(frozen_setters, values):  # noqa: B905 - equal lengths
+                setter(value)
+            for callback in frozen_callbacks:
+                callback()
+
+        return plan
 
     # ------------------------------------------------------------------ logging
     def log_error(self, message: str) -> None:

@@ -85,11 +85,19 @@ def check_less(name_a: str, a: float, name_b: str, b: float) -> None:
         )
 
 
+_FLOAT = np.dtype(float)
+
+
 def as_vector(name: str, value: Sequence[float] | np.ndarray | float, n: int) -> np.ndarray:
     """Return a finite float vector of length ``n``.
 
     A scalar is broadcast to all ``n`` entries.
     """
+    if type(value) is np.ndarray and value.dtype == _FLOAT and value.shape == (n,):
+        # the hot path (a plant's torque input every step); a NaN or inf entry makes
+        # the sum non-finite, and so may an overflow, which the full check clears
+        if math.isfinite(sum(value.tolist())):
+            return value.copy()
     arr = np.asarray(value, dtype=float)
     if arr.ndim == 0:
         arr = np.full(n, float(arr))

@@ -385,6 +385,20 @@ class ControlLaw:
             "extra": self._get_extra(),
         }
 
+    def snapshot(self) -> Any:
+        """A cheap in-process copy of the whole state, for :meth:`restore`.
+
+        Unlike :meth:`get_state` the result is opaque and not serialisable; the
+        controller FMU takes one at every sample (to re-evaluate the law if the
+        host changes an input again at the same instant).
+        """
+        return (self._steps, self._velocity.q_prev, self._snapshot_extra())
+
+    def restore(self, snap: Any) -> None:
+        """Return to a state taken by :meth:`snapshot` of this law."""
+        self._steps, self._velocity.q_prev, extra = snap
+        self._restore_extra(extra)
+
     def set_state(self, state: dict[str, Any]) -> None:
         """Restore a state produced by :meth:`get_state` (of the same law and n)."""
         if not isinstance(state, dict) or state.get("law") != self.name:
@@ -414,3 +428,15 @@ class ControlLaw:
 
     def _set_extra(self, extra: dict[str, Any]) -> None:
         """Restore law-specific state (copy what is kept; do not alias ``extra``)."""
+
+    def _snapshot_extra(self) -> Any:
+        """Law-specific part of :meth:`snapshot` (default: :meth:`_get_extra`).
+
+        Laws may return a cheaper form; values the law mutates in place must
+        be copied, values it only ever replaces may be shared.
+        """
+        return self._get_extra()
+
+    def _restore_extra(self, extra: Any) -> None:
+        """Undo :meth:`_snapshot_extra` (default: :meth:`_set_extra`)."""
+        self._set_extra(extra)

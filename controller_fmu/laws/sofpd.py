@@ -405,9 +405,15 @@ class SofTuner:
             m_d2 if m_d2 > 0.0 else 0.0,
             m_d3 if m_d3 > 0.0 else 0.0,
         )
-        grades = tuple(a if a < b else b for a, b in zip(mu_e, mu_de))  # noqa: B905 - 4 and 4
+        # min inference, G_j = min(mu_j(e_QF), mu_j(de_QF))
+        e0, e1, e2, e3 = mu_e
+        d0, d1, d2, d3 = mu_de
+        g0 = e0 if e0 < d0 else d0
+        g1 = e1 if e1 < d1 else d1
+        g2 = e2 if e2 < d2 else d2
+        g3 = e3 if e3 < d3 else d3
+        grades = (g0, g1, g2, g3)
         # the two largest grades; ties go to the newest rule (smallest index)
-        g0, g1, g2, g3 = grades
         u, gu = 0, g0
         if g1 > gu:
             u, gu = 1, g1
@@ -557,6 +563,18 @@ class SofpdLaw(ControlLaw):
             "p_tuners": [t.get_state() for t in self.p_tuners],
             "v_tuners": [t.get_state() for t in self.v_tuners],
         }
+
+    def _snapshot_extra(self) -> Any:
+        # e_prev and the rule tuples are replaced, never mutated; past is mutated
+        return (
+            self._e_prev,
+            tuple((t.k, tuple(t.past), t.rules) for t in self.p_tuners + self.v_tuners),
+        )
+
+    def _restore_extra(self, extra: Any) -> None:
+        self._e_prev, tuners = extra
+        for t, (k, past, rules) in zip(self.p_tuners + self.v_tuners, tuners, strict=True):
+            t.k, t.past, t.rules = k, list(past), rules
 
     def _set_extra(self, extra: dict[str, Any]) -> None:
         ep = extra["e_prev"]

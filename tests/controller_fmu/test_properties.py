@@ -33,16 +33,36 @@ def build(name, **changes):
 
 sof_params = st.builds(
     lambda kpl, span, kvl, vspan, f0, fv, w, depth, dkp, dkv, se, sde, init, sign: SofpdParams(
-        n=2, k_pl=kpl, k_pu=kpl + span, k_vl=kvl, k_vu=kvl + vspan,
-        kp0=(kpl + f0 * span,) * 2, kv0=(kvl + fv * vspan,) * 2,
-        scale_e=(se, se), scale_de_i=(sde, sde), scale_de_f=(sde, sde),
-        membership_width=w, past_buffer_depth=depth, d_kp=dkp, d_kv=dkv,
-        rule_buffer_init=init, qi_sign=sign,
+        n=2,
+        k_pl=kpl,
+        k_pu=kpl + span,
+        k_vl=kvl,
+        k_vu=kvl + vspan,
+        kp0=(kpl + f0 * span,) * 2,
+        kv0=(kvl + fv * vspan,) * 2,
+        scale_e=(se, se),
+        scale_de_i=(sde, sde),
+        scale_de_f=(sde, sde),
+        membership_width=w,
+        past_buffer_depth=depth,
+        d_kp=dkp,
+        d_kv=dkv,
+        rule_buffer_init=init,
+        qi_sign=sign,
     ),
-    st.floats(1.0, 500.0), st.floats(1.0, 3000.0), st.floats(0.5, 20.0), st.floats(0.1, 20.0),
-    st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(0.5, 20.0), st.integers(1, 8),
-    st.floats(0.01, 100.0), st.floats(0.001, 10.0), st.floats(0.1, 100.0),
-    st.floats(10.0, 1e4), st.sampled_from(["gain", "zero"]),
+    st.floats(1.0, 500.0),
+    st.floats(1.0, 3000.0),
+    st.floats(0.5, 20.0),
+    st.floats(0.1, 20.0),
+    st.floats(0.0, 1.0),
+    st.floats(0.0, 1.0),
+    st.floats(0.5, 20.0),
+    st.integers(1, 8),
+    st.floats(0.01, 100.0),
+    st.floats(0.001, 10.0),
+    st.floats(0.1, 100.0),
+    st.floats(10.0, 1e4),
+    st.sampled_from(["gain", "zero"]),
     st.sampled_from(["magnitude", "signed"]),
 )
 
@@ -98,6 +118,44 @@ def test_state_round_trip_bit_identical(name, n_before, n_after):
     for a, b in zip(first, again, strict=True):
         assert a.tau.tobytes() == b.tau.tobytes()
         assert a.kp.tobytes() == b.kp.tobytes() and a.kv.tobytes() == b.kv.tobytes()
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.sampled_from(sorted(LAWS)), st.integers(1, 50), st.integers(1, 50))
+def test_snapshot_restore_bit_identical_and_reusable(name, n_before, n_after):
+    """snapshot()/restore() (the controller FMU's per-sample checkpoint) is exact,
+    agrees with get_state(), and one snapshot can be restored more than once."""
+    law = build(name)
+    for k in range(n_before):
+        law.step(*_trajectory(law.n, k), H)
+    reference_state = law.get_state()
+    snap = law.snapshot()
+    runs = []
+    for _ in range(2):
+        runs.append([law.step(*_trajectory(law.n, n_before + k), H) for k in range(n_after)])
+        law.restore(snap)
+        assert law.get_state() == reference_state
+    for a, b in zip(*runs, strict=True):
+        assert a.tau.tobytes() == b.tau.tobytes()
+        assert a.kp.tobytes() == b.kp.tobytes() and a.kv.tobytes() == b.kv.tobytes()
+
+
+def test_sof_snapshot_survives_changes_of_every_buffer():
+    # a coarse k_Q scaling and a large d_k make the past-state buffers move every
+    # few samples, so a snapshot that aliased a buffer would be caught
+    law = build("sofpd", scale_kp=0.02, d_kp=3.0)
+    for k in range(20):
+        law.step(*_trajectory(law.n, k), H)
+    reference_state = law.get_state()
+    snap = law.snapshot()
+    for k in range(20):
+        law.step(*_trajectory(law.n, 20 + k), H)
+    moved = law.get_state()["extra"]["p_tuners"]
+    before = reference_state["extra"]["p_tuners"]
+    assert any(m["past"] != b["past"] for m, b in zip(moved, before, strict=True))
+    assert any(m["rules"] != b["rules"] for m, b in zip(moved, before, strict=True))
+    law.restore(snap)
+    assert law.get_state() == reference_state
 
 
 @settings(max_examples=12, deadline=None)
