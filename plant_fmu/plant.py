@@ -19,8 +19,10 @@ error over two torque sequences is 4.9e-8 rad with 1 substep, 3.0e-9 with 2 and 
 with 4 (4th order: x16 per halving).  The default ``substeps=4`` keeps a margin of more
 than two decades below the 1e-7 rad requirement for faster motions, payloads and the
 rotradi3 arm, and shortens the stick–slip release delay (below) to 0.625 ms.  Cost per
-2.5 ms step with 4 substeps (cicese2, one core): ~0.1 ms without friction, ~0.2 ms with all
-joints sliding, ~0.25 ms with one joint stuck and the other sliding, ~0.03 ms at rest.
+2.5 ms step with 4 substeps (cicese2, one core, see BENCHMARKS.md): ~0.06 ms without friction
+and ~0.08 ms with all joints sliding (the unrolled kernels of :mod:`plant_fmu.rk4_kernel`),
+~0.4 ms with one joint stuck and the other sliding (the general path below), ~0.01 ms at
+rest under a torque it held at the previous step.
 
 Joint friction
 --------------
@@ -258,6 +260,7 @@ class PlantCore:
         self._aba = self.robot.forward_dynamics_function()
         self._buf_q, self._buf_v, self._buf_t = np.zeros(n), np.zeros(n), np.zeros(n)
         self._kernel = moving_kernel(n, _V_STICK)
+        self._smooth_kernel = moving_kernel(n, _V_STICK, coulomb=False, viscous=self._viscous)
         self._zeros = np.zeros(n)
         self.reset()
 
@@ -343,9 +346,12 @@ class PlantCore:
         dt = h / self.params.substeps
         q, dq = self.q, self.dq
         if not self._coulomb:
-            fv = self._fv if self._viscous else None
-            for _ in range(self.params.substeps):
-                q, dq = self._rk4_smooth(q, dq, tau_v, dt, fv)
+            # the unrolled form of _rk4_smooth (bit-identical, see plant_fmu.rk4_kernel)
+            _, qs, dqs = self._smooth_kernel(
+                q.tolist(), dq.tolist(), tau_v.tolist(), dt, self.params.substeps,
+                self._aba, self._buf_q, self._buf_v, self._buf_t, self._fv_list, self._fc_list,
+            )  # fmt: skip
+            q, dq = np.array(qs), np.array(dqs)
         else:
             q, dq = self._advance_stick_slip(q, dq, tau_v, dt)
             self.stuck = dq == 0.0

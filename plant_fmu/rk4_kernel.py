@@ -43,8 +43,13 @@ __all__ = ["moving_kernel"]
 Kernel = Callable[..., tuple[int, tuple[float, ...], tuple[float, ...]]]
 
 
-def _source(n: int, v_stick: float) -> str:
-    """Source text of the kernel for ``n`` joints (see the module docstring)."""
+def _source(n: int, v_stick: float, coulomb: bool = True, viscous: bool = True) -> str:
+    """Source text of the kernel for ``n`` joints (see the module docstring).
+
+    ``coulomb=False`` gives the smooth kernel of ``PlantCore._rk4_smooth`` (no
+    rest test, no Coulomb torque, no stop test: it always completes ``count``
+    substeps); ``viscous=False`` drops the ``Fv q'`` term as that method does.
+    """
     r = range(n)
 
     def names(prefix: str) -> str:
@@ -64,12 +69,22 @@ def _source(n: int, v_stick: float) -> str:
         "    s = dt / 6.0",
         "    done = 0",
         "    while done < count:",
-        # a joint at rest needs mode selection (PlantCore._select_mode)
-        "        if " + " or ".join(f"abs(v{i}) <= {v_stick!r}" for i in r) + ":",
-        "            break",
-        # frozen Coulomb torque of the sliding joints, kin = Fc sign(q')
-        *(f"        k{i} = c{i} if v{i} > 0.0 else -c{i}" for i in r),
     ]
+    if coulomb:
+        lines += [
+            # a joint at rest needs mode selection (PlantCore._select_mode)
+            "        if " + " or ".join(f"abs(v{i}) <= {v_stick!r}" for i in r) + ":",
+            "            break",
+            # frozen Coulomb torque of the sliding joints, kin = Fc sign(q')
+            *(f"        k{i} = c{i} if v{i} > 0.0 else -c{i}" for i in r),
+        ]
+
+    def torque(i: int, vel: str) -> str:
+        if coulomb:  # tau - Fv v - kin (PlantCore._accel_mode, all free)
+            return f"t{i} - f{i} * {vel} - k{i}"
+        if viscous:  # tau - Fv v (PlantCore._rk4_smooth)
+            return f"t{i} - f{i} * {vel}"
+        return f"t{i}"
 
     def stage(a: str, qpos: list[str], vel: list[str]) -> list[str]:
         # accel(q, v) = aba(q, v, tau - Fv v - kin)  (PlantCore._accel_mode, all free)
@@ -77,7 +92,7 @@ def _source(n: int, v_stick: float) -> str:
         for i in r:
             out.append(f"        bq[{i}] = {qpos[i]}")
             out.append(f"        bv[{i}] = {vel[i]}")
-            out.append(f"        bt[{i}] = t{i} - f{i} * {vel[i]} - k{i}")
+            out.append(f"        bt[{i}] = {torque(i, vel[i])}")
         out.append(f"        {names(a)}, = aba(bq, bv, bt).tolist()")
         return out
 
@@ -94,11 +109,12 @@ def _source(n: int, v_stick: float) -> str:
     lines += [
         f"        n{i} = v{i} + s * (a1_{i} + 2.0 * a2_{i} + 2.0 * a3_{i} + a4_{i})" for i in r
     ]
-    # a joint whose velocity reaches zero or reverses: stop event, general path
-    lines += [
-        "        if " + " or ".join(f"(n{i} if k{i} > 0.0 else -n{i}) <= 0.0" for i in r) + ":",
-        "            break",
-    ]
+    if coulomb:
+        # a joint whose velocity reaches zero or reverses: stop event, general path
+        lines += [
+            "        if " + " or ".join(f"(n{i} if k{i} > 0.0 else -n{i}) <= 0.0" for i in r) + ":",
+            "            break",
+        ]
     lines += [f"        q{i} = q{i} + s * (v{i} + 2.0 * w2_{i} + 2.0 * w3_{i} + w4_{i})" for i in r]
     lines += [f"        v{i} = n{i}" for i in r]
     lines += [
@@ -109,7 +125,7 @@ def _source(n: int, v_stick: float) -> str:
 
 
 @cache
-def moving_kernel(n: int, v_stick: float) -> Kernel:
+def moving_kernel(n: int, v_stick: float, coulomb: bool = True, viscous: bool = True) -> Kernel:
     """The compiled all-joints-moving RK4 kernel for ``n`` joints.
 
     Parameters
@@ -118,6 +134,11 @@ def moving_kernel(n: int, v_stick: float) -> Kernel:
         Number of joints (>= 1).
     v_stick : float
         Speed (rad/s) at or below which a joint counts as at rest.
+    coulomb : bool
+        ``False``: the smooth kernel (no Coulomb friction, no rest or stop
+        tests), bit-identical to ``PlantCore._rk4_smooth``.
+    viscous : bool
+        With ``coulomb=False``: include the viscous term ``Fv q'``.
 
     Returns
     -------
@@ -128,5 +149,6 @@ def moving_kernel(n: int, v_stick: float) -> Kernel:
     if n < 1:
         raise ValueError(f"n must be >= 1; got n={n}")
     namespace: dict[str, Any] = {}
-    exec(compile(_source(n, v_stick), f"<rk4 moving kernel n={n}>", "exec"), namespace)  # noqa: S102
+    source = _source(n, v_stick, coulomb, viscous)
+    exec(compile(source, f"<rk4 moving kernel n={n}>", "exec"), namespace)  # noqa: S102
     return namespace["kernel"]

@@ -109,3 +109,25 @@ def test_source_is_unrolled_per_joint():
     assert "for " not in src  # no per-joint loops left
     with pytest.raises(ValueError, match="n must be >= 1; got n=0"):
         moving_kernel(0, 1e-12)
+
+
+@pytest.mark.parametrize("robot", ["cicese2", "rotradi3"])
+@pytest.mark.parametrize("viscous", [False, True])
+def test_smooth_kernel_is_bit_identical_to_rk4_smooth(robot, viscous):
+    plant = PlantCore(PlantParams(robot=robot, friction=False))
+    fv = plant.robot.viscous if viscous else np.zeros(plant.n)
+    kernel = moving_kernel(plant.n, _V_STICK, coulomb=False, viscous=viscous)
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        q = rng.uniform(-np.pi, np.pi, plant.n)
+        dq = rng.uniform(-3.0, 3.0, plant.n)
+        dq[rng.integers(plant.n)] = 0.0  # no rest test: a joint at rest is integrated too
+        tau = rng.uniform(-1.0, 1.0, plant.n) * plant._tau_max
+        args = (list(q), list(dq), list(tau), DT, 3, plant._aba)
+        bufs = (np.zeros(plant.n), np.zeros(plant.n), np.zeros(plant.n))
+        done, qk, dqk = kernel(*args, *bufs, fv.tolist(), [0.0] * plant.n)
+        q_ref, dq_ref = q, dq
+        for _ in range(3):
+            q_ref, dq_ref = plant._rk4_smooth(q_ref, dq_ref, tau, DT, fv if viscous else None)
+        assert done == 3
+        assert np.array_equal(np.array(qk), q_ref) and np.array_equal(np.array(dqk), dq_ref)
