@@ -315,6 +315,21 @@ class RobotModel:
         """
         return functools.partial(pin.aba, self.pin_model, self._data)
 
+    def crba_nle_functions(
+        self,
+    ) -> tuple[Callable[[np.ndarray], np.ndarray], Callable[[np.ndarray, np.ndarray], np.ndarray]]:
+        """``pinocchio.crba`` and ``pinocchio.nonLinearEffects`` bound to this model.
+
+        For hot loops, as :meth:`forward_dynamics_function`.  ``crba`` fills only
+        the upper triangle of ``M`` (:meth:`mass_matrix` mirrors it); both share
+        this model's ``pinocchio.Data`` and return views into it, so read the
+        result before the next call.
+        """
+        return (
+            functools.partial(pin.crba, self.pin_model, self._data),
+            functools.partial(pin.nonLinearEffects, self.pin_model, self._data),
+        )
+
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
         """Torque ``M q'' + C q' + g`` by RNEA, without friction.
 

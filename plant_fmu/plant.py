@@ -78,7 +78,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_fmu.model import ROBOTS, RobotModel, load_robot, robot_dof
-from plant_fmu.rk4_kernel import moving_kernel
+from plant_fmu.rk4_kernel import mode_kernel, moving_kernel
 from vargain.errors import ParameterError
 from vargain.validation import as_vector, check_int, check_positive
 
@@ -258,6 +258,7 @@ class PlantCore:
         self._fv_list = self._fv.tolist()
         self._fc_list = self._fc.tolist()
         self._aba = self.robot.forward_dynamics_function()
+        self._crba, self._nle = self.robot.crba_nle_functions()
         self._buf_q, self._buf_v, self._buf_t = np.zeros(n), np.zeros(n), np.zeros(n)
         self._kernel = moving_kernel(n, _V_STICK)
         self._smooth_kernel = moving_kernel(n, _V_STICK, coulomb=False, viscous=self._viscous)
@@ -474,7 +475,32 @@ class PlantCore:
         stuck: np.ndarray,
         kin: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One RK4 step in a frozen mode; stuck joints stay exactly where they are."""
+        """One RK4 step in a frozen mode; stuck joints stay exactly where they are.
+
+        With a joint stuck this runs the unrolled kernel of
+        :func:`plant_fmu.rk4_kernel.mode_kernel`, the same arithmetic as
+        :meth:`_rk4_mode_reference` (bit-identical, tested).
+        """
+        if not stuck.any():
+            return self._rk4_mode_reference(q, dq, tau, dt, stuck, kin)
+        free = tuple(i for i in range(self.n) if not stuck[i])
+        kernel = mode_kernel(self.n, free)
+        q_new, dq_new = kernel(
+            q.tolist(), dq.tolist(), tau.tolist(), dt, kin.tolist(),
+            self._crba, self._nle, self._buf_q, self._buf_v, self._fv_list,
+        )  # fmt: skip
+        return np.array(q_new), np.array(dq_new)
+
+    def _rk4_mode_reference(
+        self,
+        q: np.ndarray,
+        dq: np.ndarray,
+        tau: np.ndarray,
+        dt: float,
+        stuck: np.ndarray,
+        kin: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One RK4 step in a frozen mode, in numpy (the readable form; test oracle)."""
         any_stuck = bool(stuck.any())
         free = tuple(i for i in range(self.n) if not stuck[i]) if any_stuck else None
         acc = self._accel_mode

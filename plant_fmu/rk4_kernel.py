@@ -38,7 +38,7 @@ from collections.abc import Callable
 from functools import cache
 from typing import Any
 
-__all__ = ["moving_kernel"]
+__all__ = ["mode_kernel", "moving_kernel"]
 
 Kernel = Callable[..., tuple[int, tuple[float, ...], tuple[float, ...]]]
 
@@ -96,19 +96,7 @@ def _source(n: int, v_stick: float, coulomb: bool = True, viscous: bool = True) 
         out.append(f"        {names(a)}, = aba(bq, bv, bt).tolist()")
         return out
 
-    lines += stage("a1_", [f"q{i}" for i in r], [f"v{i}" for i in r])
-    lines += [f"        w2_{i} = v{i} + half * a1_{i}" for i in r]
-    lines += [f"        p2_{i} = q{i} + half * v{i}" for i in r]
-    lines += stage("a2_", [f"p2_{i}" for i in r], [f"w2_{i}" for i in r])
-    lines += [f"        w3_{i} = v{i} + half * a2_{i}" for i in r]
-    lines += [f"        p3_{i} = q{i} + half * w2_{i}" for i in r]
-    lines += stage("a3_", [f"p3_{i}" for i in r], [f"w3_{i}" for i in r])
-    lines += [f"        w4_{i} = v{i} + dt * a3_{i}" for i in r]
-    lines += [f"        p4_{i} = q{i} + dt * w3_{i}" for i in r]
-    lines += stage("a4_", [f"p4_{i}" for i in r], [f"w4_{i}" for i in r])
-    lines += [
-        f"        n{i} = v{i} + s * (a1_{i} + 2.0 * a2_{i} + 2.0 * a3_{i} + a4_{i})" for i in r
-    ]
+    lines += _rk4_stages(r, stage, "        ")
     if coulomb:
         # a joint whose velocity reaches zero or reverses: stop event, general path
         lines += [
@@ -122,6 +110,103 @@ def _source(n: int, v_stick: float, coulomb: bool = True, viscous: bool = True) 
         f"    return done, {tup('q')}, {tup('v')}",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _rk4_stages(
+    r: range, stage: Callable[[str, list[str], list[str]], list[str]], indent: str
+) -> list[str]:
+    """The four RK4 stages and the new velocities ``n_i``, in the order of the numpy
+    expressions of ``PlantCore._rk4_mode`` / ``_rk4_smooth`` (``half = 0.5 dt``)."""
+    lines = stage("a1_", [f"q{i}" for i in r], [f"v{i}" for i in r])
+    lines += [f"{indent}w2_{i} = v{i} + half * a1_{i}" for i in r]
+    lines += [f"{indent}p2_{i} = q{i} + half * v{i}" for i in r]
+    lines += stage("a2_", [f"p2_{i}" for i in r], [f"w2_{i}" for i in r])
+    lines += [f"{indent}w3_{i} = v{i} + half * a2_{i}" for i in r]
+    lines += [f"{indent}p3_{i} = q{i} + half * w2_{i}" for i in r]
+    lines += stage("a3_", [f"p3_{i}" for i in r], [f"w3_{i}" for i in r])
+    lines += [f"{indent}w4_{i} = v{i} + dt * a3_{i}" for i in r]
+    lines += [f"{indent}p4_{i} = q{i} + dt * w3_{i}" for i in r]
+    lines += stage("a4_", [f"p4_{i}" for i in r], [f"w4_{i}" for i in r])
+    lines += [
+        f"{indent}n{i} = v{i} + s * (a1_{i} + 2.0 * a2_{i} + 2.0 * a3_{i} + a4_{i})" for i in r
+    ]
+    return lines
+
+
+def _mode_source(n: int, free: tuple[int, ...]) -> str:
+    """Source of one RK4 step in the frozen stick–slip mode with ``free`` joints sliding.
+
+    Operation for operation ``PlantCore._rk4_mode_reference`` with some joint
+    stuck: per stage ``M = crba(q)`` (upper triangle), ``h = nle(q, q')``,
+    ``rhs_F = tau_F - Fv_F q'_F - kin_F - h_F`` and the closed form of
+    ``plant._solve_free`` for one or two free joints; stuck joints have zero
+    acceleration, and end the step exactly where they started with zero speed.
+    """
+    if not 1 <= len(free) <= 2 or len(free) >= n or list(free) != sorted(set(free)):
+        raise ValueError(f"free must be 1 or 2 sorted joints of {n} with one stuck; got {free}")
+    r = range(n)
+
+    def names(prefix: str) -> str:
+        return ", ".join(f"{prefix}{i}" for i in r)
+
+    def stage(a: str, qpos: list[str], vel: list[str]) -> list[str]:
+        out = []
+        for i in r:
+            out.append(f"    bq[{i}] = {qpos[i]}")
+            out.append(f"    bv[{i}] = {vel[i]}")
+        out.append("    m = crba(bq).tolist()")
+        out.append(f"    {names('h')}, = nle(bq, bv).tolist()")
+        for i in free:
+            out.append(f"    r{i} = t{i} - f{i} * {vel[i]} - k{i} - h{i}")
+        if len(free) == 1:
+            (i,) = free
+            out.append(f"    {a}{i} = r{i} / m[{i}][{i}]")
+        else:
+            i, j = free
+            out.append(f"    ma, mc, md = m[{i}][{i}], m[{i}][{j}], m[{j}][{j}]")
+            out.append("    det = ma * md - mc * mc")
+            out.append(f"    {a}{i} = (md * r{i} - mc * r{j}) / det")
+            out.append(f"    {a}{j} = (ma * r{j} - mc * r{i}) / det")
+        out += [f"    {a}{i} = 0.0" for i in r if i not in free]
+        return out
+
+    lines = [
+        "def kernel(q, dq, tau, dt, kin, crba, nle, bq, bv, fv):",
+        f"    {names('q')}, = q",
+        f"    {names('v')}, = dq",
+        f"    {names('t')}, = tau",
+        f"    {names('f')}, = fv",
+        f"    {names('k')}, = kin",
+        "    half = 0.5 * dt",
+        "    s = dt / 6.0",
+    ]
+    lines += _rk4_stages(r, stage, "    ")
+    new_q = []
+    for i in r:
+        if i in free:
+            lines.append(f"    x{i} = q{i} + s * (v{i} + 2.0 * w2_{i} + 2.0 * w3_{i} + w4_{i})")
+            new_q.append((f"x{i}", f"n{i}"))
+        else:
+            new_q.append((f"q{i}", "0.0"))
+    lines.append(
+        f"    return ({', '.join(x for x, _ in new_q)},), ({', '.join(v for _, v in new_q)},)"
+    )
+    return "\n".join(lines) + "\n"
+
+
+@cache
+def mode_kernel(n: int, free: tuple[int, ...]) -> Callable[..., Any]:
+    """The compiled RK4 step of the frozen mode with the joints ``free`` sliding.
+
+    ``kernel(q, dq, tau, dt, kin, crba, nle, bq, bv, fv) -> (q_new, dq_new)``
+    (tuples of floats); ``crba(q)`` and ``nle(q, dq)`` are ``pinocchio.crba``
+    and ``pinocchio.nonLinearEffects`` bound to the model and its data, ``kin``
+    the frozen Coulomb torques, ``dq`` zero on the stuck joints.
+    """
+    namespace: dict[str, Any] = {}
+    source = _mode_source(n, free)
+    exec(compile(source, f"<rk4 mode kernel n={n} free={free}>", "exec"), namespace)  # noqa: S102
+    return namespace["kernel"]
 
 
 @cache

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from plant_fmu.plant import _V_STICK, PlantCore, PlantParams
-from plant_fmu.rk4_kernel import _source, moving_kernel
+from plant_fmu.rk4_kernel import _source, mode_kernel, moving_kernel
 
 DT = 0.0025 / 4
 
@@ -131,3 +131,32 @@ def test_smooth_kernel_is_bit_identical_to_rk4_smooth(robot, viscous):
             q_ref, dq_ref = plant._rk4_smooth(q_ref, dq_ref, tau, DT, fv if viscous else None)
         assert done == 3
         assert np.array_equal(np.array(qk), q_ref) and np.array_equal(np.array(dqk), dq_ref)
+
+
+@pytest.mark.parametrize(
+    ("robot", "stuck_joints"),
+    [("cicese2", (0,)), ("cicese2", (1,)), ("rotradi3", (0,)), ("rotradi3", (1,)),
+     ("rotradi3", (2,)), ("rotradi3", (0, 2)), ("rotradi3", (1, 2))],
+)  # fmt: skip
+def test_mode_kernel_is_bit_identical_to_numpy_reference(robot, stuck_joints):
+    plant = PlantCore(PlantParams(robot=robot))
+    rng = np.random.default_rng(5)
+    stuck = np.zeros(plant.n, dtype=bool)
+    stuck[list(stuck_joints)] = True
+    for _ in range(100):
+        q = rng.uniform(-np.pi, np.pi, plant.n)
+        dq = rng.uniform(-3.0, 3.0, plant.n)
+        dq[stuck] = 0.0
+        sgn = np.sign(dq)
+        kin = plant._fc * sgn
+        tau = rng.uniform(-1.0, 1.0, plant.n) * plant._tau_max
+        dt = DT * rng.uniform(0.1, 1.0)
+        q_k, dq_k = plant._rk4_mode(q, dq, tau, dt, stuck, kin)
+        q_r, dq_r = plant._rk4_mode_reference(q, dq, tau, dt, stuck, kin)
+        assert np.array_equal(q_k, q_r) and np.array_equal(dq_k, dq_r)
+        assert np.array_equal(q_k[stuck], q[stuck]) and np.all(dq_k[stuck] == 0.0)
+
+
+def test_mode_kernel_rejects_modes_without_a_stuck_joint():
+    with pytest.raises(ValueError, match="free must be 1 or 2 sorted joints"):
+        mode_kernel(2, (0, 1))
