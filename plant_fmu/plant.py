@@ -398,11 +398,13 @@ class PlantCore:
 
     # ------------------------------------------------------ stick–slip dynamics
     def _select_mode(
-        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, friction: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Karnopp mode selection (step 1 of the module docstring).
 
         ``dq`` is modified in place: velocities below ``_V_STICK`` are snapped to zero.
+        With ``friction=False`` the friction torque is not formed (``None``): the
+        integrator only needs the mode.
 
         Returns
         -------
@@ -410,14 +412,14 @@ class PlantCore:
             Joints held by static friction.
         sgn : numpy.ndarray
             Coulomb direction of each free joint (±1; 0 for stuck joints).
-        friction : numpy.ndarray
+        friction : numpy.ndarray or None
             Friction torque: kinetic for free joints, holding torque for stuck ones.
         """
         fv, fc = self._fv, self._fc
         stuck = np.abs(dq) <= _V_STICK
         if not stuck.any():
             sgn = np.sign(dq)
-            return stuck, sgn, fv * dq + fc * sgn
+            return stuck, sgn, fv * dq + fc * sgn if friction else None
         dq[stuck] = 0.0
         sgn = np.sign(dq)
         kin = fc * sgn
@@ -425,26 +427,32 @@ class PlantCore:
         M = robot.mass_matrix(q)
         # tau - h - Fv q' (the viscous term vanishes on stuck joints)
         rhs = tau - robot.nonlinear_effects(q, dq) - fv * dq
-        held = [i for i in range(self.n) if stuck[i]]
+        stuck_list = stuck.tolist()
+        held = [i for i in range(self.n) if stuck_list[i]]
+        fc_list = self._fc_list
         while True:
-            free = tuple(i for i in range(self.n) if not stuck[i])
+            free = tuple(i for i in range(self.n) if not stuck_list[i])
             # holding torques f_S = tau_S - h_S - M_SF q''_F  (q''_S = 0)
             hold = rhs - M @ _solve_free(M, rhs - kin, free) if free else rhs
+            hold_list = hold.tolist()
             worst, excess = -1, 0.0
             for i in held:
-                e = abs(hold[i]) - fc[i]
+                e = abs(hold_list[i]) - fc_list[i]
                 if e > excess:
                     worst, excess = i, e
             if worst < 0:
-                friction = fv * dq + kin
-                friction[held] = hold[held]
-                return stuck, sgn, friction
+                if not friction:
+                    return stuck, sgn, None
+                torque = fv * dq + kin
+                torque[held] = hold[held]
+                return stuck, sgn, torque
             stuck[worst] = False
+            stuck_list[worst] = False
             held.remove(worst)
-            sgn[worst] = 1.0 if hold[worst] > 0.0 else -1.0
+            sgn[worst] = 1.0 if hold_list[worst] > 0.0 else -1.0
             kin[worst] = fc[worst] * sgn[worst]
             if not held:
-                return stuck, sgn, fv * dq + kin
+                return stuck, sgn, fv * dq + kin if friction else None
 
     def _accel_mode(
         self,
@@ -565,7 +573,7 @@ class PlantCore:
         dq = dq.copy()
         remaining = dt
         for _ in range(2 * self.n + 2):
-            stuck, sgn, _ = self._select_mode(q, dq, tau)
+            stuck, sgn, _ = self._select_mode(q, dq, tau, friction=False)
             if stuck.all():
                 return q, dq, remaining == dt  # everything held: state exactly unchanged
             kin = self._fc * sgn
@@ -583,7 +591,7 @@ class PlantCore:
             if remaining <= 0.0:
                 return q, dq, False
         # Too many events in one substep (pathological): finish without event handling.
-        stuck, sgn, _ = self._select_mode(q, dq, tau)
+        stuck, sgn, _ = self._select_mode(q, dq, tau, friction=False)
         q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, self._fc * sgn)
         dq1[(~stuck) & (sgn * dq1 < 0.0)] = 0.0
         return q1, dq1, False
