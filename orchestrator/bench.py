@@ -422,6 +422,89 @@ def bench_long_run(fmu_dir: Path, stop: float = 3600.0, record_every: int = 400)
     }
 
 
+# ---------------------------------------------------------------------- bridge floor
+_NULL_SLAVE = """
+from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+class VargainBenchNull(Fmi2Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.x = 0.0
+        self.y = 0.0
+        self.register_variable(Real("x", causality=Fmi2Causality.input))
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+    def do_step(self, current_time, step_size):
+        return True
+"""
+
+
+def bench_bridge_floor(calls: int = 20000) -> dict[str, Any]:
+    """Cost of one FMI call into a pythonfmu FMU whose Python does nothing.
+
+    A one-input, one-output pythonfmu slave (pythonfmu's own ``get_real`` /
+    ``set_real``, an empty ``do_step``) is built in a temporary folder and
+    called through fmpy's raw ctypes functions, as :class:`System` calls them:
+    the part of every FMI call that no vargain code can remove.
+    """
+    import ctypes
+    import tempfile
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from pythonfmu.builder import FmuBuilder
+
+    with tempfile.TemporaryDirectory(prefix="vargain-bench-null-") as tmp:
+        script = Path(tmp) / "vargain_bench_null.py"
+        script.write_text(_NULL_SLAVE)
+        fmu = FmuBuilder.build_FMU(script, dest=tmp)
+        md = read_model_description(str(fmu))
+        unzip = extract(str(fmu), unzipdir=str(Path(tmp) / "unzip"))
+        slave = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=unzip,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName="null",
+        )
+        slave.instantiate()
+        try:
+            slave.setupExperiment(startTime=0.0)
+            slave.enterInitializationMode()
+            slave.exitInitializationMode()
+            vr_in = (ctypes.c_uint * 1)(0)
+            vr_out = (ctypes.c_uint * 1)(1)
+            value = (ctypes.c_double * 1)(0.0)
+            get, set_, step, c = (
+                slave.dll.fmi2GetReal,
+                slave.dll.fmi2SetReal,
+                slave.dll.fmi2DoStep,
+                slave.component,
+            )
+            pc = time.perf_counter
+            t0 = pc()
+            for _ in range(calls):
+                get(c, vr_out, 1, value)
+            t1 = pc()
+            for _ in range(calls):
+                set_(c, vr_in, 1, value)
+            t2 = pc()
+            for k in range(calls):
+                step(c, k * 0.0025, 0.0025, 1)
+            t3 = pc()
+            slave.terminate()
+        finally:
+            slave.freeInstance()
+    per = {
+        "getReal_us": (t1 - t0) / calls * 1e6,
+        "setReal_us": (t2 - t1) / calls * 1e6,
+        "doStep_us": (t3 - t2) / calls * 1e6,
+    }
+    # a step of the three-FMU loop makes 3 doStep, 3 getReal and 2 setReal calls
+    per["per_step_us"] = 3 * per["doStep_us"] + 3 * per["getReal_us"] + 2 * per["setReal_us"]
+    return per
+
+
 # ---------------------------------------------------------------------- machine
 def machine_info() -> dict[str, Any]:
     cpu = ""
@@ -470,6 +553,7 @@ def run_all(fmu_dir: Path, repeats: int = 5, quick: bool = False) -> dict[str, A
     out["libcosim"].append(
         bench_libcosim("sofpd-vs-pd", "sofpd", fmu_dir, min(repeats, 3), short or 5.0)
     )
+    out["bridge_floor"] = bench_bridge_floor(5000 if quick else 20000)
     out["memory"] = bench_memory(fmu_dir, runs=20 if quick else 100)
     return out
 
@@ -500,6 +584,13 @@ def format_table(res: dict[str, Any]) -> str:
             f"FMU boundary {b['experiment']}/{b['run']}: FMU {b['fmu_wall_s']:.3f} s / "
             f"plain {b['plain_wall_s']:.3f} s = {b['ratio']:.2f}x "
             f"(max |q_fmu - q_plain| = {b['max_abs_q_difference']:.1e} rad)"
+        )
+    fl = res.get("bridge_floor")
+    if fl:
+        lines.append(
+            f"pythonfmu bridge floor (empty FMU): getReal {fl['getReal_us']:.2f}, setReal "
+            f"{fl['setReal_us']:.2f}, doStep {fl['doStep_us']:.2f} us per call = "
+            f"{fl['per_step_us']:.1f} us per 3-FMU step (3 doStep + 3 getReal + 2 setReal)"
         )
     for c in res["libcosim"]:
         if "speedup" in c:
