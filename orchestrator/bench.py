@@ -447,7 +447,29 @@ def bench_bridge_floor(calls: int = 20000) -> dict[str, Any]:
     ``set_real``, an empty ``do_step``) is built in a temporary folder and
     called through fmpy's raw ctypes functions, as :class:`System` calls them:
     the part of every FMI call that no vargain code can remove.
+
+    Runs in a child process: once a pythonfmu FMU is loaded, its ``resources/``
+    folder (with pythonfmu's runtime files but no builder binaries) is first on
+    ``sys.path`` and shadows the installed pythonfmu, so the build must happen in
+    a process that has not loaded one.
     """
+    code = (
+        "import json, sys; from orchestrator.bench import _bridge_floor_child; "
+        "print(json.dumps(_bridge_floor_child(int(sys.argv[1]))))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code, str(calls)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"bridge-floor child failed: {(proc.stderr or proc.stdout)[-1000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _bridge_floor_child(calls: int) -> dict[str, Any]:
     import ctypes
     import tempfile
 
