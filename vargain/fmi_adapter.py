@@ -88,6 +88,17 @@ def _set_and_notify(
         on_set()
 
 
+#: Most distinct value-reference lists whose plans an instance keeps (a master
+#: uses a handful; a host reading ever new combinations must not grow memory).
+_MAX_PLANS = 64
+
+
+def _cache_plan(cache: dict[tuple[int, ...], Any], key: tuple[int, ...], plan: Any) -> None:
+    if len(cache) >= _MAX_PLANS:
+        cache.clear()
+    cache[key] = plan
+
+
 def indexed(name: str, i: int) -> str:
     """Structured FMI name of the ``i``-th (0-based) element: ``q[1]`` for ``i=0``."""
     return f"{name}[{i + 1}]"
@@ -311,12 +322,14 @@ class VargainSlave(Fmi2Slave):
         Same values and errors as pythonfmu's loop (a bad or non-Real ``vr``
         gets pythonfmu's ``TypeError``).
         """
-        plan = self._get_plans.get(tuple(vrs))
+        key = tuple(vrs)
+        plan = self._get_plans.get(key)
         if plan is None:
             try:
-                plan = self._get_plans[tuple(vrs)] = self._plan_get(vrs)
+                plan = self._plan_get(vrs)
             except KeyError:
                 return super().get_real(vrs)
+            _cache_plan(self._get_plans, key, plan)
         return plan()
 
     def _plan_get(self, vrs: list[int]) -> Callable[[], list[float]]:
@@ -348,13 +361,15 @@ class VargainSlave(Fmi2Slave):
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         """FMI setReal through a plan cached per ``vrs`` (the mirror of :meth:`get_real`)."""
-        plan = self._set_plans.get(tuple(vrs))
+        key = tuple(vrs)
+        plan = self._set_plans.get(key)
         if plan is None:
             try:
-                plan = self._set_plans[tuple(vrs)] = self._plan_set(vrs)
+                plan = self._plan_set(vrs)
             except KeyError:
                 super().set_real(vrs, values)  # pythonfmu's behaviour for a bad vr
                 return
+            _cache_plan(self._set_plans, key, plan)
         plan(values)
 
     def _plan_set(self, vrs: list[int]) -> Callable[[list[float]], None]:

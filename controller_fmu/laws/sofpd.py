@@ -393,21 +393,15 @@ class SofTuner:
         m_d1 = 1.0 - abs(de_qf - r1) / w
         m_d2 = 1.0 - abs(de_qf - r2) / w
         m_d3 = 1.0 - abs(de_qf - r3) / w
-        mu_e = (
-            m_e0 if m_e0 > 0.0 else 0.0,
-            m_e1 if m_e1 > 0.0 else 0.0,
-            m_e2 if m_e2 > 0.0 else 0.0,
-            m_e3 if m_e3 > 0.0 else 0.0,
-        )
-        mu_de = (
-            m_d0 if m_d0 > 0.0 else 0.0,
-            m_d1 if m_d1 > 0.0 else 0.0,
-            m_d2 if m_d2 > 0.0 else 0.0,
-            m_d3 if m_d3 > 0.0 else 0.0,
-        )
+        e0 = m_e0 if m_e0 > 0.0 else 0.0
+        e1 = m_e1 if m_e1 > 0.0 else 0.0
+        e2 = m_e2 if m_e2 > 0.0 else 0.0
+        e3 = m_e3 if m_e3 > 0.0 else 0.0
+        d0 = m_d0 if m_d0 > 0.0 else 0.0
+        d1 = m_d1 if m_d1 > 0.0 else 0.0
+        d2 = m_d2 if m_d2 > 0.0 else 0.0
+        d3 = m_d3 if m_d3 > 0.0 else 0.0
         # min inference, G_j = min(mu_j(e_QF), mu_j(de_QF))
-        e0, e1, e2, e3 = mu_e
-        d0, d1, d2, d3 = mu_de
         g0 = e0 if e0 < d0 else d0
         g1 = e1 if e1 < d1 else d1
         g2 = e2 if e2 < d2 else d2
@@ -433,6 +427,7 @@ class SofTuner:
             k_new = self.k_low
         if k_new > self.k_high:
             k_new = self.k_high
+        mu_e, mu_de = (e0, e1, e2, e3), (d0, d1, d2, d3)
         self._last = (k_q, p_index, past, rule, rules, mu_e, mu_de, grades, u, u1, dk, k_new)
         self.k = k_new
         return k_new
@@ -504,6 +499,7 @@ class SofpdLaw(ControlLaw):
         self._e_prev: list[float] | None = None
         # hot-path copies of the constants (validated in SofpdParams)
         self._tuner_pairs = tuple(zip(self.p_tuners, self.v_tuners, strict=True))
+        self._tuners = (*self.p_tuners, *self.v_tuners)
         self._qi = (p.qi_z, p.qi_s, p.qi_m, p.qi_sign == "magnitude")
         self._scale_e = p.scale_e
         self._scale_de_i = p.scale_de_i
@@ -568,12 +564,12 @@ class SofpdLaw(ControlLaw):
         # e_prev and the rule tuples are replaced, never mutated; past is mutated
         return (
             self._e_prev,
-            tuple((t.k, tuple(t.past), t.rules) for t in self.p_tuners + self.v_tuners),
+            tuple((t.k, tuple(t.past), t.rules) for t in self._tuners),
         )
 
     def _restore_extra(self, extra: Any) -> None:
         self._e_prev, tuners = extra
-        for t, (k, past, rules) in zip(self.p_tuners + self.v_tuners, tuners, strict=True):
+        for t, (k, past, rules) in zip(self._tuners, tuners, strict=True):
             t.k, t.past, t.rules = k, list(past), rules
 
     def _set_extra(self, extra: dict[str, Any]) -> None:
