@@ -262,7 +262,6 @@ class PlantCore:
         self._buf_q, self._buf_v, self._buf_t = np.zeros(n), np.zeros(n), np.zeros(n)
         self._kernel = moving_kernel(n, _V_STICK)
         self._smooth_kernel = moving_kernel(n, _V_STICK, coulomb=False, viscous=self._viscous)
-        self._zeros = np.zeros(n)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -375,7 +374,11 @@ class PlantCore:
         dt: float,
         fv: np.ndarray | None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One RK4 step of ``q'' = aba(q, q', tau - Fv q')`` (no Coulomb term)."""
+        """One RK4 step of ``q'' = aba(q, q', tau - Fv q')`` (no Coulomb term).
+
+        The readable numpy form of the smooth kernel :meth:`step` runs (and its
+        test oracle, ``tests/plant_fmu/test_rk4_kernel.py``).
+        """
         fd = self.robot.forward_dynamics
         if fv is None:
             a1 = fd(q, dq, tau)

@@ -11,7 +11,7 @@ joint, once per joint count, the way :mod:`dataclasses` generates
 joints and compiles it (cached per ``n``).
 
 The arithmetic is, operation for operation and in the same order, that of the
-general path :meth:`plant_fmu.plant.PlantCore._rk4_mode` in the all-free
+general path :meth:`plant_fmu.plant.PlantCore._rk4_mode_reference` in the all-free
 mode, so the results are bit-identical (``tests/plant_fmu/test_rk4_kernel.py``
 checks this against the general path on random states).
 
@@ -116,7 +116,7 @@ def _rk4_stages(
     r: range, stage: Callable[[str, list[str], list[str]], list[str]], indent: str
 ) -> list[str]:
     """The four RK4 stages and the new velocities ``n_i``, in the order of the numpy
-    expressions of ``PlantCore._rk4_mode`` / ``_rk4_smooth`` (``half = 0.5 dt``)."""
+    expressions of ``PlantCore._rk4_mode_reference`` / ``_rk4_smooth`` (``half = 0.5 dt``)."""
     lines = stage("a1_", [f"q{i}" for i in r], [f"v{i}" for i in r])
     lines += [f"{indent}w2_{i} = v{i} + half * a1_{i}" for i in r]
     lines += [f"{indent}p2_{i} = q{i} + half * v{i}" for i in r]

@@ -1,6 +1,6 @@
 """The unrolled RK4 kernel equals the plant's general stick–slip path to the bit.
 
-Oracle: :meth:`PlantCore._rk4_mode` in the all-free mode (the readable numpy
+Oracle: :meth:`PlantCore._rk4_mode_reference` in the all-free mode (the readable numpy
 implementation of the same substep), and a hand-written RK4 on
 :meth:`RobotModel.forward_dynamics` for the event checks.
 """
@@ -37,7 +37,9 @@ def _general(plant: PlantCore, q, dq, tau) -> tuple[np.ndarray, np.ndarray]:
     dq = np.asarray(dq, dtype=float)
     stuck = np.zeros(plant.n, dtype=bool)
     kin = plant._fc * np.sign(dq)
-    return plant._rk4_mode(np.asarray(q, float), dq, np.asarray(tau, float), DT, stuck, kin)
+    return plant._rk4_mode_reference(
+        np.asarray(q, float), dq, np.asarray(tau, float), DT, stuck, kin
+    )
 
 
 @pytest.mark.parametrize("robot", ["cicese2", "rotradi3"])
