@@ -1238,6 +1238,13 @@ def _execute(
             bar.close()
         for fut in futures:
             fut.cancel()
+        # rows.jsonl is the durable record: an interrupt that lands after a row
+        # was fsynced there but before it reached ``rows`` must not lose it
+        todo_ids = {r["run_id"] for r in todo}
+        have = {r["run_id"] for r in rows}
+        rows.extend(
+            r for r in read_rows(rows_path) if r["run_id"] in todo_ids and r["run_id"] not in have
+        )
         if rows:
             write_tables(out_dir, rows, spec.targets, csv=csv)
 

@@ -541,3 +541,35 @@ def test_ctrl_c_keeps_the_rows_written_so_far(fmu_dir: Path, tmp_path: Path) -> 
     assert "vargain: interrupted" in err
     assert 2 <= len(rows) < 10
     assert sorted(r["run_id"] for r in read_results(out)) == sorted(r["run_id"] for r in rows)
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_interrupt_right_after_a_row_is_fsynced_keeps_it_in_the_results(
+    fmu_dir: Path, tmp_path: Path, cluster_client: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The narrowest interrupt window: the second row is durable in rows.jsonl,
+    then KeyboardInterrupt arrives before the sweep's own bookkeeping sees it;
+    results.parquet must still hold every row of rows.jsonl."""
+    import orchestrator.sweep as sweep_mod
+
+    spec = _load(
+        tmp_path,
+        _spec(parameters=[{"target": "plant.payload", "values": [0.0, 0.5, 1.0, 1.5]}]),
+    )
+    real_append = sweep_mod._append_row
+    appended: list[str] = []
+
+    def append_then_interrupt(path: Path, row: dict[str, Any]) -> None:
+        real_append(path, row)
+        appended.append(row["run_id"])
+        if len(appended) == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_mod, "_append_row", append_then_interrupt)
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, out, fmu_dir=fmu_dir, client=cluster_client, progress=False)
+    on_disk = sorted(r["run_id"] for r in read_rows(out / "rows.jsonl"))
+    assert on_disk == sorted(appended) and len(on_disk) == 2
+    assert sorted(r["run_id"] for r in read_results(out)) == on_disk
