@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from orchestrator import extraction
 from vargain.errors import ConfigurationError, SimulationError
 
 _CONNECTION_RE = re.compile(
@@ -140,13 +141,16 @@ class LoadedFmu:
     """One extracted FMU and its instance; hot-path calls go straight to ctypes."""
 
     def __init__(self, component: Component, unzipdir: str | None = None) -> None:
-        from fmpy import extract, read_model_description
+        from fmpy import read_model_description
 
         self.name = component.name
         self.path = Path(component.fmu)
         self.component = component
         self.md = read_model_description(str(self.path), validate=False)
-        self.unzipdir = unzipdir or extract(str(self.path))
+        # A folder the caller gave stays the caller's; one we extract is removed
+        # by release() (free() calls it), shared with other systems meanwhile.
+        self._owns_unzipdir = unzipdir is None
+        self.unzipdir = unzipdir if unzipdir is not None else extraction.acquire(self.path)
         self.variables = {v.name: v for v in self.md.modelVariables}
         self.index = {v.name: i + 1 for i, v in enumerate(self.md.modelVariables)}
         self.feedthrough: dict[str, set[str]] = {}
@@ -215,7 +219,21 @@ class LoadedFmu:
         msgs = [m for s, m in self.log if s >= 1]
         return ("; FMU log: " + " | ".join(msgs[-5:])) if msgs else ""
 
+    def release(self) -> None:
+        """Give back the extracted folder (after :meth:`free`; idempotent)."""
+        if self._owns_unzipdir:
+            self._owns_unzipdir = False
+            extraction.release(self.unzipdir)
+
+    def close(self) -> None:
+        """Free the instance and give back the extracted folder."""
+        try:
+            self.free()
+        finally:
+            self.release()
+
     def free(self) -> None:
+        """Free the instance (it can be instantiated again)."""
         if self.slave is None:
             return
         try:
@@ -412,6 +430,8 @@ class System:
                 problems.append(str(exc))
         problems += check_system(spec, self.fmus) if not problems else []
         if problems:
+            for f in self.fmus.values():
+                f.release()
             raise ConfigurationError("the system cannot run:\n  - " + "\n  - ".join(problems))
         self.order = _component_order(spec, self.fmus)
         self._prepare_transfers()
@@ -439,15 +459,17 @@ class System:
             raise
         except Exception as exc:  # noqa: BLE001 - zip/XML errors of a user-supplied file
             raise ConfigurationError(f"component {comp.name}: cannot read {path}: {exc}") from None
+        problem = None
         if loaded.md.fmiVersion != "2.0" or loaded.md.coSimulation is None:
-            raise ConfigurationError(
-                f"component {comp.name}: {path} is not an FMI 2.0 co-simulation FMU"
-            )
-        if comp.guid is not None and comp.guid != loaded.md.guid:
-            raise ConfigurationError(
+            problem = f"component {comp.name}: {path} is not an FMI 2.0 co-simulation FMU"
+        elif comp.guid is not None and comp.guid != loaded.md.guid:
+            problem = (
                 f"component {comp.name}: GUID mismatch: expected {comp.guid}, "
                 f"{path.name} has {loaded.md.guid}"
             )
+        if problem is not None:
+            loaded.release()
+            raise ConfigurationError(problem)
         return loaded
 
     # ---------------------------------------------------------------- transfers
@@ -559,9 +581,9 @@ class System:
                 ) from None
 
     def close(self) -> None:
-        """Free every instance (safe after failures)."""
+        """Free every instance and remove the extracted folders (safe after failures)."""
         for f in self.fmus.values():
-            f.free()
+            f.close()
 
     def __enter__(self) -> System:
         return self

@@ -99,6 +99,7 @@ def write_figures_and_report(
         for ax, w in zip(np.atleast_1d(axes), windows, strict=True):
             width = 0.8 / n
             x = np.arange(len(runs))
+            positive = False
             for i in range(n):
                 vals = [
                     (
@@ -109,10 +110,21 @@ def write_figures_and_report(
                     for o in runs
                 ]
                 ax.bar(x + (i - (n - 1) / 2) * width, vals, width, label=f"q{i + 1}")
+                positive = positive or any(np.isfinite(v) and v > 0 for v in vals)
             ax.set_xticks(x, [o.name for o in runs], rotation=30)
             ax.set_title(f"L2 norm ({w})")
             ax.set_ylabel("rad")
-            ax.set_yscale("log")
+            if positive:  # a window the run did not reach has no positive value
+                ax.set_yscale("log")
+            else:
+                ax.text(
+                    0.5,
+                    0.5,
+                    "no samples in this window",
+                    transform=ax.transAxes,
+                    ha="center",
+                    va="center",
+                )
             ax.grid(True, axis="y", alpha=0.3)
         np.atleast_1d(axes)[0].legend(fontsize=8)
         fig.tight_layout()

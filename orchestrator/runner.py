@@ -236,24 +236,21 @@ def write_csv(path: Path, exp: Experiment, result: SimulationResult) -> None:
 
 class _Progress:
     def __init__(self, label: str, total: float, quiet: bool) -> None:
+        from orchestrator.progress import Progress
+
         self.bar = None
         if not quiet:
-            from tqdm import tqdm
-
-            self.bar = tqdm(
-                total=round(total, 6),
-                desc=label,
-                unit="s sim",
-                file=sys.stderr,
-                leave=True,
+            self.bar = Progress(
+                label,
+                round(total, 6),
+                "s",
                 bar_format="{desc:28s} {percentage:3.0f}%|{bar}| "
                 "{n:.1f}/{total:.1f} s [{elapsed}<{remaining}]",
             )
 
     def __call__(self, t: float) -> None:
         if self.bar is not None:
-            self.bar.n = round(t, 6)
-            self.bar.refresh()
+            self.bar.set(round(t, 6))
 
     def close(self) -> None:
         if self.bar is not None:

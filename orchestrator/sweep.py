@@ -1190,16 +1190,11 @@ def _execute(
         futures[fut] = r
     bar = None
     if progress:
-        from tqdm import tqdm
+        from orchestrator.progress import Progress
 
-        bar = tqdm(
-            total=len(todo),
-            desc=f"sweep {spec.name}",
-            unit="run",
-            file=sys.stderr,
-            initial=0,
-            postfix={"skipped": len(rows)} if rows else None,
-        )
+        bar = Progress(f"sweep {spec.name}", len(todo), "run", line_per_update=True)
+        if rows:
+            bar.set_postfix(skipped=len(rows))
     last_flush = time.monotonic()
     n_failed = 0
     n_skipped = len(rows)
@@ -1228,7 +1223,7 @@ def _execute(
             if on_row is not None:
                 on_row(row)
             if bar is not None:
-                bar.set_postfix(skipped=n_skipped, failed=n_failed, refresh=False)
+                bar.set_postfix(skipped=n_skipped, failed=n_failed)
                 bar.update(1)
             if time.monotonic() - last_flush > flush_every:
                 write_tables(out_dir, rows, spec.targets, csv=csv)

@@ -243,21 +243,36 @@ def test_standalone_controller_example(fmu_dir: Path, tmp_path: Path) -> None:
 
 @pytest.mark.fmu
 def test_fmu_binary_does_not_link_libpython(fmu_dir: Path, tmp_path: Path) -> None:
-    """The pythonfmu binary leaves Py* symbols undefined: the host must provide libpython."""
+    """Neither Linux library links libpython: the host must provide it.
+
+    The FMU's ``<id>.so`` is vargain's front library (no Python symbols at all);
+    the stock pythonfmu library beside it leaves its Py* symbols undefined.
+    """
     if shutil.which("ldd") is None or not sys.platform.startswith("linux"):
         pytest.skip("needs ldd on Linux")
     with zipfile.ZipFile(fmu_dir / "pd2.fmu") as zf:
-        so = [n for n in zf.namelist() if n.startswith("binaries/linux64/") and n.endswith(".so")]
-        assert len(so) == 1
-        zf.extract(so[0], tmp_path)
-    lib = tmp_path / so[0]
-    ldd = subprocess.run(["ldd", str(lib)], capture_output=True, text=True, check=True).stdout
-    assert "libpython" not in ldd
-    if shutil.which("nm"):
-        nm = subprocess.run(
-            ["nm", "-D", "--undefined-only", str(lib)], capture_output=True, text=True, check=True
+        so = sorted(
+            n for n in zf.namelist() if n.startswith("binaries/linux64/") and n.endswith(".so")
+        )
+        assert so == ["binaries/linux64/Pd2Fmu.so", "binaries/linux64/libpythonfmu-export.so"]
+        zf.extractall(tmp_path, members=so)
+    for name in so:
+        ldd = subprocess.run(
+            ["ldd", str(tmp_path / name)], capture_output=True, text=True, check=True
         ).stdout
-        assert "Py_Initialize" in nm or "PyObject_Call" in nm
+        assert "libpython" not in ldd
+    if shutil.which("nm"):
+
+        def undefined(name: str) -> str:
+            return subprocess.run(
+                ["nm", "-D", "--undefined-only", str(tmp_path / name)],
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout
+
+        assert "PyObject_Call" in undefined(so[1])
+        assert "Py" not in undefined(so[0])
 
 
 _C_HOST = r"""
@@ -302,10 +317,10 @@ int main(int argc, char** argv) {
 
 @pytest.mark.fmu
 def test_c_host_needs_ld_preload(fmu_dir: Path, tmp_path: Path) -> None:
-    """A pure C host cannot load the FMU without libpython preloaded; with it, it works.
+    """A pure C host cannot instantiate the FMU without libpython preloaded; with it, it works.
 
-    (The host may still abort at process exit, see docs/interop.md: only its
-    output is checked.)
+    Without it, fmi2Instantiate returns NULL and says why through the host's
+    logger (tests/vargain/test_native.py checks the message and the clean exit).
     """
     import os
     import sysconfig
@@ -331,13 +346,14 @@ def test_c_host_needs_ld_preload(fmu_dir: Path, tmp_path: Path) -> None:
     exe = tmp_path / "host"
     include = Path(fmpy.__file__).parent / "c-code"
     subprocess.run(["gcc", f"-I{include}", "-o", str(exe), str(src), "-ldl"], check=True)
-    so = next((tmp_path / "pd2" / "binaries" / "linux64").glob("*.so"))
+    so = tmp_path / "pd2" / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
     args = [str(exe), str(so), md.guid, (tmp_path / "pd2" / "resources").as_uri()]
     env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
     bare = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120, check=False)
-    assert bare.returncode == 2
-    assert "undefined symbol: _Py" in bare.stdout
+    assert "instantiate failed" in bare.stdout, bare.stdout + bare.stderr
+    assert "undefined symbol: _Py" in bare.stderr and "LD_PRELOAD" in bare.stderr
     env["LD_PRELOAD"] = str(libpython)
     env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
     pre = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120, check=False)
     assert "status 0 tau 95 34" in pre.stdout, pre.stdout + pre.stderr  # Kp e = (190*0.5, 170*0.2)
+    assert pre.returncode == 0, pre.stderr  # and exits cleanly (docs/fmus.md, "Native teardown")

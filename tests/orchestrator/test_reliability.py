@@ -80,4 +80,5 @@ def test_500_instantiate_free_cycles_leak_nothing_measurable(fmu_dir, name):
         cycle()
     gc.collect()
     growth = proc.memory_info().rss - before
+    fmu.close()
     assert growth < 8 * 2**20, f"RSS grew by {growth / 2**20:.1f} MB over 500 cycles"

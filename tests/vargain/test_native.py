@@ -1,0 +1,263 @@
+"""vargain's front library for pythonfmu's Linux binary (``vargain.native``).
+
+The stock pythonfmu 0.7 library corrupts the heap at process exit (a use-after-
+free in its teardown, docs/fmus.md "Native teardown").  These tests run the
+built FMUs in hosts that are not vargain's master: a C host compiled here from
+the FMI 2.0 headers that fmpy ships, and fresh Python processes, and count the
+processes that do not exit cleanly.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from vargain import build, native
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux binaries")
+
+HOST_SOURCE = Path(__file__).with_name("data") / "fmi2_host.c"
+
+
+def _libpython() -> Path | None:
+    libdir, ldlib = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY")
+    lib = Path(libdir or "") / (ldlib or "")
+    return lib if lib.is_file() and ".so" in lib.name else None
+
+
+@pytest.fixture(scope="module")
+def c_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    if shutil.which("gcc") is None:
+        pytest.skip("needs gcc")
+    exe = tmp_path_factory.mktemp("host") / "fmi2_host"
+    subprocess.run(
+        [
+            "gcc",
+            "-O1",
+            "-Wall",
+            "-Werror",
+            f"-I{native.fmi2_include_dir()}",
+            "-o",
+            str(exe),
+            str(HOST_SOURCE),
+            "-ldl",
+        ],
+        check=True,
+    )
+    return exe
+
+
+def _host_env(preload: bool = True) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+    if preload:
+        lib = _libpython()
+        if lib is None:
+            pytest.skip("this Python has no shared libpython to preload")
+        env["LD_PRELOAD"] = str(lib)
+    return env
+
+
+def _host_args(host: Path, fmu: Path, where: Path, steps: int = 400) -> list[str]:
+    """Extract ``fmu`` into ``where``; the C host's command line for it."""
+    from fmpy import read_model_description
+
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(where)
+    md = read_model_description(str(fmu), validate=False)
+    so = where / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    outputs = [str(v.valueReference) for v in md.modelVariables if v.causality == "output"]
+    return [
+        str(host),
+        str(so),
+        md.guid,
+        (where / "resources").as_uri(),
+        str(steps),
+        "0.0025",
+        "--",
+        *outputs,
+    ]
+
+
+def test_front_library_forwards_every_fmi2_function_of_the_stock_library(tmp_path: Path) -> None:
+    if shutil.which("nm") is None:
+        pytest.skip("needs nm")
+    try:
+        shim = native.compile_teardown_shim(tmp_path / "front.so")
+    except native.ShimUnavailableError as exc:
+        pytest.skip(str(exc))
+    import pythonfmu
+
+    stock = (
+        Path(pythonfmu.__file__).parent
+        / "resources"
+        / "binaries"
+        / "linux64"
+        / "libpythonfmu-export.so"
+    )
+
+    def fmi2(lib: Path) -> set[str]:
+        out = subprocess.run(
+            ["nm", "-D", "--defined-only", str(lib)], capture_output=True, text=True, check=True
+        ).stdout
+        return {line.split()[-1] for line in out.splitlines() if " fmi2" in line}
+
+    assert fmi2(stock) and fmi2(shim) == fmi2(stock)
+    flags = subprocess.run(
+        ["readelf", "-d", str(shim)], capture_output=True, text=True, check=True
+    ).stdout
+    assert "NODELETE" in flags  # dlclose must never run the exit handler early
+
+
+@pytest.mark.fmu
+def test_every_fmu_carries_the_front_library_and_the_stock_library(fmu_dir: Path) -> None:
+    for spec in build.fmu_specs():
+        with zipfile.ZipFile(fmu_dir / f"{spec.name}.fmu") as zf:
+            names = set(zf.namelist())
+            record = zf.read("resources/vargain_build.json").decode()
+        ident = build.model_identifier(spec)
+        assert f"binaries/linux64/{ident}.so" in names, spec.name
+        assert "binaries/linux64/libpythonfmu-export.so" in names, spec.name
+        assert f"binaries/win64/{ident}.dll" in names, spec.name  # stock, see docs/fmus.md
+        assert '"linux64_binary": "vargain-front"' in record
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_c_host_runs_every_fmu_and_exits_cleanly(
+    fmu_dir: Path, c_host: Path, tmp_path: Path
+) -> None:
+    """instantiate -> init -> 400 steps -> terminate -> free -> dlclose -> exit, exit 0 always."""
+    env = _host_env()
+    runs = {"pd2": 6, "sofpd2": 3, "plant_cicese2": 3}  # the rest twice each
+    failures = []
+    total = 0
+    for spec in build.fmu_specs():
+        args = _host_args(c_host, fmu_dir / f"{spec.name}.fmu", tmp_path / spec.name)
+        for _ in range(runs.get(spec.name, 2)):
+            total += 1
+            p = subprocess.run(
+                args, capture_output=True, text=True, env=env, timeout=120, check=False
+            )
+            if p.returncode != 0 or "out " not in p.stdout:
+                failures.append((spec.name, p.returncode, p.stdout[-300:], p.stderr[-500:]))
+    assert total >= 30
+    assert failures == [], failures
+
+
+def _invalid_accesses(valgrind_log: str) -> list[str]:
+    """valgrind's invalid read/write/free reports, without ld.so's known strncmp noise."""
+    blocks, current = [], None
+    for line in valgrind_log.splitlines():
+        body = line.split("== ", 1)[-1] if line.startswith("==") else line
+        if body.startswith(("Invalid read", "Invalid write", "Invalid free")):
+            current = [body]
+            blocks.append(current)
+        elif current is not None and body.strip():
+            current.append(body)
+        else:
+            current = None
+    return ["\n".join(b) for b in blocks if not any("dl-load.c" in x for x in b)]
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_valgrind_sees_the_stock_use_after_free_and_none_with_ours(
+    fmu_dir: Path, c_host: Path, tmp_path: Path
+) -> None:
+    """The same C host and FMU under valgrind, with the front library and with the stock one.
+
+    Deterministic where an abort is not (glibc notices the damage only for some heap
+    layouts): the stock library reads freed memory in ``finalizePythonInterpreter``
+    during exit; the front library makes no invalid access at all.
+    """
+    if shutil.which("valgrind") is None:
+        pytest.skip("needs valgrind")
+    env = _host_env()
+    env["PYTHONMALLOC"] = "malloc"  # let valgrind see Python's allocations too
+    args = _host_args(c_host, fmu_dir / "pd2.fmu", tmp_path / "pd2", steps=4)
+    so = Path(args[1])
+
+    def under_valgrind() -> tuple[int, str, list[str]]:
+        p = subprocess.run(
+            ["valgrind", "--error-exitcode=0", *args],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=300,
+            check=False,
+        )
+        return p.returncode, p.stdout, _invalid_accesses(p.stderr)
+
+    code, out, ours = under_valgrind()
+    assert code == 0 and "out 8 " in out
+    assert ours == [], ours
+    shutil.copyfile(so.with_name("libpythonfmu-export.so"), so)  # back to the stock binary
+    _, out, stock = under_valgrind()
+    assert "out 8 " in out  # it computes the same torques ...
+    assert any("finalizePythonInterpreter" in b and "free'd" in b for b in stock), stock
+
+
+@pytest.mark.fmu
+def test_c_host_without_libpython_is_told_why(fmu_dir: Path, c_host: Path, tmp_path: Path) -> None:
+    """fmi2Instantiate fails through the host's logger, naming the fix (no dlopen error)."""
+    args = _host_args(c_host, fmu_dir / "pd2.fmu", tmp_path / "pd2")
+    p = subprocess.run(
+        args, capture_output=True, text=True, env=_host_env(preload=False), timeout=120, check=False
+    )
+    assert p.returncode == 3, p.stdout + p.stderr  # loaded, but instantiate returned NULL
+    assert "instantiate failed" in p.stdout
+    assert "undefined symbol" in p.stderr and "LD_PRELOAD" in p.stderr
+    assert "logStatusError" in p.stderr  # a declared FMI log category, status fmi2Error
+
+
+_PY_HOST = r"""
+import sys
+from pathlib import Path
+from orchestrator.experiments import load_experiment
+from orchestrator.runner import system_spec
+from orchestrator.master import simulate
+spec = system_spec(load_experiment("sofpd-vs-pd"), "sofpd", Path(sys.argv[1]))
+r = simulate(spec, stop_time=0.05)
+print("rows", len(r.time), flush=True)
+"""
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_python_host_processes_exit_cleanly(fmu_dir: Path) -> None:
+    """Fresh Python processes load three FMUs, simulate, exit: every exit status is 0."""
+    codes = []
+    for _ in range(16):
+        p = subprocess.run(
+            [sys.executable, "-c", _PY_HOST, str(fmu_dir)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        )
+        assert "rows 21" in p.stdout, p.stdout + p.stderr
+        codes.append(p.returncode)
+    assert codes == [0] * len(codes)
+
+
+def test_build_without_a_compiler_falls_back_to_the_stock_binary(
+    tmp_path: Path, monkeypatch
+) -> None:
+    monkeypatch.setenv("CC", "no-such-compiler")
+    monkeypatch.setattr(native.shutil, "which", lambda name: None)
+    with pytest.warns(RuntimeWarning, match="stock Linux binary: no C compiler found"):
+        (path,) = build.build_all(tmp_path, ["reference_setpoint2"], force=True)
+    with zipfile.ZipFile(path) as zf:
+        names = set(zf.namelist())
+        record = zf.read("resources/vargain_build.json").decode()
+    assert "binaries/linux64/libpythonfmu-export.so" not in names
+    assert '"linux64_binary": "pythonfmu-stock"' in record
+    assert build.fmu_is_current(path, build.spec_by_name("reference_setpoint2"))
