@@ -134,11 +134,11 @@ def _package_files(package: str) -> list[Path]:
 
 def source_hash(spec: FmuSpec) -> str:
     """SHA-256 over the spec, every file the FMU ships and the native front library."""
-    from importlib.metadata import version
-
     h = hashlib.sha256()
     h.update(native.SHIM_SOURCE.read_bytes())
-    h.update(version("pythonfmu").encode())
+    stock = native.stock_library()
+    if stock.is_file():  # the pythonfmu binary the FMU ships
+        h.update(stock.read_bytes())
     h.update(
         repr(
             (

@@ -31,6 +31,16 @@ class ShimUnavailableError(RuntimeError):
     """The front library cannot be compiled here (no compiler, no FMI headers, ...)."""
 
 
+def stock_library() -> Path:
+    """pythonfmu's own Linux export library (what its builder copies into an FMU)."""
+    import pythonfmu
+
+    return (
+        Path(pythonfmu.__file__).resolve().parent
+        / "resources" / "binaries" / PLATFORM / STOCK_LIBRARY
+    )
+
+
 def fmi2_include_dir() -> Path:
     """The FMI 2.0 headers that fmpy ships (``fmpy/c-code``)."""
     import fmpy
