@@ -485,6 +485,99 @@ def run_fmpy_ssp(
     return SimulationResult(rows["time"] + h, names, units, values, wall_time=wall)
 
 
+# ---------------------------------------------------------------------- FMU container
+def _container_module() -> Any:
+    try:
+        from fmu_manipulation_toolbox.container import FMUContainer
+    except ImportError:
+        raise ConfigurationError(
+            "fmu-manipulation-toolbox is not installed; install the extra: "
+            "pip install 'vargain[interop]'"
+        ) from None
+    return FMUContainer
+
+
+def build_container(spec: SystemSpec, out: Path | str, *, identifier: str = "vargain") -> Path:
+    """The system as one FMU: an FMU container made by fmu-manipulation-toolbox.
+
+    The container embeds every component's FMU, links them as ``spec.connections``
+    do, applies each component's parameters as start values, steps them all with
+    ``spec.step_size`` (its PARALLEL, i.e. Jacobi, schedule) and exposes every
+    signal our master records as an output named ``component.variable``.
+
+    Two components may not use the same FMU file (the container names embedded
+    FMUs by file name).
+
+    Returns
+    -------
+    Path
+        ``out`` (a ``.fmu`` file).
+    """
+    import shutil
+
+    container_cls = _container_module()
+    out = Path(out)
+    files = [Path(c.fmu).name for c in spec.components]
+    if len(set(files)) != len(files):
+        raise ConfigurationError(
+            f"an FMU container names embedded FMUs by file name; got {', '.join(files)}"
+        )
+    by_name = {c.name: Path(c.fmu).name for c in spec.components}
+    with tempfile.TemporaryDirectory(prefix="vargain_container_") as tmp:
+        work = Path(tmp)
+        for c in spec.components:
+            shutil.copyfile(c.fmu, work / Path(c.fmu).name)
+        container = container_cls(identifier, work, fmi_version=2)
+        for c in spec.components:
+            container.get_fmu(by_name[c.name])
+        for k in spec.connections:
+            container.add_link(by_name[k.src], k.src_var, by_name[k.dst], k.dst_var)
+        for c in spec.components:
+            for name, value in c.parameters.items():
+                container.add_start_value(by_name[c.name], name, value)
+        for signal in _signals_like_master(spec):
+            comp, _, var = signal.partition(".")
+            container.add_output(by_name[comp], var, signal)
+        container.make_fmu(f"{identifier}.fmu", step_size=spec.step_size)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(work / f"{identifier}.fmu", out)
+    return out
+
+
+def run_container_fmpy(
+    spec: SystemSpec,
+    stop_time: float,
+    *,
+    output_interval: float | None = None,
+    container: Path | str | None = None,
+) -> SimulationResult:
+    """Build the system's FMU container and run it with :func:`fmpy.simulate_fmu`.
+
+    ``output_interval=None`` leaves fmpy's default (DefaultExperiment's step,
+    doubled until at most 1000 output points); the container then makes several
+    internal steps of ``spec.step_size`` per call.  Columns carry our master's
+    signal names; the row at t_k is what the container outputs after stepping
+    to t_k (fmpy records t = 0 after initialization).
+    """
+    import fmpy
+
+    with tempfile.TemporaryDirectory(prefix="vargain_container_run_") as tmp:
+        path = (
+            Path(container)
+            if container is not None
+            else build_container(spec, Path(tmp) / "vargain.fmu")
+        )
+        t0 = _time.perf_counter()
+        kw = {} if output_interval is None else {"output_interval": output_interval}
+        rows = fmpy.simulate_fmu(str(path), stop_time=stop_time, **kw)
+        wall = _time.perf_counter() - t0
+    names = _signals_like_master(spec)
+    values = np.column_stack([rows[n].astype(float) for n in names])
+    return SimulationResult(
+        rows["time"].astype(float), names, _units_of(spec, names), values, wall_time=wall
+    )
+
+
 # ---------------------------------------------------------------------- conformance
 @dataclass
 class ConformanceReport:

@@ -24,7 +24,9 @@ when told the instance is dead.
 
 from __future__ import annotations
 
+import os
 import shutil
+import sys
 import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -197,3 +199,84 @@ def init_must_fail(open_slave: Any, path: str | Path, params: dict, instance: st
     msgs = messages(s)
     assert msgs, "no error logged"
     return msgs
+
+
+# ---------------------------------------------------------------------- a C host
+C_HOST_SOURCE = Path(__file__).resolve().parent / "vargain" / "data" / "fmi2_host.c"
+
+
+def compile_c_host(where: Path) -> Path:
+    """Compile ``tests/vargain/data/fmi2_host.c`` (skips the test without gcc)."""
+    import shutil
+    import subprocess
+
+    import pytest
+
+    from vargain import native
+
+    if shutil.which("gcc") is None or not sys.platform.startswith("linux"):
+        pytest.skip("needs gcc on Linux")
+    exe = where / "fmi2_host"
+    subprocess.run(
+        [
+            "gcc",
+            "-O1",
+            "-Wall",
+            "-Werror",
+            f"-I{native.fmi2_include_dir()}",
+            "-o",
+            str(exe),
+            str(C_HOST_SOURCE),
+            "-ldl",
+        ],
+        check=True,
+    )
+    return exe
+
+
+def libpython() -> Path | None:
+    """This interpreter's shared libpython, if it has one."""
+    import sysconfig
+
+    libdir, ldlib = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY")
+    lib = Path(libdir or "") / (ldlib or "")
+    return lib if lib.is_file() and ".so" in lib.name else None
+
+
+def c_host_env(preload: bool = True) -> dict[str, str]:
+    """Environment for the C host: this interpreter's sys.path, libpython preloaded."""
+    import pytest
+
+    env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+    if preload:
+        lib = libpython()
+        if lib is None:
+            pytest.skip("this Python has no shared libpython to preload")
+        env["LD_PRELOAD"] = str(lib)
+    return env
+
+
+def c_host_args(
+    host: Path, fmu: Path, where: Path, steps: int = 400, step: float = 0.0025
+) -> list[str]:
+    """Extract ``fmu`` into ``where``; the C host's command line (prints every output)."""
+    import zipfile
+
+    from fmpy import read_model_description
+
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(where)
+    md = read_model_description(str(fmu), validate=False)
+    so = where / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    outputs = [str(v.valueReference) for v in md.modelVariables if v.causality == "output"]
+    return [
+        str(host),
+        str(so),
+        md.guid,
+        (where / "resources").as_uri(),
+        str(steps),
+        repr(step),
+        "--",
+        *outputs,
+    ]

@@ -9,81 +9,27 @@ processes that do not exit cleanly.
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys
-import sysconfig
 import zipfile
 from pathlib import Path
 
+import fmu_helpers
 import pytest
 
 from vargain import build, native
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux binaries")
 
-HOST_SOURCE = Path(__file__).with_name("data") / "fmi2_host.c"
-
-
-def _libpython() -> Path | None:
-    libdir, ldlib = sysconfig.get_config_var("LIBDIR"), sysconfig.get_config_var("LDLIBRARY")
-    lib = Path(libdir or "") / (ldlib or "")
-    return lib if lib.is_file() and ".so" in lib.name else None
-
 
 @pytest.fixture(scope="module")
 def c_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if shutil.which("gcc") is None:
-        pytest.skip("needs gcc")
-    exe = tmp_path_factory.mktemp("host") / "fmi2_host"
-    subprocess.run(
-        [
-            "gcc",
-            "-O1",
-            "-Wall",
-            "-Werror",
-            f"-I{native.fmi2_include_dir()}",
-            "-o",
-            str(exe),
-            str(HOST_SOURCE),
-            "-ldl",
-        ],
-        check=True,
-    )
-    return exe
+    return fmu_helpers.compile_c_host(tmp_path_factory.mktemp("host"))
 
 
-def _host_env(preload: bool = True) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
-    env["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
-    if preload:
-        lib = _libpython()
-        if lib is None:
-            pytest.skip("this Python has no shared libpython to preload")
-        env["LD_PRELOAD"] = str(lib)
-    return env
-
-
-def _host_args(host: Path, fmu: Path, where: Path, steps: int = 400) -> list[str]:
-    """Extract ``fmu`` into ``where``; the C host's command line for it."""
-    from fmpy import read_model_description
-
-    with zipfile.ZipFile(fmu) as zf:
-        zf.extractall(where)
-    md = read_model_description(str(fmu), validate=False)
-    so = where / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
-    outputs = [str(v.valueReference) for v in md.modelVariables if v.causality == "output"]
-    return [
-        str(host),
-        str(so),
-        md.guid,
-        (where / "resources").as_uri(),
-        str(steps),
-        "0.0025",
-        "--",
-        *outputs,
-    ]
+_host_env = fmu_helpers.c_host_env
+_host_args = fmu_helpers.c_host_args
 
 
 def test_front_library_forwards_every_fmi2_function_of_the_stock_library(tmp_path: Path) -> None:
