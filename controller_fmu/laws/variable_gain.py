@@ -10,14 +10,24 @@ with ``f`` = identity (PDv, eq. 4) or ``f = sinh`` elementwise (SINHv, eq. 7),
 classmethod ``designed`` fills them with the §6.1 rule of
 :mod:`controller_fmu.gain_design`.
 
-Units of (33).  The printed maximum derivative gains (PDv: 24, 70.8, 3.9) with
-``c = (0.1, 0.1, 0.01)``, ``d = (15, 60, 1.25)`` imply peak speeds ``|dq| =
-(k_v - d) / c`` = 90, 108 and 265.  In rad/s that is 860–2500 rpm, impossible for
-a direct-drive arm moving pi/2 rad in about a second; in deg/s it is 1.6, 1.9
-and 4.6 rad/s, entirely plausible.  The paper's C code very likely fed
-``|dq|`` in deg/s to (33).  We implement (33) **as printed, in SI units**
-(rad/s), so our derivative gains stay close to ``d``; a user who wants the
-deg/s reading can set ``c_SI = c * 180 / pi`` = (5.73, 5.73, 0.573).
+Units of |dq| in (33) -- ``kv_speed_unit``.  The paper prints ``c = (0.1, 0.1,
+0.01)``, ``d = (15, 60, 1.25)`` and maximum derivative gains (PDv 24 / 70.8 /
+3.9, SINHv 23.5 / 70.6 / 3.9) but not the unit of ``|dq_i|`` inside (33).  The
+two readings:
+
+* ``"deg/s"`` (default): ``k_vi = c_i |dq_i * 180/pi| + d_i`` -- the speed that
+  enters (33) is in deg/s (as the Rotradi C code very likely had it), the gain
+  itself is in N m s/rad and multiplies ``dq`` in rad/s in (4)/(7);
+* ``"rad/s"``: ``k_vi = c_i |dq_i| + d_i`` with ``dq`` in rad/s (SI throughout).
+
+With rad/s the printed maxima would need peak speeds ``(k_v - d)/c`` = 90, 108
+and 265 rad/s (860-2500 rpm) -- impossible for this arm; with deg/s they are
+1.6, 1.9 and 4.6 rad/s.  In co-simulation the deg/s reading reproduces the
+printed maxima, the final gains and the "torques within the limits" statement
+far better than rad/s (the table in docs/controllers.md, every number of §7
+under both readings), so it is the default; ``"rad/s"`` is kept for comparison.
+(A third reading, the whole damping term in degrees, ``d`` in N m s/deg, gives
+60 N m s/deg = 3400 N m s/rad on the shoulder and is not physical.)
 """
 
 from __future__ import annotations
@@ -40,6 +50,7 @@ from controller_fmu.laws.base import (
     ControlLaw,
     GravityFields,
     LawOutput,
+    check_choice,
     check_n,
     coerce_vector,
     param,
@@ -51,6 +62,10 @@ from vargain.errors import ParameterError
 #: §6.2 derivative-gain constants for Rotradi (base, shoulder, elbow).
 ROTRADI_C: tuple[float, float, float] = (0.1, 0.1, 0.01)
 ROTRADI_D: tuple[float, float, float] = (15.0, 60.0, 1.25)
+#: Readings of the unit of |dq| in eq. (33) (see module docs).
+KV_SPEED_UNITS: tuple[str, ...] = ("deg/s", "rad/s")
+#: Factor from dq in rad/s to the speed that enters eq. (33), per reading.
+KV_SPEED_FACTOR: dict[str, float] = {"deg/s": 180.0 / math.pi, "rad/s": 1.0}
 
 
 @dataclass(frozen=True)
@@ -70,6 +85,12 @@ class VariableGainParams(GravityFields):
     d: tuple[float, ...] = param(
         ROTRADI_D, "N.m.s/rad", "offset d_i of k_vi = c_i|dq_i| + d_i (eq. 33, §6.2)"
     )
+    kv_speed_unit: str = param(
+        "deg/s",
+        "",
+        "unit of |dq_i| inside eq. (33): 'deg/s' (default, the reading the printed k_v "
+        "maxima support) or 'rad/s'; k_v multiplies dq in rad/s either way",
+    )
 
     SHAPE: ClassVar[str] = "pd"
 
@@ -80,6 +101,7 @@ class VariableGainParams(GravityFields):
         coerce_vector(self, "b", n)
         coerce_vector(self, "c", n, nonneg=True)
         coerce_vector(self, "d", n, positive=True)
+        check_choice("kv_speed_unit", self.kv_speed_unit, KV_SPEED_UNITS)
         self._check_shared()
 
     @property
@@ -192,7 +214,8 @@ class VariableGainLaw(ControlLaw):
         self._f: Callable[[np.ndarray], np.ndarray] = shape_function(params.SHAPE)
         self._a = np.array(params.a)
         self._b = np.array(params.b)
-        self._c = np.array(params.c)
+        # eq. (33) with |dq| in the unit of ``kv_speed_unit``: c_i |u dq_i| + d_i
+        self._c = np.array(params.c) * KV_SPEED_FACTOR[params.kv_speed_unit]
         self._d = np.array(params.d)
         self._gravity = gravity if gravity is not None else make_gravity(params)
 
@@ -201,7 +224,7 @@ class VariableGainLaw(ControlLaw):
     ) -> LawOutput:
         e = qd - q
         kp = np.exp(-self._a * np.abs(e) + self._b)  # eq. (30)
-        kv = self._c * np.abs(v) + self._d  # eq. (33)
+        kv = self._c * np.abs(v) + self._d  # eq. (33), |dq| in kv_speed_unit
         g = evaluate_gravity(self._gravity, q, self.n)
         tau = kp * self._f(e) - kv * v + g  # eq. (4) / (7)
         return LawOutput(tau=tau, kp=kp, kv=kv)

@@ -144,8 +144,12 @@ VG_PARAMS = {
 
 
 @pytest.mark.parametrize(("name", "shape"), [("pdv3", lambda e: e), ("sinhv3", np.sinh)])
-def test_variable_gain_laws(fmu_dir, open_slave, name, shape) -> None:
-    s = _open_init(open_slave, fmu_dir, name, VG_PARAMS)
+@pytest.mark.parametrize(("unit", "speed"), [("deg/s", 180.0 / np.pi), ("rad/s", 1.0)])
+def test_variable_gain_laws(fmu_dir, open_slave, name, shape, unit, speed) -> None:
+    params = dict(VG_PARAMS)
+    if unit != "deg/s":  # the default is not set, so the FMU's own default is exercised
+        params["kv_speed_unit"] = unit
+    s = _open_init(open_slave, fmu_dir, name, params)
     seq = _inputs(3, 60, seed=13)
     out = drive(s, 3, seq)
     a = np.array([VG_PARAMS[f"a[{i}]"] for i in (1, 2, 3)])
@@ -156,7 +160,7 @@ def test_variable_gain_laws(fmu_dir, open_slave, name, shape) -> None:
     for u in seq:
         e = u["qd"] - u["q"]
         kp = np.exp(-a * np.abs(e) + b)  # eq. (30)
-        kv = c * np.abs(u["dq"]) + d  # eq. (33)
+        kv = c * np.abs(u["dq"] * speed) + d  # eq. (33), |dq| in kv_speed_unit
         kp_want.append(kp)
         kv_want.append(kv)
         tau_want.append(kp * shape(e) - kv * u["dq"] + g_rotradi3(u["q"]))  # eq. (4) / (7)

@@ -17,12 +17,15 @@ def grav(q):
     return np.array([0.0, 30.0 * math.sin(q[1]), 2.0 * math.sin(q[1] + q[2])])
 
 
-def hand(shape, a, b, c, d, q, dq, qd):
+DEG = 180.0 / math.pi  # eq. (33) default reading: |dq| in deg/s inside k_v
+
+
+def hand(shape, a, b, c, d, q, dq, qd, speed=DEG):
     out = []
     for i in range(3):
         e = qd[i] - q[i]
         kp = math.exp(-a[i] * abs(e) + b[i])
-        kv = c[i] * abs(dq[i]) + d[i]
+        kv = c[i] * abs(dq[i] * speed) + d[i]
         f = e if shape == "pd" else math.sinh(e)
         out.append(kp * f - kv * dq[i] + grav(q)[i])
     return out
@@ -30,18 +33,22 @@ def hand(shape, a, b, c, d, q, dq, qd):
 
 @pytest.mark.parametrize(("law_cls", "params_cls", "shape"),
                          [(PdvLaw, PdvParams, "pd"), (SinhvLaw, SinhvParams, "sinh")])
-def test_hand_computed_torque(law_cls, params_cls, shape):
+@pytest.mark.parametrize(("unit", "speed"), [("deg/s", DEG), ("rad/s", 1.0)])
+def test_hand_computed_torque(law_cls, params_cls, shape, unit, speed):
     p = params_cls(n=3, a=(1.0, 2.0, 0.5), b=(5.0, 6.0, 4.0), c=(0.1, 0.1, 0.01),
-                   d=(15.0, 60.0, 1.25), velocity_source="measured")
+                   d=(15.0, 60.0, 1.25), velocity_source="measured", kv_speed_unit=unit)
     law = law_cls(p, gravity=grav)
     q, dq, qd = [0.3, -0.2, 0.1], [1.0, -2.0, 0.5], [1.0, 0.5, -0.4]
     out = law.step(q, dq, qd, [0, 0, 0], 0.0025)
-    np.testing.assert_allclose(out.tau, hand(shape, p.a, p.b, p.c, p.d, q, dq, qd), rtol=1e-12)
-    # literal check of one joint: e=0.7, kp=exp(-0.7+5), kv=0.1*1+15
+    want = hand(shape, p.a, p.b, p.c, p.d, q, dq, qd, speed)
+    np.testing.assert_allclose(out.tau, want, rtol=1e-12)
+    # literal check of one joint: e=0.7, kp=exp(-0.7+5), dq=1 rad/s = 57.2958 deg/s,
+    # kv = 0.1*57.2958+15 = 20.7296 (deg/s reading) or 0.1*1+15 = 15.1 (rad/s)
     kp1 = math.exp(4.3)
+    kv1 = {"deg/s": 20.729578, "rad/s": 15.1}[unit]
     f1 = 0.7 if shape == "pd" else math.sinh(0.7)
-    assert out.tau[0] == pytest.approx(kp1 * f1 - 15.1 * 1.0)
-    assert out.kp[0] == pytest.approx(kp1) and out.kv[0] == pytest.approx(15.1)
+    assert out.tau[0] == pytest.approx(kp1 * f1 - kv1 * 1.0)
+    assert out.kp[0] == pytest.approx(kp1) and out.kv[0] == pytest.approx(kv1)
 
 
 def test_defaults_reproduce_section_6():
@@ -63,8 +70,8 @@ def test_backward_difference_velocity():
     out0 = law.step([0, 0, 0], [9, 9, 9], [0, 0, 0], [0, 0, 0], 0.0025)
     np.testing.assert_allclose(out0.kv, p.d)  # first sample: velocity 0, measured dq ignored
     out1 = law.step([0.0025, 0, 0], [9, 9, 9], [0.0025, 0, 0], [0, 0, 0], 0.0025)
-    assert out1.kv[0] == pytest.approx(0.1 * 1.0 + 15.0)
-    assert out1.tau[0] == pytest.approx(-(15.1) * 1.0)
+    assert out1.kv[0] == pytest.approx(0.1 * DEG + 15.0)  # 1 rad/s read in deg/s (eq. 33)
+    assert out1.tau[0] == pytest.approx(-(0.1 * DEG + 15.0) * 1.0)
 
 
 def test_validation():
@@ -74,6 +81,8 @@ def test_validation():
         PdvParams(n=3, a=(1.0,) * 3, b=(1.0,) * 3, d=(1.0, 2.0))
     with pytest.raises(ParameterError, match="velocity_source must be one of"):
         PdvParams(n=3, a=(1.0,) * 3, b=(1.0,) * 3, velocity_source="euler")
+    with pytest.raises(ParameterError, match=r"kv_speed_unit must be one of 'deg/s', 'rad/s'"):
+        PdvParams(n=3, a=(1.0,) * 3, b=(1.0,) * 3, kv_speed_unit="rpm")
     with pytest.raises(ParameterError, match="documented defaults only for n=3"):
         SinhvParams.default(2)
     with pytest.raises(ParameterError, match=r"params must be a SinhvParams"):
