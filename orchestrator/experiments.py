@@ -56,6 +56,10 @@ CLAIM_KINDS = (
     "l2_ratio_below",
     "cartesian_l2_less",
     "completed",
+    "printed_values",
+    "l2_largest",
+    "gain_max_above",
+    "max_tau_exceeds",
 )
 
 _TOP_KEYS = {
@@ -90,6 +94,15 @@ _CLAIM_KEYS = {
     "limits",
     "ratio",
     "per_joint",
+    "quantity",
+    "printed",
+    "tol",
+    "gain",
+    "above",
+    "quantifier",
+    "tolerance",
+    "note",
+    "by_construction",
 }
 
 
@@ -223,6 +236,55 @@ def _component(value: Any, source: str, key: str) -> ComponentSpec:
     )
 
 
+#: Quantities of a ``printed_values`` claim (see ``orchestrator.runner``).
+PRINTED_QUANTITIES = (
+    "kp_initial",
+    "kp_final",
+    "kv_initial",
+    "kv_final",
+    "kv_max",
+    "max_abs_tau",
+    "l2_ratio",
+)
+
+
+def _check_claim_args(kind: str, args: dict[str, Any], source: str, where: str) -> None:
+    """Types of the claim keys that the verdict logic reads."""
+    for key in ("tolerance", "note", "by_construction"):
+        if key in args and not isinstance(args[key], str):
+            raise ConfigurationError(f"{_where(source, where)}.{key} must be a string")
+    if "quantifier" in args and args["quantifier"] not in ("all", "any"):
+        raise ConfigurationError(
+            f"{_where(source, where)}.quantifier must be 'all' or 'any'; got {args['quantifier']!r}"
+        )
+    if kind == "printed_values":
+        for key in ("run", "quantity", "printed", "tol"):
+            if key not in args:
+                raise ConfigurationError(f"{_where(source, where)}: printed_values needs {key!r}")
+        if args["quantity"] not in PRINTED_QUANTITIES:
+            raise ConfigurationError(
+                f"{_where(source, where)}.quantity must be one of {', '.join(PRINTED_QUANTITIES)}; "
+                f"got {args['quantity']!r}"
+            )
+        if args["quantity"] == "l2_ratio" and "b" not in args:
+            raise ConfigurationError(f"{_where(source, where)}: quantity 'l2_ratio' needs 'b'")
+        printed = args["printed"]
+        tol = args["tol"]
+        if not isinstance(printed, list) or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in printed
+        ):
+            raise ConfigurationError(f"{_where(source, where)}.printed must be a list of numbers")
+        tols = tol if isinstance(tol, list) else [tol]
+        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and x >= 0 for x in tols):
+            raise ConfigurationError(
+                f"{_where(source, where)}.tol must be a number >= 0 or a list of them"
+            )
+        if isinstance(tol, list) and len(tol) != len(printed):
+            raise ConfigurationError(
+                f"{_where(source, where)}.tol must have as many entries as printed"
+            )
+
+
 def experiment_from_dict(data: dict[str, Any], source: str = "") -> Experiment:
     """Validate a parsed experiment table (errors name the key and ``source``)."""
     if not isinstance(data, dict):
@@ -339,6 +401,7 @@ def experiment_from_dict(data: dict[str, Any], source: str = "") -> Experiment:
         for r in args.get("runs", []):
             if r not in seen:
                 raise ConfigurationError(f"{_where(source, where)}.runs names unknown run {r!r}")
+        _check_claim_args(kind, args, source, where)
         if "window" in args and args["window"] not in windows and args["window"] != "whole":
             raise ConfigurationError(
                 f"{_where(source, where)}.window must be 'whole' or one of "

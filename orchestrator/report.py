@@ -183,10 +183,37 @@ def _write_report(exp: Any, summary: dict[str, Any], figs: list[str], out: Path)
             ),
         ]
     lines += ["", "## Paper claims", ""]
-    for c in summary.get("claims", []):
-        mark = "**reproduced**" if c["reproduced"] else "**not reproduced**"
-        lines.append(f"- {mark}: {c['text']} — {c['detail']}")
-    if not summary.get("claims"):
+    claims = summary.get("claims", [])
+    if claims:
+        lines += [
+            "Every claim with the number the paper prints, the value this run reproduces, "
+            "the tolerance of the check and the verdict.  *holds by construction* marks a "
+            "claim the shipped code satisfies for every state (the simulation cannot "
+            "contradict it, so it is not evidence).",
+            "",
+            "| # | claim | printed | reproduced | tolerance | verdict |",
+            "|---|---|---|---|---|---|",
+        ]
+        for i, c in enumerate(claims, 1):
+            status = c.get("status", "reproduced" if c["reproduced"] else "not reproduced")
+            cells = [
+                str(i),
+                c["text"],
+                c.get("printed", "") or "—",
+                c.get("value", "") or "—",
+                c.get("tolerance", "") or "—",
+                f"**{status}**",
+            ]
+            lines.append("| " + " | ".join(x.replace("|", "/") for x in cells) + " |")
+        lines += ["", "Details:", ""]
+        for i, c in enumerate(claims, 1):
+            extra = ""
+            if c.get("by_construction"):
+                extra += f" By construction: {c['by_construction']}."
+            if c.get("note"):
+                extra += f" Note: {c['note']}."
+            lines.append(f"{i}. {c['detail']}.{extra}")
+    else:
         lines.append("- not evaluated (a run did not complete)")
     failed = [f"- `{n}`: {m['error']}" for n, m in summary["runs"].items() if not m["completed"]]
     if failed:

@@ -1,9 +1,16 @@
 """Classic PD with constant gains (SOF-PD paper, Table 6; SINH paper's PD).
 
-    tau = K_p q~ + K_v (dq_d - dq)  [+ g(q) if gravity_compensation]
+    tau = K_p q~ + K_v (dq_d - dq)  [+ g(q) if gravity_compensation]   (damping="error")
+    tau = K_p q~ - K_v dq          [+ g(q) if gravity_compensation]   (damping="velocity")
 
-This is eq. (3) of the SOF-PD paper with constant gains.  With ``dq_d = 0`` it is
-the regulator ``K_p q~ - K_v dq + g(q)`` the SINH paper compares against.
+``damping="error"`` (default) is eq. (3) of the SOF-PD paper with constant gains
+(the Table 6 PD tracks with the velocity *error*).  ``damping="velocity"`` is
+the regulator form ``K_p q~ - K_v dq + g(q)`` of the SINH paper's manually tuned
+PD, the same damping as its PID (34), Tanh (35), PDv (4) and SINHv (7); for a
+constant set-point (``dq_d = 0``) the two forms are identical.  The SINH
+experiments (``regulation``, ``circle``) use ``"velocity"`` so that every
+regulator of the circle task damps the same way (with ``"error"`` the PD gets a
+velocity feed-forward ``K_v dq_d`` that no other regulator of Fig. 17 has).
 
 Defaults
 --------
@@ -30,6 +37,7 @@ from controller_fmu.laws.base import (
     GravityFields,
     LawOutput,
     check_bool,
+    check_choice,
     check_n,
     coerce_vector,
     param,
@@ -38,6 +46,8 @@ from controller_fmu.laws.base import (
 from controller_fmu.laws.gravity import GravityFn, evaluate_gravity, make_gravity
 from vargain.errors import ParameterError
 
+#: Damping forms of the PD (see module docs).
+DAMPINGS: tuple[str, ...] = ("error", "velocity")
 #: Table 6 of the SOF-PD paper.
 TABLE6_KP: tuple[float, float] = (190.0, 170.0)
 TABLE6_KV: tuple[float, float] = (10.0, 10.0)
@@ -74,12 +84,19 @@ class PdParams(GravityFields):
         False, "", "add g(q) to the torque (False in the SOF-PD paper)"
     )
     robot: str = param("cicese2", "", "robot model used for the gravity term g(q)", kw_only=True)
+    damping: str = param(
+        "error",
+        "",
+        "'error': K_v (dq_d - dq) (SOF-PD eq. 3); 'velocity': -K_v dq (SINH paper's regulators)",
+        kw_only=True,
+    )
 
     def __post_init__(self) -> None:
         n = check_n(self.n)
         coerce_vector(self, "kp", n, nonneg=True)
         coerce_vector(self, "kv", n, nonneg=True)
         check_bool("gravity_compensation", self.gravity_compensation)
+        check_choice("damping", self.damping, DAMPINGS)
         self._check_shared()
 
     @classmethod
@@ -111,6 +128,7 @@ class PdLaw(ControlLaw):
         super().__init__(params)
         self._kp = np.array(params.kp)
         self._kv = np.array(params.kv)
+        self._track = params.damping == "error"
         self._gravity: GravityFn | None = None
         if params.gravity_compensation:
             self._gravity = gravity if gravity is not None else make_gravity(params)
@@ -118,7 +136,7 @@ class PdLaw(ControlLaw):
     def _compute(
         self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float
     ) -> LawOutput:
-        tau = self._kp * (qd - q) + self._kv * (dqd - v)
+        tau = self._kp * (qd - q) + self._kv * ((dqd - v) if self._track else -v)
         if self._gravity is not None:
             tau = tau + evaluate_gravity(self._gravity, q, self.n)
         return LawOutput(tau=tau, kp=self._kp.copy(), kv=self._kv.copy())

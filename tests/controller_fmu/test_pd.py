@@ -21,6 +21,16 @@ def test_table6_defaults_and_torque():
     np.testing.assert_allclose(out.tau, [43.0, -7.0])
 
 
+def test_velocity_damping_is_the_regulator_form():
+    """damping='velocity': -K_v dq (SINH paper's regulators), no K_v dq_d feed-forward."""
+    p = dataclasses.replace(PdParams.default(2), velocity_source="measured", damping="velocity")
+    out = PdLaw(p).step([0.1, 0.2], [0.5, -1.0], [0.3, 0.1], [1.0, 0.0], 0.0025)
+    # 190*0.2 - 10*0.5 = 33 ; 170*(-0.1) + 10*1 = -7 (dq_d = 1 on joint 1 is ignored)
+    np.testing.assert_allclose(out.tau, [33.0, -7.0])
+    with pytest.raises(ParameterError, match="damping must be one of 'error', 'velocity'"):
+        dataclasses.replace(p, damping="viscous")
+
+
 def test_gravity_compensation_optional():
     p = PdParams(n=2, kp=(1.0, 1.0), kv=(0.0, 0.0), gravity_compensation=True,
                  velocity_source="measured")
