@@ -90,8 +90,11 @@ def test_wildcard_connections_expand_per_joint():
 
 
 # ---------------------------------------------------------------- end to end
-def _claims(summary: dict) -> dict[str, bool]:
-    return {c["text"]: c["reproduced"] for c in summary["claims"]}
+R, NR, BC = "reproduced", "not reproduced", "holds by construction"
+
+
+def _statuses(summary: dict) -> list[str]:
+    return [c["status"] for c in summary["claims"]]
 
 
 @pytest.mark.fmu
@@ -114,7 +117,10 @@ def test_rerun_gives_bit_identical_summary_and_traces(tmp_path, fmu_dir):
 @pytest.mark.slow
 def test_sofpd_vs_pd_reproduces_the_paper(tmp_path, fmu_dir):
     s = run_experiment(load_experiment("sofpd-vs-pd"), tmp_path, fmu_dir=fmu_dir)
-    assert all(_claims(s).values()), s["claims"]
+    assert _statuses(s) == [R, R, R, BC, R, R, R], s["claims"]
+    # the fixed PD at the SOF-PD upper bounds: lower L2 than SOF-PD, but ~860 N m at t = 0
+    bounds = s["runs"]["pd_at_bounds"]
+    assert bounds["l2"] < s["runs"]["sofpd"]["l2"] and bounds["max_abs_tau"][0] > 800.0
     sof, pd = s["runs"]["sofpd"], s["runs"]["pd"]
     assert sof["l2"] < pd["l2"]
     assert all(150.0 <= lo and hi <= 1100.0 for lo, hi in sof["kp_range"])
@@ -150,35 +156,37 @@ def test_sofpd_vs_pd_reproduces_the_paper(tmp_path, fmu_dir):
 @pytest.mark.slow
 def test_sofpd_table7_beats_table4(tmp_path, fmu_dir):
     s = run_experiment(load_experiment("sofpd-table7"), tmp_path, fmu_dir=fmu_dir, plots=False)
-    assert all(_claims(s).values()), s["claims"]
+    assert _statuses(s) == [R, R, R, BC], s["claims"]
     assert s["runs"]["sofpd_t7"]["l2"] < s["runs"]["sofpd"]["l2"]
 
 
 @pytest.mark.fmu
 @pytest.mark.slow
-def test_regulation_variable_gains_beat_manual_pd_in_steady_state(tmp_path, fmu_dir):
+def test_regulation_verdicts(tmp_path, fmu_dir):
+    """The regulation verdicts with the default eq. (33) reading (deg/s).  Printed
+    gains and per-joint percentages are checked at printed precision and are not
+    reproduced (deviations 0.1-9 % for the gains, docs/controllers.md)."""
     s = run_experiment(load_experiment("regulation"), tmp_path, fmu_dir=fmu_dir, plots=False)
     runs = s["runs"]
+    assert _statuses(s) == [
+        NR, NR, NR, NR, NR, NR,  # printed initial/final gains and k_v maxima
+        R, R, BC,  # torques: PDv/SINHv, PD/PID, Tanh (by construction)
+        NR, NR,  # per-joint steady-state percentages at printed precision
+        NR, R,  # "much smaller": PDv shoulder 22.5 % > 16.3 %; SINHv below 31.5 %
+        NR,  # Tanh is not the slowest in the transient with our manual tuning
+        R, R, R, R,  # PID/Tanh better than PD in steady state; PDv/SINHv compete
+    ], s["claims"]
     for v in ("pdv", "sinhv"):
-        ratio = np.array(runs[v]["l2_windows"]["steady"]["l2_per_joint"]) / np.array(
-            runs["pd"]["l2_windows"]["steady"]["l2_per_joint"]
-        )
-        assert np.all(ratio < 0.5), (v, ratio)
-    claims = _claims(s)
-    assert claims[
-        "no commanded torque of the manually tuned PD, PID and Tanh exceeds 50 / 150 / 15 N m"
-    ]
-    # A documented finding, not a bug: the printed gain design (eqs. 30-32)
-    # lets k_p(e) e peak above the elbow's 15 N m (docs/controllers.md).
-    assert not claims["no commanded torque of PDv and SINHv exceeds 50 / 150 / 15 N m (Figs. 5, 9)"]
-    assert 15.0 < runs["pdv"]["max_abs_tau"][2] < 23.0
+        assert max(runs[v]["max_abs_tau"][i] / lim for i, lim in enumerate((50, 150, 15))) <= 1.0
+        # the deg/s reading: k_v maxima within 10 % of the printed 24 / 70.8 / 3.9
+        np.testing.assert_allclose([r[1] for r in runs[v]["kv_range"]], [24.0, 70.8, 3.9], rtol=0.1)
 
 
 @pytest.mark.fmu
 @pytest.mark.slow
 def test_circle_variable_gains_track_better(tmp_path, fmu_dir):
     s = run_experiment(load_experiment("circle"), tmp_path, fmu_dir=fmu_dir, plots=True)
-    assert all(_claims(s).values()), s["claims"]
+    assert _statuses(s) == [R, BC, R, R], s["claims"]
     assert (tmp_path / "cartesian.png").is_file()
     assert math.isfinite(s["runs"]["pdv"]["cartesian_l2"])
 

@@ -86,7 +86,7 @@ def test_run_writes_results(tmp_path, fmu_dir):
     )
     assert code == 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["stop_time"] == 0.5 and set(summary["runs"]) == {"sofpd", "pd"}
+    assert summary["stop_time"] == 0.5 and set(summary["runs"]) == {"sofpd", "pd", "pd_at_bounds"}
     assert (out / "sofpd.csv").is_file()
 
 
