@@ -81,8 +81,11 @@ Table 3 trajectory on the CICESE arm, T = 2.5 ms):
     ``r > 0`` (raise it).  With ``k_Q`` up to 6 the rule would be positive even
     for S errors and Table 1's negative entries would lose their meaning.  The
     positive past-state term makes the gain creep up while the error is steady
-    (the Z column of both tables is 0), which is the behaviour of the paper's
-    Figures 8-9 ("P gains rise as the error settles").
+    (the Z column of both tables is 0).  (The paper says only that the tuned
+    gains "are kept within the established range" (§4.4); Figures 8-9 are not
+    in the text, so no gain shape is quoted from them.)  The rule holds for any
+    bounds only with ``scale_kp = 2 / k_pu``: an experiment that changes
+    ``k_pu`` must change ``scale_kp`` with it (``sofpd-table7`` does).
 ``membership_width = 12`` (half-width at the base, S_F units)
     The span of S_F.  Rules lie in [-2, 6] and quantized inputs in [-6, 6], so
     every rule gets a non-zero grade for every input except the extreme corner:
