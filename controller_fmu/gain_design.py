@@ -196,3 +196,56 @@ def initial_gain(
     """Gain of eq. (30) at the initial error ``qd - q0``, N m/rad."""
     e0 = np.asarray(qd, dtype=float) - np.asarray(q0, dtype=float)
     return exponential_gain(a, b, e0)
+
+
+# ------------------------------------------------ sampled-data stability limit
+def sampled_pd_matrix(inertia: float, kp: float, kv: float, T: float = 0.0025) -> np.ndarray:
+    """Closed-loop transition matrix of one joint under a sampled PD.
+
+    Model: a rigid joint ``J q'' = tau`` (gravity, friction and coupling
+    neglected: the worst case for stability), ``tau`` held over each sample
+    period (zero-order hold, as the co-simulation master does), the PD of the
+    controller FMUs ``tau_k = -kp q_k - kv v_k`` with the backward-difference
+    velocity ``v_k = (q_k - q_{k-1}) / T`` (``velocity_source`` default).
+    State ``x_k = (q_k, dq_k, q_{k-1})``; the loop is asymptotically stable
+    iff every eigenvalue of the returned matrix lies inside the unit circle.
+    """
+    J = check_range("inertia", inertia, 0.0, math.inf, low_inclusive=False)
+    if not (T > 0 and kp >= 0 and kv >= 0):
+        raise ParameterError(f"need T > 0, kp >= 0, kv >= 0; got T={T}, kp={kp}, kv={kv}")
+    # tau_k = g . x_k
+    g = np.array([-kp - kv / T, 0.0, kv / T])
+    A = np.array([[1.0, T, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    B = np.array([T * T / (2 * J), T / J, 0.0])
+    return A + np.outer(B, g)
+
+
+def sampled_pd_stable(inertia: float, kp: float, kv: float, T: float = 0.0025) -> bool:
+    """True iff the sampled PD loop of :func:`sampled_pd_matrix` is stable."""
+    return bool(np.max(np.abs(np.linalg.eigvals(sampled_pd_matrix(inertia, kp, kv, T)))) < 1.0)
+
+
+def max_stable_kp(inertia: float, kv: float, T: float = 0.0025, kp_hi: float = 1e7) -> float:
+    """Largest ``kp`` (N m/rad) for which the sampled PD loop is stable, by bisection.
+
+    Returns 0.0 if the loop is unstable already at ``kp -> 0`` (``kv`` too large
+    for the inertia: the backward-difference damping alone destabilises it,
+    roughly ``kv T / J > 2``).  Use it to choose ``k_pu`` (and ``k_vu``) when
+    reusing a controller FMU on another arm: ``k_pu`` must stay below
+    ``max_stable_kp(lambda_min(M), k_vu)`` with margin.
+    """
+    lo = 1e-9
+    if not sampled_pd_stable(inertia, lo, kv, T):
+        return 0.0
+    hi = kp_hi
+    if sampled_pd_stable(inertia, hi, kv, T):
+        return math.inf
+    for _ in range(200):
+        mid = math.sqrt(lo * hi)
+        if sampled_pd_stable(inertia, mid, kv, T):
+            lo = mid
+        else:
+            hi = mid
+        if hi / lo < 1 + 1e-9:
+            break
+    return lo

@@ -58,3 +58,34 @@ def test_errors():
         design_exponential_gain(QD, 0.0, TMAX, KPU, fraction=1.5)
     with pytest.raises(ParameterError, match="shape must be one of"):
         design_exponential_gain(QD, 0.0, TMAX, KPU, shape="tanh")
+
+
+# ------------------------------------------------ sampled-data stability limit
+def _simulate_sampled_pd(J, kp, kv, T=0.0025, steps=4000):
+    """Independent oracle: step a double integrator exactly over each held
+    sample (q += T dq + T^2 tau / 2J, dq += T tau / J) under the backward-
+    difference PD, from q = 1 mrad; return |q| at the end relative to the start."""
+    q, dq, q_prev = 1e-3, 0.0, 1e-3
+    for _ in range(steps):
+        tau = -kp * q - kv * (q - q_prev) / T
+        q_prev = q
+        q, dq = q + T * dq + T * T * tau / (2 * J), dq + T * tau / J
+    return abs(q) / 1e-3
+
+
+@pytest.mark.parametrize(("J", "kv"), [(0.01, 1.0), (0.05, 15.0), (0.102, 10.0), (2.533, 15.0)])
+def test_max_stable_kp_separates_decaying_from_growing_loops(J, kv):
+    from controller_fmu.gain_design import max_stable_kp
+
+    k = max_stable_kp(J, kv)
+    assert 0.0 < k < math.inf
+    assert _simulate_sampled_pd(J, 0.9 * k, kv) < 1.0  # decays below the limit
+    assert _simulate_sampled_pd(J, 1.1 * k, kv, steps=20000) > 10.0  # grows above it
+
+
+def test_light_joint_with_sofpd_damping_is_unstable_for_every_kp():
+    """J = 0.01 kg m^2 with k_v = 10-15 N m s/rad: kv T / J > 2, no kp is stable."""
+    from controller_fmu.gain_design import max_stable_kp
+
+    assert max_stable_kp(0.01, 15.0) == 0.0 and max_stable_kp(0.01, 10.0) == 0.0
+    assert _simulate_sampled_pd(0.01, 150.0, 15.0, steps=400) > 1e3
