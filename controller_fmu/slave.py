@@ -13,14 +13,31 @@ Variables (structured names, SI units):
 * every field of the law's parameter record as a parameter (see
   :mod:`vargain.records`), plus ``sample_period`` (s).
 
-Semantics.  The outputs are a *direct feedthrough* of the inputs at the same
-communication point: after the host sets the inputs at t_k, reading ``tau``
-returns the torque the law computes from those inputs (the ModelStructure says
-so).  ``fmi2DoStep(t_k, h)`` then commits the law's internal state (SOF
-buffers, previous position for the backward difference, PID integrator) and
-the torque is held over [t_k, t_k + h).  If the host changes an input again at
-the same instant, the law is re-evaluated from the committed state, so the
-result never depends on how often the host reads the outputs.
+Semantics.  The law is a sampled controller with sample period T
+(``sample_period``, 2.5 ms); the FMU counts samples itself (an integer
+counter and the exact fraction of T reached between samples, never
+accumulated floats).  At a sample instant the outputs are a *direct
+feedthrough* of the inputs: after the host sets the inputs at t_k, reading
+``tau`` returns the torque the law computes from them (the ModelStructure
+says so).  ``fmi2DoStep(t_k, h)`` then commits the law's internal state (SOF
+buffers, previous position for the backward difference, PID integrator) and:
+
+* h = T: the torque is held over [t_k, t_k + T) (the papers' loop);
+* h = m T (integer m > 1): the law also runs at the m - 1 sample instants
+  inside the step, with the inputs held at their t_k values (each internal
+  sample advances the law's state once); the outputs after the step are those
+  of the last internal sample.  A warning is logged once: the measurement is
+  sampled every h, not every T;
+* h = T / d (integer d > 1): sample-and-hold.  Between sample instants the
+  torque is held and inputs are only stored; at the next sample instant the
+  law runs on the inputs present then, so at every sample instant the outputs
+  equal those of the h = T run;
+* anything else (within a relative tolerance of 1e-9 T) fails the call with
+  the reason (:class:`~vargain.fmi_adapter.StepSizeError`).
+
+If the host changes an input again at the same sample instant, the law is
+re-evaluated from the committed state, so the result never depends on how
+often the host reads the outputs.
 """
 
 from __future__ import annotations
@@ -28,13 +45,14 @@ from __future__ import annotations
 import functools
 import math
 import re
+from fractions import Fraction
 from typing import Any, ClassVar
 
 import numpy as np
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 
-from vargain.fmi_adapter import VargainSlave, indexed
+from vargain.fmi_adapter import StepSizeError, VargainSlave, indexed
 from vargain.records import flat_to_record, renamed
 
 #: Law parameters whose field names collide with the gain outputs ``kp[i]``,
@@ -47,9 +65,43 @@ def fmi_name(flat_name: str) -> str:
     return renamed(flat_name, FMI_PARAMETER_NAMES)
 
 
+#: Relative tolerance (of the sample period) of the step-size comparisons.
+STEP_TOLERANCE = 1e-9
+
+
+def uses_gravity(params: Any) -> bool:
+    """True if a law with these parameters evaluates g(q) (and so imports pinocchio).
+
+    PDv, SINHv, PID and Tanh always do; the classic PD only with
+    ``gravity_compensation``; SOF-PD never.
+    """
+    if not hasattr(params, "gravity_payload"):
+        return False
+    return bool(getattr(params, "gravity_compensation", True))
+
+
+def host_requirements(law_name: str, n: int) -> str:
+    """What a host needs to run the controller FMU of ``law_name`` (for its description)."""
+    from controller_fmu.laws import LAWS
+
+    params = LAWS[law_name][0].default(n)
+    base = "Python >= 3.10 with numpy"
+    if not hasattr(params, "gravity_payload"):
+        return base
+    if hasattr(params, "gravity_compensation"):
+        state = "on" if params.gravity_compensation else "off"
+        return f"{base}; with gravity_compensation = true (default {state}) also pinocchio (pip install pin)"
+    return f"{base} and pinocchio (pip install pin) for g(q)"
+
+
+_DQ_DESCRIPTION = (
+    "measured joint velocity; used only if velocity_source = 'measured' "
+    "(the default 'backward_difference' estimates the velocity from q and ignores dq)"
+)
+
 _SIGNALS_IN = (
     ("q", "rad", "measured joint position"),
-    ("dq", "rad/s", "measured joint velocity"),
+    ("dq", "rad/s", _DQ_DESCRIPTION),
     ("qd", "rad", "desired joint position"),
     ("dqd", "rad/s", "desired joint velocity"),
 )
@@ -73,9 +125,21 @@ class ControllerSlave(VargainSlave):
 
         params_cls, _ = LAWS[self.law_name]
         n = self.n_joints
-        self.description = f"{self.law_name} control law for {n} joints (vargain)"
         self._template = params_cls.default(n)
+        if uses_gravity(self._template) and not hasattr(self._template, "gravity_compensation"):
+            self.require_modules("pinocchio", why="for the gravity term g(q)")
+        self.description = (
+            f"{self.law_name} control law for {n} joints (vargain), sampled every "
+            f"sample_period = 2.5 ms: communication steps must be integer multiples or "
+            f"divisors of it.  Host: {host_requirements(self.law_name, n)}."
+        )
         self.sample_period = 0.0025
+        # Sample clock: committed samples, and the exact fraction of a sample
+        # period reached since the last sample instant (divisor steps only).
+        self._samples = 0
+        self._phase = Fraction(0)
+        self._between = False  # strictly between two sample instants: outputs held
+        self._warned_coarse = False
         self._inputs = {name: np.zeros(n) for name, _, _ in _SIGNALS_IN}
         # outputs tau, kp, kv as lists of floats (rows of _SIGNALS_OUT)
         self._outputs: list[list[float]] = [[0.0] * n, [0.0] * n, [0.0] * n]
@@ -116,7 +180,10 @@ class ControllerSlave(VargainSlave):
                 getter=lambda: self.sample_period,
                 setter=lambda v: setattr(self, "sample_period", float(v)),
                 unit="s",
-                description="sample period T of the law; doStep sizes must equal it (s)",
+                description=(
+                    "sample period T of the law (s); communication steps must be integer "
+                    "multiples or divisors of it"
+                ),
             )
         self.add_record_parameters(self._template, skip=("n",), rename=FMI_PARAMETER_NAMES)
         self.declare_dependencies(
@@ -126,8 +193,9 @@ class ControllerSlave(VargainSlave):
 
     # ------------------------------------------------------------------ helpers
     def _inputs_changed(self) -> None:
-        self._fresh = False
-        self._sampled = False
+        if not self._between:  # between sample instants the torque is held
+            self._fresh = False
+            self._sampled = False
 
     # ------------------------------------------------------------------ core
     def _initialize(self) -> None:
@@ -154,6 +222,14 @@ class ControllerSlave(VargainSlave):
         self._committed = None
         self._fresh = False
         self._sampled = False
+        self._samples = 0
+        self._phase = Fraction(0)
+        self._between = False
+        if params.velocity_source == "backward_difference":
+            self.log_info(
+                f"dq[1..{self.n_joints}] are not used: velocity_source = 'backward_difference' "
+                "estimates the joint velocity from q; set velocity_source = 'measured' to use dq"
+            )
 
     def _compute(self) -> None:
         law = self._law
@@ -183,11 +259,52 @@ class ControllerSlave(VargainSlave):
         if error is not None:
             self._pending_error = None
             raise ValueError(error)
-        if abs(step_size - self.sample_period) > 1e-9 * self.sample_period:
-            raise ValueError(
-                f"step size {step_size:g} s differs from the law's sample_period "
-                f"{self.sample_period:g} s; set sample_period to the communication step"
+        period = self.sample_period
+        if not self._between and abs(step_size - period) <= STEP_TOLERANCE * period:
+            self._sample_and_commit()  # h = T: the papers' loop
+            return
+        multiple, divisor = self._step_ratio(step_size)
+        if multiple:
+            if self._between:
+                raise StepSizeError(
+                    f"step size {step_size:g} s (= {multiple} x sample_period {period:g} s) "
+                    f"starts between two sample instants ({self._phase} of a sample period "
+                    "after the last one); steps that are multiples of sample_period must "
+                    "start at a sample instant"
+                )
+            self._sample_and_commit()
+            for _ in range(multiple - 1):  # internal samples with the inputs held
+                self._compute()
+                self._committed = None
+                self._samples += 1
+            if not self._warned_coarse:
+                self._warned_coarse = True
+                self.log_warning(
+                    f"communication step {step_size:g} s = {multiple} x sample_period "
+                    f"{period:g} s: the law runs {multiple} samples per step with the inputs "
+                    f"held, so q, dq, qd, dqd are sampled every {step_size:g} s instead of "
+                    f"every {period:g} s (logged once)"
+                )
+            return
+        phase = self._phase + Fraction(1, divisor)
+        if phase > 1:
+            raise StepSizeError(
+                f"step size {step_size:g} s (= sample_period/{divisor}) starting "
+                f"{self._phase} of a sample period after a sample instant would cross the "
+                "next sample instant; steps must not straddle a sample instant"
             )
+        if not self._between:
+            self._sample_and_commit()
+        if phase == 1:
+            self._phase = Fraction(0)
+            self._between = False
+            self._fresh = False  # a sample instant: the next read runs the law
+            self._sampled = False
+        else:
+            self._phase = phase
+            self._between = True
+
+    def _sample_and_commit(self) -> None:
         if not self._sampled:
             self._compute()
         # Commit: the state after this sample becomes the reference state of the
@@ -196,6 +313,24 @@ class ControllerSlave(VargainSlave):
         self._committed = None
         self._fresh = True
         self._sampled = False
+        self._samples += 1
+
+    def _step_ratio(self, step_size: float) -> tuple[int, int]:
+        """``(m, 0)`` for step = m T, ``(0, d)`` for step = T / d; else :class:`StepSizeError`."""
+        period = self.sample_period
+        tol = STEP_TOLERANCE * period
+        m = round(step_size / period)
+        if m >= 1 and abs(step_size - m * period) <= tol:
+            return m, 0
+        d = round(period / step_size)
+        if d >= 2 and abs(d * step_size - period) <= tol:
+            return 0, d
+        raise StepSizeError(
+            f"step size {step_size:g} s is neither an integer multiple nor an integer "
+            f"divisor of the law's sample_period {period:g} s (relative tolerance "
+            f"{STEP_TOLERANCE:g}); use e.g. {period:g}, {2 * period:g}, {4 * period:g} "
+            f"or {period / 2:g} s, or set the parameter sample_period"
+        )
 
     # ------------------------------------------------------------------ FMU state
     def _committed_state(self) -> dict[str, Any] | None:
@@ -217,6 +352,13 @@ class ControllerSlave(VargainSlave):
             "outputs": [list(row) for row in self._outputs],
             "fresh": self._fresh,
             "sampled": self._sampled,
+            "clock": [
+                self._samples,
+                self._phase.numerator,
+                self._phase.denominator,
+                self._between,
+                self._warned_coarse,
+            ],
             "committed": self._committed_state(),
             "law": None if self._law is None else self._law.get_state(),
         }
@@ -238,3 +380,8 @@ class ControllerSlave(VargainSlave):
             self._law.set_state(state["law"])
         self._fresh = bool(state["fresh"])
         self._sampled = bool(state["sampled"])
+        samples, num, den, between, warned = state["clock"]
+        self._samples = int(samples)
+        self._phase = Fraction(int(num), int(den))
+        self._between = bool(between)
+        self._warned_coarse = bool(warned)

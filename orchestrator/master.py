@@ -536,10 +536,9 @@ class System:
                 values.update(parameters.get(comp.name, {}))
                 f.set_start_values(values)
                 f.slave.exitInitializationMode()
-                errors = [m for status, m in f.log if status >= 3]
+                errors = [m for status, m in f.log if status == 3]
                 if errors:
-                    # vargain FMUs log parameter errors instead of failing the call
-                    # (see vargain.fmi_adapter); treat them as a failed initialization.
+                    # an FMU that logged an error but returned OK: a failed initialization
                     raise SimulationError(
                         errors[-1]
                         if errors[-1].startswith(comp.name)
@@ -552,11 +551,18 @@ class System:
             except Exception as exc:  # noqa: BLE001 - fmpy raises FMICallException / Exception
                 f.failed = True
                 f.fatal = getattr(exc, "status", None) == 4
-                raise SimulationError(
-                    f"{comp.name}: initialization failed: {exc}{f.last_errors()}",
-                    component=comp.name,
-                    time=start_time,
-                ) from None
+                # vargain FMUs fail fmi2ExitInitializationMode (pythonfmu: fmi2Fatal)
+                # after logging the reason with fmi2Error status: report that reason.
+                errors = [m for status, m in f.log if status == 3]
+                if errors:
+                    message = (
+                        errors[-1]
+                        if errors[-1].startswith(comp.name)
+                        else (f"{comp.name}: {errors[-1]}")
+                    )
+                else:
+                    message = f"{comp.name}: initialization failed: {exc}{f.last_errors()}"
+                raise SimulationError(message, component=comp.name, time=start_time) from None
 
     def close(self) -> None:
         """Free every instance (safe after failures)."""

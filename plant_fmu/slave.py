@@ -46,12 +46,17 @@ class PlantSlave(VargainSlave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        self.require_modules("pinocchio", why="for the rigid-body dynamics")
         from plant_fmu.model import load_robot
         from plant_fmu.plant import PlantParams
 
         n = load_robot(self.robot).n
         self.n = n
-        self.description = f"{self.robot} robot arm, rigid-body dynamics by pinocchio (vargain)"
+        self.description = (
+            f"{self.robot} robot arm, rigid-body dynamics by pinocchio (vargain); accepts any "
+            "communication step (RK4 with `substeps` substeps per step).  Host: Python >= 3.10 "
+            "with numpy and pinocchio (pip install pin)."
+        )
         template = PlantParams(robot=self.robot)
         if template.q0 is None or template.dq0 is None:
             template = dataclasses.replace(template, q0=tuple([0.0] * n), dq0=tuple([0.0] * n))

@@ -55,6 +55,24 @@ class FmuSpec:
         return f"vargain_fmu_{self.name}"
 
 
+#: Laws whose torque always contains g(q), computed with pinocchio.  The classic
+#: PD adds it only with ``gravity_compensation`` (default off for n = 2, on for
+#: n = 3); SOF-PD never does.
+_GRAVITY_LAWS = ("pdv", "sinhv", "pid", "tanh")
+
+#: The optional-requirement line of a controller whose g(q) is off by default.
+OPTIONAL_PIN = "# pin>=3.0  -- only with gravity_compensation = true"
+
+
+def controller_requirements(law: str, n: int) -> tuple[str, ...]:
+    """``requirements.txt`` lines of a controller FMU: what its default parameters import."""
+    if law in _GRAVITY_LAWS or (law == "pd" and n == 3):
+        return ("numpy>=1.26", "pin>=3.0")
+    if law == "pd":
+        return ("numpy>=1.26", OPTIONAL_PIN)
+    return ("numpy>=1.26",)
+
+
 def _controller(law: str, n: int) -> FmuSpec:
     name = f"{law}{n}"
     return FmuSpec(
@@ -63,7 +81,7 @@ def _controller(law: str, n: int) -> FmuSpec:
         base_class="ControllerSlave",
         attributes={"law_name": law, "n_joints": n},
         packages=("vargain", "plant_fmu", "controller_fmu"),
-        requirements=("numpy>=1.26", "pin>=3.0"),
+        requirements=controller_requirements(law, n),
         description=f"{law} controller, {n} joints",
         options={"canHandleVariableCommunicationStepSize": False},
     )

@@ -9,15 +9,30 @@ law, a reference).  The mapping machinery lives here, once:
   ``unit=`` attributes and a complete ``ModelStructure`` with explicit
   ``Outputs`` dependencies and ``InitialUnknowns``, so the built
   modelDescription is complete without post-processing the archive);
-* exception containment: pythonfmu turns a Python exception escaping a
-  callback into ``fmi2Fatal`` *and destroys the Python object*, after which any
-  further call from the host dereferences freed memory.  :meth:`do_step`
-  therefore never lets an exception out: it logs an ``fmi2Error`` message that
-  names the instance, the simulated time and the offending value, and returns
-  ``False`` (``fmi2Discard``).  Parameter errors found in
-  ``fmi2ExitInitializationMode`` are logged the same way and re-raised (there
-  is no other way to fail that call through pythonfmu; the host sees
-  ``fmi2Fatal`` and may only free the instance, which is safe);
+* exception containment and failure statuses.  pythonfmu 0.7.0 maps a
+  callback's return value to ``fmi2OK``/``fmi2Discard`` (``do_step`` only) and
+  a Python exception escaping a callback to ``fmi2Fatal`` -- it has no way to
+  return ``fmi2Error``.  The adapter therefore contains every exception of a
+  *data* fault (a non-finite input: ``fmi2Discard`` with a logged message) and
+  deliberately raises for a call that must fail: invalid parameters at
+  ``fmi2ExitInitializationMode``, a step size the component cannot honour at
+  ``fmi2DoStep``, a missing Python package at ``fmi2Instantiate`` (which then
+  returns NULL).  The host sees the strongest failure status pythonfmu can
+  report, ``fmi2Fatal``, and every master stops (fmpy raises
+  ``FMICallException``).  pythonfmu releases the Python objects when it
+  reports the exception and again in ``fmi2FreeInstance``
+  (``cleanPyObject`` does not clear its pointers); :meth:`VargainSlave._fail`
+  takes one extra reference to each of them before raising, so the second
+  release is harmless and ``fmi2FreeInstance`` (or any later call) is safe --
+  the failed instance's Python objects are leaked instead;
+* logging that reaches the master's default logger.  pythonfmu forwards
+  queued log messages only while the host enabled debug logging
+  (``loggingOn`` / ``fmi2SetDebugLogging``); fmpy's ``simulate_fmu`` and
+  ``fmpy simulate`` do not, so an error would stay invisible.  Messages with
+  status ``fmi2Warning`` or worse are therefore also passed straight to the
+  host's ``fmi2CallbackLogger`` while debug logging is off (as FMUs
+  conventionally report errors whatever the debug setting), see
+  :class:`HostLogger`; with debug logging on, pythonfmu forwards them, once;
 * a work-around for pythonfmu 0.7.0's ``findClass`` (``PySlaveInstance.cpp``),
   which calls ``Py_DECREF`` on the *borrowed* module dictionary of the FMU
   script at every ``fmi2Instantiate``.  The second instantiation in one
@@ -32,7 +47,9 @@ FMU build.
 
 from __future__ import annotations
 
+import ctypes
 import functools
+import importlib
 import math
 import sys
 from collections.abc import Callable, Iterable, Sequence
@@ -47,6 +64,102 @@ from vargain.records import flatten_record, record_to_flat, renamed
 
 # Module dictionaries pinned against pythonfmu 0.7.0's extra Py_DECREF (see above).
 _PINNED_MODULE_DICTS: list[dict[str, Any]] = []
+
+#: Python objects of failed instances, kept alive on purpose (see ``VargainSlave._fail``).
+_FAILED_INSTANCES: list[tuple[Any, ...]] = []
+
+#: pip name of every third-party module an FMU may import (for install hints).
+PIP_NAMES = {"pinocchio": "pin", "numpy": "numpy"}
+
+
+class StepSizeError(ValueError):
+    """A communication step the component cannot honour (``fmi2DoStep`` fails)."""
+
+
+class MissingPackageError(ImportError):
+    """A Python package an FMU needs is not installed in the host's Python."""
+
+
+def missing_package_message(module: str, fmu: str, why: str = "") -> str:
+    """The message of a :class:`MissingPackageError`: package, reason and install command."""
+    pip_name = PIP_NAMES.get(module, module)
+    reason = f" ({why})" if why else ""
+    return (
+        f"{fmu} needs the Python package {module!r}{reason}, which the Python "
+        f"running this FMU ({sys.executable or 'embedded'}) cannot import; install it "
+        f"into that Python: pip install {pip_name}"
+    )
+
+
+class HostLogger:
+    """Direct access to the master's ``fmi2CallbackLogger`` behind pythonfmu 0.7.0.
+
+    pythonfmu passes the address of its C++ logger object to the slave's
+    constructor (keyword ``logger``).  In the pythonfmu 0.7.0 binaries for
+    64-bit Linux and macOS (Itanium C++ ABI) that ``Fmi2Logger`` object is laid
+    out as: vtable pointer (offset 0), ``bool debugLogging_`` (8),
+    ``std::string instanceName_`` (16: data pointer, 24: length),
+    ``std::vector<std::string> categories_`` (48, 56, 64) and
+    ``const fmi2CallbackFunctions* f_`` (72), whose first member is the host's
+    logger and fifth its ``componentEnvironment``.  The layout is *verified*
+    before use (the instance name stored at offset 16 must equal the one
+    pythonfmu gave the slave, the vector's pointers must be ordered and the
+    callback non-null); if anything differs (another pythonfmu binary, Windows)
+    :attr:`usable` is False and only pythonfmu's own forwarding remains.
+    """
+
+    _CALLBACK = ctypes.CFUNCTYPE(
+        None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p
+    )
+
+    def __init__(self, address: Any, instance_name: str) -> None:
+        self.usable = False
+        self._address = 0
+        try:
+            self._probe(int(address or 0), instance_name)
+        except Exception:  # noqa: BLE001 - any doubt: fall back to pythonfmu's forwarding
+            self.usable = False
+
+    def _probe(self, address: int, instance_name: str) -> None:
+        if not address or ctypes.sizeof(ctypes.c_void_p) != 8 or sys.platform == "win32":
+            return
+        words = (ctypes.c_uint64 * 10).from_address(address)
+        name = instance_name.encode("utf-8")
+        data, length = words[2], words[3]
+        if length != len(name) or not data:
+            return
+        if ctypes.string_at(data, length) != name:
+            return
+        begin, end, cap = words[6], words[7], words[8]
+        if not (begin <= end <= cap) or (end - begin) % 32:
+            return
+        callbacks = words[9]
+        if not callbacks:
+            return
+        fn = (ctypes.c_void_p * 5).from_address(callbacks)
+        if not fn[0]:
+            return
+        self._address = address
+        self._name = name
+        self._logger = self._CALLBACK(fn[0])
+        self._environment = fn[4]
+        self.usable = True
+
+    @property
+    def debug_logging(self) -> bool:
+        """The host's current debug-logging flag (pythonfmu forwards while it is on)."""
+        return bool(ctypes.c_bool.from_address(self._address + 8).value)
+
+    def log(self, status: int, category: str, message: str) -> None:
+        """Call the host's logger with ``message`` (``%`` escaped: it is a format)."""
+        self._logger(
+            self._environment,
+            self._name,
+            int(status),
+            category.encode("utf-8"),
+            message.replace("%", "%%").encode("utf-8", "replace"),
+        )
+
 
 #: SI decomposition of every unit vargain declares (FMI 2.0 BaseUnit exponents).
 UNIT_DEFINITIONS: dict[str, dict[str, int]] = {
@@ -115,6 +228,10 @@ class VargainSlave(Fmi2Slave):
     author = "vargain"
     license = "MIT"
     version = "0.1.0"
+    log_categories = {
+        **Fmi2Slave.log_categories,
+        "logInfo": "Information on how the FMU uses its inputs and parameters (fmi2OK).",
+    }
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -124,6 +241,7 @@ class VargainSlave(Fmi2Slave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
+        self._host_logger = HostLogger(kwargs.get("logger"), self.instance_name)
         self._units: dict[str, str] = {}
         self._depends_on: dict[str, tuple[str, ...]] = {}
         self._initial_depends_on: dict[str, tuple[str, ...] | None] = {}
@@ -397,22 +515,88 @@ class VargainSlave(Fmi2Slave):
         return plan
 
     # ------------------------------------------------------------------ logging
+    @property
+    def fmu_label(self) -> str:
+        """The FMU's name (``pdv3``), from its entry module ``vargain_fmu_pdv3``."""
+        module = type(self).__module__
+        prefix = "vargain_fmu_"
+        return module[len(prefix) :] if module.startswith(prefix) else type(self).__name__
+
+    def _emit(self, status: Fmi2Status, category: str, message: str) -> None:
+        text = f"{self.instance_name}: {message}"
+        self.log(text, status, category)  # pythonfmu forwards it while debug logging is on
+        host = self._host_logger
+        if status >= Fmi2Status.warning and host.usable and not host.debug_logging:
+            host.log(int(status), category, text)
+
     def log_error(self, message: str) -> None:
-        """Log ``message`` with ``fmi2Error`` status (category logStatusError)."""
-        self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
+        """Log ``message`` with ``fmi2Error`` status (category logStatusError).
+
+        Reaches the host's logger whether or not debug logging is on.
+        """
+        self._emit(Fmi2Status.error, "logStatusError", message)
+
+    def log_warning(self, message: str) -> None:
+        """Log ``message`` with ``fmi2Warning`` status (category logStatusWarning).
+
+        Reaches the host's logger whether or not debug logging is on.
+        """
+        self._emit(Fmi2Status.warning, "logStatusWarning", message)
+
+    def log_info(self, message: str) -> None:
+        """Log ``message`` with ``fmi2OK`` status (category logInfo; debug logging only)."""
+        self._emit(Fmi2Status.ok, "logInfo", message)
+
+    def _fail(self, exc: BaseException) -> None:
+        """Raise ``exc`` into pythonfmu so that the current FMI call fails (fmi2Fatal).
+
+        pythonfmu releases the instance's Python objects once when it reports
+        the exception and once more in ``fmi2FreeInstance``; one extra
+        reference per failure, kept forever, makes both releases safe (the
+        failed instance is leaked, the host is not corrupted).
+        """
+        _FAILED_INSTANCES.append((self, type(self), self.log_queue))
+        raise exc
+
+    def require_modules(self, *modules: str, why: str = "") -> None:
+        """Import ``modules`` now; if one is missing, fail ``fmi2Instantiate``.
+
+        Called from an adapter's ``__init__``: the error is logged (naming the
+        package and the install command) and :class:`MissingPackageError`
+        raised, so ``fmi2Instantiate`` returns NULL.
+        """
+        for module in modules:
+            try:
+                importlib.import_module(module)
+            except ImportError as exc:
+                message = missing_package_message(module, self.fmu_label, why)
+                message += f"; the import failed with: {exc}"
+                self.log_error(f"fmi2Instantiate failed: {message}")
+                self._fail(MissingPackageError(message))
 
     # ------------------------------------------------------------------ stepping
     def do_step(self, current_time: float, step_size: float) -> bool:
-        """FMI doStep; never raises (see module docstring)."""
+        """FMI doStep; never raises, except for a step it cannot honour (see module docstring).
+
+        A data fault (a non-finite input, a law error) is logged and the step
+        returns ``False`` (``fmi2Discard``).  A step size the component cannot
+        work with (:class:`StepSizeError`) and a doStep after a failed
+        initialization are logged and fail the call (``fmi2Fatal``, see
+        :meth:`_fail`), so that masters that stop quietly on ``fmi2Discard``
+        (fmpy's ``simulate_fmu``) raise instead.
+        """
         if getattr(self, "_init_error", None):
             self.log_error(f"doStep at t={current_time:.6g} s refused: {self._init_error}")
             return False
         try:
             if not (math.isfinite(step_size) and step_size > 0.0):
-                raise ValueError(
+                raise StepSizeError(
                     f"communication step size must be finite and > 0; got {step_size!r}"
                 )
             self._do_step(current_time, step_size)
+        except StepSizeError as exc:
+            self.log_error(f"doStep at t={current_time:.6g} s failed: {exc}")
+            self._fail(StepSizeError(str(exc)))
         except Exception as exc:  # noqa: BLE001 - the adapter boundary must contain everything
             self.log_error(f"doStep at t={current_time:.6g} s failed: {exc}")
             return False
@@ -422,24 +606,33 @@ class VargainSlave(Fmi2Slave):
         raise NotImplementedError
 
     def exit_initialization_mode(self) -> None:
-        """Build the core from the parameters; log parameter errors.
+        """Build the core from the parameters; an invalid parameter fails the call.
 
-        An invalid parameter is logged with ``fmi2Error`` status (the message
-        names the parameter, the value and the allowed range) and the instance
-        is marked invalid: every following ``fmi2DoStep`` returns
-        ``fmi2Discard`` with the same message.  The exception is *not*
-        re-raised: pythonfmu 0.7.0 would turn it into ``fmi2Fatal`` and its
-        ``fmi2FreeInstance`` then releases the Python objects a second time
-        (``cleanPyObject`` does not clear its pointers), corrupting the host's
-        memory.  Hosts detect the failure from the logged error (the vargain
-        master does) or from the first ``fmi2DoStep``.
+        The error is logged with ``fmi2Error`` status (the message names the
+        parameter, the value and the allowed range, and reaches the host's
+        logger without debug logging) and re-raised, so
+        ``fmi2ExitInitializationMode`` fails (pythonfmu 0.7.0 reports
+        ``fmi2Fatal``: it cannot return ``fmi2Error``).  The instance stays
+        safe to free (:meth:`_fail`); a non-conforming host that steps it
+        anyway gets ``fmi2Discard`` with the same message.  A missing package
+        (pinocchio for gravity compensation) is reported with its install
+        command.
         """
         self._init_error = None
         try:
             self._initialize()
         except Exception as exc:  # noqa: BLE001 - the adapter boundary must contain everything
-            self._init_error = f"initialization failed: {exc}"
+            detail = str(exc)
+            if isinstance(exc, ImportError) and getattr(exc, "name", None):
+                detail = missing_package_message(
+                    exc.name.split(".")[0], self.fmu_label, "for these parameters"
+                )
+            self._init_error = f"initialization failed: {detail}"
+            self._initialized = True
             self.log_error(self._init_error)
+            if isinstance(exc, ImportError):
+                self._fail(MissingPackageError(self._init_error))
+            self._fail(ValueError(self._init_error))
         self._initialized = True
 
     def _initialize(self) -> None:  # pragma: no cover
