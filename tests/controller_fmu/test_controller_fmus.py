@@ -356,7 +356,8 @@ def test_nan_input_discards_step_naming_input_and_joint(fmu_dir, open_slave) -> 
     _host_still_works(open_slave, fmu_dir)
 
 
-def test_wrong_step_size_discarded(fmu_dir, open_slave) -> None:
+def test_wrong_step_size_fails_the_call(fmu_dir, open_slave) -> None:
+    """A step that is neither a multiple nor a divisor of T fails doStep (see test_sampling)."""
     from fmpy.fmi1 import FMICallException
 
     s = _open_init(open_slave, fmu_dir, "sofpd2", {}, inst="dt_ctrl")
@@ -364,10 +365,11 @@ def test_wrong_step_size_discarded(fmu_dir, open_slave) -> None:
     ins = [f"{n}[{i + 1}]" for n in ("q", "dq", "qd", "dqd") for i in range(2)]
     fh.set_reals(s, ins, np.concatenate([u["q"], u["dq"], u["qd"], u["dqd"]]))
     with pytest.raises(FMICallException) as info:
-        s.doStep(0.0, 0.005)
-    assert info.value.status == fh.DISCARD
+        s.doStep(0.0, 0.004)
+    open_slave.dead(s)
+    assert info.value.status == fh.FATAL  # pythonfmu 0.7.0 cannot return fmi2Error
     text = " | ".join(fh.messages(s))
-    assert "step size 0.005 s differs from the law's sample_period 0.0025 s" in text, text
+    assert "step size 0.004 s is neither an integer multiple nor an integer divisor" in text, text
     _host_still_works(open_slave, fmu_dir)
 
 
