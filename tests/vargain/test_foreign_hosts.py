@@ -182,3 +182,53 @@ def test_gravity_compensation_decides_whether_pd_needs_pinocchio(fmu_dir) -> Non
     assert "(for these parameters)" in r["log"] and "pip install pin" in r["log"]
     r = got["results"][pd3 + json.dumps(off)]
     assert r["error"] is None and r["rows"] == 21, r
+
+
+_FAIL_AND_FREE = r"""
+import sys
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import FMU2Slave
+
+path = sys.argv[1]
+md = read_model_description(path)
+unzipdir = extract(path)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+failures = 0
+for i in range(40):
+    s = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=f"i{i}")
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    if i % 2 == 0:
+        s.setReal([vr["k_pl"]], [1200.0])
+    try:
+        s.exitInitializationMode()
+        s.doStep(0.0, 0.0025)
+        s.doStep(0.0025, 0.003)  # neither a multiple nor a divisor of T
+    except FMICallException:
+        failures += 1
+    try:
+        s.terminate()  # not required after a failure, but a host may call it
+    except FMICallException:
+        pass
+    s.freeInstance()
+print("failures", failures)
+"""
+
+
+@pytest.mark.slow
+def test_a_failed_instance_can_still_be_terminated_and_freed(fmu_dir) -> None:
+    """After a call failed (pythonfmu: fmi2Fatal), fmi2Terminate and fmi2FreeInstance are safe.
+
+    pythonfmu 0.7.0 releases the Python objects when it reports the exception
+    and again when the instance is freed; without the adapter's extra
+    reference this corrupts the host's heap within a few cycles.
+    """
+    proc = subprocess.run(  # noqa: S603 - fixed arguments
+        [sys.executable, "-c", _FAIL_AND_FREE, str(fmu_dir / "sofpd2.fmu")],
+        capture_output=True, text=True, timeout=600, env={"PATH": "/usr/bin:/bin"}, cwd="/",
+    )  # fmt: skip
+    assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
+    assert "failures 40" in proc.stdout, proc.stdout[-2000:]
