@@ -277,6 +277,7 @@ class ControllerSlave(VargainSlave):
                 self._compute()
                 self._committed = None
                 self._samples += 1
+            self._sampled = False  # the next doStep is a new sample, as after h = T
             if not self._warned_coarse:
                 self._warned_coarse = True
                 self.log_warning(

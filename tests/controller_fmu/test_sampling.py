@@ -129,6 +129,34 @@ def test_multiple_step_runs_every_internal_sample_with_held_inputs(
     assert "sampled every" in warnings[0]
 
 
+def test_multiple_steps_without_new_inputs_are_new_samples(fmu_dir, open_slave) -> None:
+    """Inputs set once, then only reads and steps of 2 T: every step runs 2 new samples.
+
+    Without new inputs a read returns the held outputs (those of the last
+    internal sample of the previous step), as after steps of T.
+    """
+    from controller_fmu.laws import LAWS, make_law
+
+    n, m, steps = 3, 2, 40
+    s = open_slave(fmu_dir / "pid3.fmu", "held")
+    fh.initialize(s)
+    u = _u(0.3, n)
+    fh.set_reals(s, _ins(n), np.concatenate([u[x] for x in SIGNALS]))
+    got = []
+    for k in range(steps):
+        got.append(fh.get_reals(s, _outs(n)))
+        s.doStep(k * m * T, m * T)
+    law = make_law("pid", LAWS["pid"][0].default(n))
+    law.reset()
+    calls = []
+    for _ in range(steps * m):
+        out = law.step(u["q"], u["dq"], u["qd"], u["dqd"], T)
+        calls.append(np.concatenate([out.tau, out.kp, out.kv]))
+    want = [calls[0]] + [calls[k * m - 1] for k in range(1, steps)]
+    assert float(np.max(np.abs(np.array(got) - np.array(want)))) <= 1e-12
+    assert np.ptp(np.array(got)[:, 0]) > 0.01  # the integral really moved tau
+
+
 @pytest.mark.parametrize("h", [0.003, 0.0015, 0.0025 * 1.001])
 def test_other_steps_fail_the_call_with_the_reason(fmu_dir, open_slave, h) -> None:
     from fmpy.fmi1 import FMICallException
