@@ -176,9 +176,14 @@ def test_requirements_shipped(fmu_dir: Path, name: str) -> None:
         files = zf.namelist()
     pkgs = {re.split(r"[<>=!~ ;\[]", line.strip())[0].lower()
             for line in req.splitlines() if line.strip() and not line.startswith("#")}
-    # exactly what the FMU imports: pinocchio for the robot models (plants, and
-    # controllers for g(q)); the references need numpy only
-    assert pkgs == ({"numpy"} if name.startswith("reference_") else {"numpy", "pin"})
+    # exactly what the FMU imports with its default parameters: pinocchio for the
+    # robot models (plants, and controllers whose default torque has g(q)); SOF-PD,
+    # PD without gravity compensation (pd2) and the references need numpy only
+    # (tests/vargain/test_foreign_hosts.py runs them on a host without pinocchio)
+    numpy_only = name.startswith(("reference_", "sofpd")) or name == "pd2"
+    assert pkgs == ({"numpy"} if numpy_only else {"numpy", "pin"})
+    if name == "pd2":  # the optional requirement is named, as a comment
+        assert "# pin>=3.0  -- only with gravity_compensation = true" in req
     # whole packages (a partial copy first on sys.path would shadow the host's),
     # and never the host-only orchestrator
     assert "resources/vargain/fmi_adapter.py" in files and "resources/vargain/cli.py" in files
