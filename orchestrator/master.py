@@ -562,9 +562,9 @@ class System:
                 if errors:
                     # an FMU that logged an error but returned OK: a failed initialization
                     raise SimulationError(
-                        errors[-1]
-                        if errors[-1].startswith(comp.name)
-                        else f"{comp.name}: {errors[-1]}",
+                        errors[0]
+                        if errors[0].startswith(comp.name)
+                        else f"{comp.name}: {errors[0]}",
                         component=comp.name,
                         time=start_time,
                     )
@@ -573,14 +573,15 @@ class System:
             except Exception as exc:  # noqa: BLE001 - fmpy raises FMICallException / Exception
                 f.failed = True
                 f.fatal = getattr(exc, "status", None) == 4
-                # vargain FMUs fail fmi2ExitInitializationMode (pythonfmu: fmi2Fatal)
-                # after logging the reason with fmi2Error status: report that reason.
+                # vargain FMUs fail fmi2ExitInitializationMode (fmi2Error) after logging
+                # the reason with fmi2Error status: report that reason, the first error
+                # of this initialization (pythonfmu's trace of the exception follows it).
                 errors = [m for status, m in f.log if status == 3]
                 if errors:
                     message = (
-                        errors[-1]
-                        if errors[-1].startswith(comp.name)
-                        else (f"{comp.name}: {errors[-1]}")
+                        errors[0]
+                        if errors[0].startswith(comp.name)
+                        else f"{comp.name}: {errors[0]}"
                     )
                 else:
                     message = f"{comp.name}: initialization failed: {exc}{f.last_errors()}"

@@ -17,8 +17,9 @@ law, a reference).  The mapping machinery lives here, once:
   deliberately raises for a call that must fail: invalid parameters at
   ``fmi2ExitInitializationMode``, a step size the component cannot honour at
   ``fmi2DoStep``, a missing Python package at ``fmi2Instantiate`` (which then
-  returns NULL).  The host sees the strongest failure status pythonfmu can
-  report, ``fmi2Fatal``, and every master stops (fmpy raises
+  returns NULL).  pythonfmu reports these as ``fmi2Fatal``; vargain's front
+  library (``vargain/native``, the FMU's Linux binary) reports them as what
+  they are, ``fmi2Error``, and every master stops (fmpy raises
   ``FMICallException``).  pythonfmu releases the Python objects when it
   reports the exception and again in ``fmi2FreeInstance``
   (``cleanPyObject`` does not clear its pointers); :meth:`VargainSlave._fail`
@@ -28,11 +29,10 @@ law, a reference).  The mapping machinery lives here, once:
 * logging that reaches the master's default logger.  pythonfmu forwards
   queued log messages only while the host enabled debug logging
   (``loggingOn`` / ``fmi2SetDebugLogging``); fmpy's ``simulate_fmu`` and
-  ``fmpy simulate`` do not, so an error would stay invisible.  Messages with
-  status ``fmi2Warning`` or worse are therefore also passed straight to the
-  host's ``fmi2CallbackLogger`` while debug logging is off (as FMUs
-  conventionally report errors whatever the debug setting), see
-  :class:`HostLogger`; with debug logging on, pythonfmu forwards them, once;
+  ``fmpy simulate`` do not.  The front library keeps pythonfmu's forwarding
+  on and filters: messages with status ``fmi2Warning`` or worse always reach
+  the host's logger, the others only with debug logging on.  Messages use the
+  declared categories ``logStatusError``, ``logStatusWarning`` and ``logInfo``;
 * a work-around for pythonfmu 0.7.0's ``findClass`` (``PySlaveInstance.cpp``),
   which calls ``Py_DECREF`` on the *borrowed* module dictionary of the FMU
   script at every ``fmi2Instantiate``.  The second instantiation in one
@@ -47,7 +47,6 @@ FMU build.
 
 from __future__ import annotations
 
-import ctypes
 import functools
 import importlib
 import math
@@ -89,76 +88,6 @@ def missing_package_message(module: str, fmu: str, why: str = "") -> str:
         f"running this FMU ({sys.executable or 'embedded'}) cannot import; install it "
         f"into that Python: pip install {pip_name}"
     )
-
-
-class HostLogger:
-    """Direct access to the master's ``fmi2CallbackLogger`` behind pythonfmu 0.7.0.
-
-    pythonfmu passes the address of its C++ logger object to the slave's
-    constructor (keyword ``logger``).  In the pythonfmu 0.7.0 binaries for
-    64-bit Linux and macOS (Itanium C++ ABI) that ``Fmi2Logger`` object is laid
-    out as: vtable pointer (offset 0), ``bool debugLogging_`` (8),
-    ``std::string instanceName_`` (16: data pointer, 24: length),
-    ``std::vector<std::string> categories_`` (48, 56, 64) and
-    ``const fmi2CallbackFunctions* f_`` (72), whose first member is the host's
-    logger and fifth its ``componentEnvironment``.  The layout is *verified*
-    before use (the instance name stored at offset 16 must equal the one
-    pythonfmu gave the slave, the vector's pointers must be ordered and the
-    callback non-null); if anything differs (another pythonfmu binary, Windows)
-    :attr:`usable` is False and only pythonfmu's own forwarding remains.
-    """
-
-    _CALLBACK = ctypes.CFUNCTYPE(
-        None, ctypes.c_void_p, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_char_p
-    )
-
-    def __init__(self, address: Any, instance_name: str) -> None:
-        self.usable = False
-        self._address = 0
-        try:
-            self._probe(int(address or 0), instance_name)
-        except Exception:  # noqa: BLE001 - any doubt: fall back to pythonfmu's forwarding
-            self.usable = False
-
-    def _probe(self, address: int, instance_name: str) -> None:
-        if not address or ctypes.sizeof(ctypes.c_void_p) != 8 or sys.platform == "win32":
-            return
-        words = (ctypes.c_uint64 * 10).from_address(address)
-        name = instance_name.encode("utf-8")
-        data, length = words[2], words[3]
-        if length != len(name) or not data:
-            return
-        if ctypes.string_at(data, length) != name:
-            return
-        begin, end, cap = words[6], words[7], words[8]
-        if not (begin <= end <= cap) or (end - begin) % 32:
-            return
-        callbacks = words[9]
-        if not callbacks:
-            return
-        fn = (ctypes.c_void_p * 5).from_address(callbacks)
-        if not fn[0]:
-            return
-        self._address = address
-        self._name = name
-        self._logger = self._CALLBACK(fn[0])
-        self._environment = fn[4]
-        self.usable = True
-
-    @property
-    def debug_logging(self) -> bool:
-        """The host's current debug-logging flag (pythonfmu forwards while it is on)."""
-        return bool(ctypes.c_bool.from_address(self._address + 8).value)
-
-    def log(self, status: int, category: str, message: str) -> None:
-        """Call the host's logger with ``message`` (``%`` escaped: it is a format)."""
-        self._logger(
-            self._environment,
-            self._name,
-            int(status),
-            category.encode("utf-8"),
-            message.replace("%", "%%").encode("utf-8", "replace"),
-        )
 
 
 #: SI decomposition of every unit vargain declares (FMI 2.0 BaseUnit exponents).
@@ -241,7 +170,6 @@ class VargainSlave(Fmi2Slave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self._host_logger = HostLogger(kwargs.get("logger"), self.instance_name)
         self._units: dict[str, str] = {}
         self._depends_on: dict[str, tuple[str, ...]] = {}
         self._initial_depends_on: dict[str, tuple[str, ...] | None] = {}
@@ -523,11 +451,9 @@ class VargainSlave(Fmi2Slave):
         return module[len(prefix) :] if module.startswith(prefix) else type(self).__name__
 
     def _emit(self, status: Fmi2Status, category: str, message: str) -> None:
-        text = f"{self.instance_name}: {message}"
-        self.log(text, status, category)  # pythonfmu forwards it while debug logging is on
-        host = self._host_logger
-        if status >= Fmi2Status.warning and host.usable and not host.debug_logging:
-            host.log(int(status), category, text)
+        # pythonfmu hands the text to the host's logger as a format string.
+        text = f"{self.instance_name}: {message}".replace("%", "%%")
+        self.log(text, status, category)
 
     def log_error(self, message: str) -> None:
         """Log ``message`` with ``fmi2Error`` status (category logStatusError).

@@ -166,7 +166,7 @@ def test_other_steps_fail_the_call_with_the_reason(fmu_dir, open_slave, h) -> No
     with pytest.raises(FMICallException) as info:
         s.doStep(0.0, h)
     open_slave.dead(s)
-    assert info.value.status >= fh.ERROR  # pythonfmu 0.7.0 reports fmi2Fatal
+    assert info.value.status == fh.ERROR  # fmi2Error (the front library; pythonfmu: Fatal)
     text = " | ".join(fh.messages(s))
     assert f"step size {h:g} s is neither an integer multiple nor an integer divisor" in text
     assert "sample_period 0.0025 s" in text

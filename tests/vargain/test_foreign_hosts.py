@@ -31,7 +31,7 @@ def test_bad_parameter_fails_exit_initialization_with_the_reason(fmu_dir, capsys
     with pytest.raises(FMICallException) as info:
         simulate_fmu(str(fmu_dir / "sofpd2.fmu"), start_values={"k_pl": 1200.0}, stop_time=1.0)
     assert info.value.function == "fmi2ExitInitializationMode"
-    assert info.value.status >= fh.ERROR  # pythonfmu 0.7.0: fmi2Fatal
+    assert info.value.status == fh.ERROR  # the front library: fmi2Error, not pythonfmu's Fatal
     out = capsys.readouterr().out
     assert "[ERROR]" in out
     assert "initialization failed: k_pl must be < k_pu; got k_pl=1200, k_pu=1100" in out
@@ -44,8 +44,10 @@ def test_bad_step_fails_do_step_with_the_reason(fmu_dir, capsys) -> None:
     with pytest.raises(FMICallException) as info:
         simulate_fmu(str(fmu_dir / "pd2.fmu"), output_interval=0.003, stop_time=1.0)
     assert info.value.function == "fmi2DoStep"
+    assert info.value.status == fh.ERROR
     out = capsys.readouterr().out
     assert "[ERROR]" in out and "step size 0.003 s is neither an integer multiple" in out
+    assert "[FATAL]" not in out
 
 
 def test_with_debug_logging_each_error_is_reported_once(fmu_dir, capsys) -> None:
@@ -62,8 +64,8 @@ def test_with_debug_logging_each_error_is_reported_once(fmu_dir, capsys) -> None
         )
     out = capsys.readouterr().out
     assert out.count("k_pl must be < k_pu; got k_pl=1200, k_pu=1100") == 1, out
-    # vargain's fmi2Error message, then pythonfmu's own fmi2Fatal report of the call
-    assert out.count("[ERROR]") == 1 and out.count("[FATAL]") == 1
+    # vargain's message, then pythonfmu's trace of the exception, reported as an error
+    assert out.count("[ERROR]") == 2 and out.count("[FATAL]") == 0
 
 
 def test_exported_ssp_runs_in_fmpy_simulate_ssp_with_defaults(fmu_dir, tmp_path) -> None:

@@ -164,6 +164,31 @@ def test_c_host_without_libpython_is_told_why(fmu_dir: Path, c_host: Path, tmp_p
     assert "logStatusError" in p.stderr  # a declared FMI log category, status fmi2Error
 
 
+@pytest.mark.fmu
+def test_c_host_gets_fmi2error_and_the_reason_without_debug_logging(
+    fmu_dir: Path, c_host: Path, tmp_path: Path
+) -> None:
+    """A bad parameter: fmi2ExitInitializationMode returns fmi2Error (not pythonfmu's Fatal)."""
+    from fmpy import read_model_description
+
+    md = read_model_description(str(fmu_dir / "sofpd2.fmu"), validate=False)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    args = _host_args(c_host, fmu_dir / "sofpd2.fmu", tmp_path / "sofpd2")
+    at = args.index("--")
+    args[at:at] = [f"{vr['k_pl']}=1200"]
+    env = _host_env()
+    env["FMI2_HOST_LOGGING"] = "0"
+    p = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120, check=False)
+    assert p.returncode == 4, p.stdout + p.stderr
+    assert "fmi2ExitInitializationMode_(c) returned 3" in p.stdout  # fmi2Error
+    assert "] 3 logStatusError: " in p.stderr
+    assert "k_pl must be < k_pu; got k_pl=1200, k_pu=1100" in p.stderr
+    assert "Fatal py exception" not in p.stderr  # pythonfmu's trace: debug logging only
+    env["FMI2_HOST_LOGGING"] = "1"
+    p = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120, check=False)
+    assert "Fatal py exception" in p.stderr and "] 4 " not in p.stderr  # an error, not fatal
+
+
 _PY_HOST = r"""
 import sys
 from pathlib import Path

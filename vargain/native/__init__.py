@@ -82,6 +82,7 @@ def compile_teardown_shim(out: Path) -> Path:
         str(out),
         str(SHIM_SOURCE),
         "-ldl",
+        "-pthread",
         "-Wl,-z,nodelete",
         "-Wl,--no-undefined",
     ]

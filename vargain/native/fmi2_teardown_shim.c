@@ -22,7 +22,19 @@
  *     registered while the stock library was loaded: the shared_ptr is reset while it
  *     is alive (C hosts: the interpreter pythonfmu started is finalized there, from
  *     the thread that started it), and the two later teardown steps find it empty;
- *  3. forwards every fmi2 function to the stock library unchanged.
+ *  3. forwards every fmi2 function to the stock library, with two corrections of
+ *     what the host sees:
+ *     - logging: pythonfmu forwards log messages only while the host has debug
+ *       logging on, so with a master's defaults (fmpy: off) an error message
+ *       never reaches it.  The front library keeps pythonfmu's logging always on
+ *       and filters itself: messages with status fmi2Warning or worse always
+ *       reach the host's logger; the others only while the host asked for debug
+ *       logging (and, if it named categories, only those categories);
+ *     - status: pythonfmu can only report a Python exception as fmi2Fatal.  The
+ *       vargain adapter raises only to fail a call on purpose (invalid
+ *       parameters in fmi2ExitInitializationMode, a step it cannot honour in
+ *       fmi2DoStep) and keeps the instance safe to use and free afterwards, so
+ *       for those two calls fmi2Fatal is reported as what it is, fmi2Error.
  *
  * The library itself is linked with -z nodelete, so dlclose() never runs the handler
  * early (in a C host that would finalize the interpreter under other live FMUs).
@@ -34,6 +46,7 @@
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -101,6 +114,64 @@ __attribute__((constructor)) static void load_stock_library(void) {
   if (stock_finalize) atexit(finalize_before_static_destructors);
 }
 
+/* ---------------------------------------------------------------- logging */
+/* One per instance: the host's callbacks, and those the stock library gets. */
+typedef struct front_instance {
+  fmi2CallbackFunctions host;
+  fmi2CallbackFunctions stock;
+  fmi2Boolean host_logging;
+  size_t n_categories;
+  char** categories;
+  fmi2Component component;
+  struct front_instance* next;
+} front_instance;
+
+static pthread_mutex_t instances_lock = PTHREAD_MUTEX_INITIALIZER;
+
+/* Set while fmi2ExitInitializationMode / fmi2DoStep run on this thread. */
+static __thread int in_failable_call = 0;
+static front_instance* instances = NULL;
+
+static front_instance* find_instance(fmi2Component c) {
+  pthread_mutex_lock(&instances_lock);
+  front_instance* it = instances;
+  while (it && it->component != c) it = it->next;
+  pthread_mutex_unlock(&instances_lock);
+  return it;
+}
+
+static void clear_categories(front_instance* inst) {
+  for (size_t i = 0; i < inst->n_categories; ++i) free(inst->categories[i]);
+  free(inst->categories);
+  inst->categories = NULL;
+  inst->n_categories = 0;
+}
+
+static int wanted(const front_instance* inst, fmi2Status status, fmi2String category) {
+  if (status >= fmi2Warning) return 1;
+  if (!inst->host_logging) return 0;
+  if (inst->n_categories == 0) return 1;
+  for (size_t i = 0; i < inst->n_categories; ++i)
+    if (category && strcmp(inst->categories[i], category) == 0) return 1;
+  return 0;
+}
+
+/* pythonfmu passes each message as the format string, with no arguments: it is
+ * forwarded as it is (a Python host's ctypes logger cannot read varargs anyway). */
+static void front_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
+                         fmi2String category, fmi2String message, ...) {
+  front_instance* inst = (front_instance*)env;
+  if (!inst || !inst->host.logger) return;
+  if (status == fmi2Fatal && in_failable_call) {
+    /* pythonfmu's report of the exception with which the adapter failed the call on
+     * purpose, after logging the reason itself: an fmi2Error trace, debug logging only. */
+    status = fmi2Error;
+    if (!inst->host_logging) return;
+  }
+  if (!wanted(inst, status, category)) return;
+  inst->host.logger(inst->host.componentEnvironment, name, status, category, message);
+}
+
 /* ---------------------------------------------------------------- forwarding */
 const char* fmi2GetTypesPlatform(void) {
   return p_fmi2GetTypesPlatform ? p_fmi2GetTypesPlatform() : fmi2TypesPlatform;
@@ -119,12 +190,76 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                         load_error[0] ? load_error : "fmi2Instantiate not found");
     return NULL;
   }
-  return p_fmi2Instantiate(instanceName, fmuType, guid, resources, functions, visible,
-                           loggingOn);
+  if (!functions)
+    return p_fmi2Instantiate(instanceName, fmuType, guid, resources, functions, visible,
+                             loggingOn);
+  front_instance* inst = (front_instance*)calloc(1, sizeof *inst);
+  if (!inst) return NULL;
+  inst->host = *functions;
+  inst->stock = *functions;
+  inst->stock.logger = front_logger;
+  inst->stock.componentEnvironment = inst;
+  inst->host_logging = loggingOn;
+  fmi2Component c = p_fmi2Instantiate(instanceName, fmuType, guid, resources, &inst->stock,
+                                      visible, fmi2True);
+  if (!c) {
+    free(inst);
+    return NULL;
+  }
+  inst->component = c;
+  pthread_mutex_lock(&instances_lock);
+  inst->next = instances;
+  instances = inst;
+  pthread_mutex_unlock(&instances_lock);
+  return c;
 }
 
 void fmi2FreeInstance(fmi2Component c) {
-  if (p_fmi2FreeInstance) p_fmi2FreeInstance(c);
+  if (p_fmi2FreeInstance) p_fmi2FreeInstance(c); /* may still log through inst */
+  pthread_mutex_lock(&instances_lock);
+  front_instance** at = &instances;
+  while (*at && (*at)->component != c) at = &(*at)->next;
+  front_instance* inst = *at;
+  if (inst) *at = inst->next;
+  pthread_mutex_unlock(&instances_lock);
+  if (inst) {
+    clear_categories(inst);
+    free(inst);
+  }
+}
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
+                               const fmi2String categories[]) {
+  if (!p_fmi2SetDebugLogging) return fmi2Error;
+  front_instance* inst = find_instance(c);
+  if (!inst) return p_fmi2SetDebugLogging(c, on, n, categories);
+  clear_categories(inst);
+  inst->host_logging = on;
+  if (on && n > 0 && categories) {
+    inst->categories = (char**)calloc(n, sizeof(char*));
+    if (!inst->categories) return fmi2Error;
+    for (size_t i = 0; i < n; ++i) inst->categories[i] = strdup(categories[i] ? categories[i] : "");
+    inst->n_categories = n;
+  }
+  /* pythonfmu keeps forwarding everything; front_logger filters. */
+  return p_fmi2SetDebugLogging(c, fmi2True, 0, NULL);
+}
+
+/* The two calls the vargain adapter fails on purpose: fmi2Fatal means fmi2Error. */
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+  if (!p_fmi2ExitInitializationMode) return fmi2Error;
+  in_failable_call = 1;
+  fmi2Status s = p_fmi2ExitInitializationMode(c);
+  in_failable_call = 0;
+  return s == fmi2Fatal ? fmi2Error : s;
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior) {
+  if (!p_fmi2DoStep) return fmi2Error;
+  in_failable_call = 1;
+  fmi2Status s = p_fmi2DoStep(c, t, h, noSetPrior);
+  in_failable_call = 0;
+  return s == fmi2Fatal ? fmi2Error : s;
 }
 
 /* Every other function returns fmi2Status; a missing one (never: the instance could
@@ -132,15 +267,11 @@ void fmi2FreeInstance(fmi2Component c) {
 #define VARGAIN_STATUS_FORWARD(name, params, args) \
   fmi2Status name params { return p_##name ? p_##name args : fmi2Error; }
 
-VARGAIN_STATUS_FORWARD(fmi2SetDebugLogging,
-                       (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]),
-                       (c, on, n, cat))
 VARGAIN_STATUS_FORWARD(fmi2SetupExperiment,
                        (fmi2Component c, fmi2Boolean tolDef, fmi2Real tol, fmi2Real start,
                         fmi2Boolean stopDef, fmi2Real stop),
                        (c, tolDef, tol, start, stopDef, stop))
 VARGAIN_STATUS_FORWARD(fmi2EnterInitializationMode, (fmi2Component c), (c))
-VARGAIN_STATUS_FORWARD(fmi2ExitInitializationMode, (fmi2Component c), (c))
 VARGAIN_STATUS_FORWARD(fmi2Terminate, (fmi2Component c), (c))
 VARGAIN_STATUS_FORWARD(fmi2Reset, (fmi2Component c), (c))
 VARGAIN_STATUS_FORWARD(fmi2GetReal,
@@ -199,9 +330,6 @@ VARGAIN_STATUS_FORWARD(fmi2GetRealOutputDerivatives,
                        (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                         const fmi2Integer order[], fmi2Real v[]),
                        (c, vr, n, order, v))
-VARGAIN_STATUS_FORWARD(fmi2DoStep,
-                       (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean noSetPrior),
-                       (c, t, h, noSetPrior))
 VARGAIN_STATUS_FORWARD(fmi2CancelStep, (fmi2Component c), (c))
 VARGAIN_STATUS_FORWARD(fmi2GetStatus,
                        (fmi2Component c, const fmi2StatusKind k, fmi2Status* v), (c, k, v))

@@ -6,7 +6,8 @@
  * -> fmi2SetReal(VR=VALUE ...) -> fmi2ExitInitializationMode -> STEPS x fmi2DoStep(H)
  * -> fmi2GetReal(VR ...) printed as "out VR VALUE" -> fmi2Terminate -> fmi2FreeInstance
  * -> dlclose -> exit(0).  Exit status: 0 done, 2 dlopen/dlsym, 3 instantiate, 4 a call
- * returned an error.  Compiled by the tests against the FMI 2.0 headers fmpy ships.
+ * returned an error (printed as "NAME returned STATUS").  loggingOn is fmi2True unless
+ * FMI2_HOST_LOGGING=0.  Compiled by the tests against the FMI 2.0 headers fmpy ships.
  */
 #include <dlfcn.h>
 #include <stdarg.h>
@@ -59,8 +60,10 @@ int main(int argc, char** argv) {
   long steps = atol(argv[4]);
   double step = atof(argv[5]);
   fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
+  const char* logging = getenv("FMI2_HOST_LOGGING");
+  fmi2Boolean logging_on = (logging && strcmp(logging, "0") == 0) ? fmi2False : fmi2True;
   fmi2Component c = fmi2Instantiate_("host", fmi2CoSimulation, argv[2], argv[3], &cb,
-                                     fmi2False, fmi2True);
+                                     fmi2False, logging_on);
   if (!c) {
     printf("instantiate failed\n");
     fflush(stdout);
