@@ -370,8 +370,7 @@ def test_wrong_step_size_fails_the_call(fmu_dir, open_slave) -> None:
     fh.set_reals(s, ins, np.concatenate([u["q"], u["dq"], u["qd"], u["dqd"]]))
     with pytest.raises(FMICallException) as info:
         s.doStep(0.0, 0.004)
-    open_slave.dead(s)
-    assert info.value.status == fh.FATAL  # pythonfmu 0.7.0 cannot return fmi2Error
+    assert info.value.status == fh.ERROR  # the front library: fmi2Error (pythonfmu: Fatal)
     text = " | ".join(fh.messages(s))
     assert "step size 0.004 s is neither an integer multiple nor an integer divisor" in text, text
     _host_still_works(open_slave, fmu_dir)
