@@ -30,7 +30,7 @@ from typing import Any
 
 
 def _spec(stop_time: float, n_points: int) -> Any:
-    from orchestrator.sweep import sweep_from_dict
+    from orchestrator.batch.spec import sweep_from_dict
 
     return sweep_from_dict(
         {
@@ -50,7 +50,8 @@ def measure(n_workers: int, spec: Any, fmu_dir: Path) -> dict[str, float]:
     """Runs/s of a cold and a warm sweep on a new cluster of ``n_workers`` processes."""
     from distributed import Client, LocalCluster
 
-    from orchestrator.sweep import expand, run_sweep
+    from orchestrator.batch.execution import run_sweep
+    from orchestrator.batch.spec import expand
 
     n_runs = len(expand(spec))
     cluster = LocalCluster(
@@ -95,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
-    from orchestrator.sweep import resolved_experiment
+    from orchestrator.batch.spec import resolved_experiment
 
     spec = _spec(args.stop_time, args.points)
     fmu_dir = Path(args.fmus)

@@ -94,31 +94,32 @@ def bound_sofpd_main(argv: list[str] | None = None) -> int:
     p.add_argument("--plot", default=None, metavar="FILE", help="save bound-vs-alpha PNG")
     try:
         args = p.parse_args(argv)
-        from orchestrator import bounds
+        from orchestrator.analysis import sofpd_certificate as cert_mod
+        from orchestrator.analysis import sofpd_search as search_mod
 
         gains = dict(k_pl=args.kpl, k_pu=args.kpu, k_vl=args.kvl, k_vu=args.kvu,
                      r=args.r, epsilon=args.epsilon)
         if args.robot is None or args.paper_constants:
             source = "paper"
-            inp = replace(bounds.PAPER_SOFPD_INPUTS, **gains)
+            inp = replace(cert_mod.PAPER_SOFPD_INPUTS, **gains)
         else:
             source = f"computed:{args.robot}"
-            inp = bounds.sofpd_inputs_from_robot(
+            inp = cert_mod.sofpd_inputs_from_robot(
                 args.robot, maxima_definition=args.maxima, **gains
             )
         out: dict[str, Any] = {"constants": source, "inputs": inp.to_dict()}
         if args.alpha is not None:
-            cert = bounds.sofpd_certificate(inp, args.alpha)
+            cert = cert_mod.sofpd_certificate(inp, args.alpha)
             out["mode"] = "evaluate"
         else:
-            cert = bounds.sofpd_best_alpha(inp)
+            cert = search_mod.sofpd_best_alpha(inp)
             out["mode"] = "search"
-            out["feasible_alpha_intervals"] = bounds.sofpd_feasible_alpha_intervals(inp)
+            out["feasible_alpha_intervals"] = search_mod.sofpd_feasible_alpha_intervals(inp)
         out["certificate"] = None if cert is None else cert.to_dict()
         if args.r_search:
-            out["tuning"] = bounds.sofpd_tune(inp, np.logspace(0, 8, 33)).to_dict()
+            out["tuning"] = search_mod.sofpd_tune(inp, np.logspace(0, 8, 33)).to_dict()
         if args.plot:
-            bounds.plot_sofpd_bound_vs_alpha(inp, args.plot, mark_alpha=args.alpha)
+            search_mod.plot_sofpd_bound_vs_alpha(inp, args.plot, mark_alpha=args.alpha)
             out["plot"] = args.plot
     except (ParameterError, ConfigurationError, ValueError, OSError) as exc:
         return _fail(prog, exc)
@@ -181,10 +182,10 @@ def bound_sinh_main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print JSON")
     try:
         args = p.parse_args(argv)
-        from orchestrator import bounds
+        from orchestrator.analysis.sinh import sinh_designed_gains_check
 
         q0 = args.q0[0] if len(args.q0) == 1 else args.q0
-        rep = bounds.sinh_designed_gains_check(
+        rep = sinh_designed_gains_check(
             args.shape, robot=args.robot, qd=args.qd, q0=q0, k_pu=args.kpu,
             fraction=args.fraction, dq_max=args.dq_max, eps0=args.eps0,
         )

@@ -34,33 +34,23 @@ experiment that runs others (``paper``).
 
 from __future__ import annotations
 
-import math
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from orchestrator.studies.claims import (  # noqa: F401 - re-exported: part of an Experiment
+    CLAIM_KINDS,
+    PRINTED_QUANTITIES,
+    Claim,
+    claim_from_table,
+)
+from orchestrator.studies.robots import joint_count, robot_names
+from orchestrator.tomlcheck import check_keys, number, params, read_toml, string
+from orchestrator.tomlcheck import where as _where
 from vargain.errors import ConfigurationError
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
-EXPERIMENT_DIR = Path(__file__).resolve().parent / "experiments"
-ROBOT_JOINTS = {"cicese2": 2, "rotradi3": 3}
-CLAIM_KINDS = (
-    "l2_less",
-    "gains_within",
-    "max_tau_within",
-    "l2_ratio_below",
-    "cartesian_l2_less",
-    "completed",
-    "printed_values",
-    "l2_largest",
-    "gain_max_above",
-    "max_tau_exceeds",
-)
+#: Shipped experiment files (package data of ``orchestrator``).
+EXPERIMENT_DIR = Path(__file__).resolve().parents[1] / "experiments"
 
 _TOP_KEYS = {
     "name",
@@ -81,29 +71,6 @@ _TOP_KEYS = {
 _COMPONENT_KEYS = {"fmu", "parameters"}
 _CONTROLLER_KEYS = {"name", "fmu", "label", "parameters", "plant_parameters"}
 _METRIC_KEYS = {"windows", "cartesian"}
-_CLAIM_KEYS = {
-    "kind",
-    "text",
-    "a",
-    "b",
-    "run",
-    "runs",
-    "window",
-    "kp",
-    "kv",
-    "limits",
-    "ratio",
-    "per_joint",
-    "quantity",
-    "printed",
-    "tol",
-    "gain",
-    "above",
-    "quantifier",
-    "tolerance",
-    "note",
-    "by_construction",
-}
 
 
 @dataclass(frozen=True)
@@ -123,15 +90,6 @@ class ControllerRun:
     label: str = ""
     parameters: dict[str, Any] = field(default_factory=dict)
     plant_parameters: dict[str, Any] = field(default_factory=dict)
-
-
-@dataclass(frozen=True)
-class Claim:
-    """A paper claim checked against ``summary.json``."""
-
-    kind: str
-    text: str
-    args: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -158,7 +116,7 @@ class Experiment:
     @property
     def n(self) -> int:
         """Joint count of the robot."""
-        return ROBOT_JOINTS[self.robot]
+        return joint_count(self.robot)
 
     def expanded_connections(self) -> list[str]:
         """Connections with ``[*]`` expanded over the joints."""
@@ -185,112 +143,24 @@ class Experiment:
 
 
 # ---------------------------------------------------------------------- loading
-def _where(source: str, key: str) -> str:
-    return f"{source}: {key}" if source else key
-
-
-def _check_keys(table: dict[str, Any], allowed: set[str], source: str, where: str) -> None:
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise ConfigurationError(
-            f"{_where(source, where)}: unknown key(s) {', '.join(map(repr, unknown))}; "
-            f"allowed: {', '.join(sorted(allowed))}"
-        )
-
-
-def _number(value: Any, source: str, key: str, *, positive: bool = True) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigurationError(f"{_where(source, key)} must be a number; got {value!r}")
-    v = float(value)
-    if not math.isfinite(v) or (positive and v <= 0):
-        raise ConfigurationError(f"{_where(source, key)} must be finite and > 0; got {value!r}")
-    return v
-
-
-def _string(value: Any, source: str, key: str) -> str:
-    if not isinstance(value, str) or not value:
-        raise ConfigurationError(f"{_where(source, key)} must be a non-empty string; got {value!r}")
-    return value
-
-
-def _params(value: Any, source: str, key: str) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ConfigurationError(f"{_where(source, key)} must be a table; got {value!r}")
-    for k, v in value.items():
-        if not isinstance(v, (bool, int, float, str)):
-            raise ConfigurationError(
-                f"{_where(source, key)}.{k} must be a number, boolean or string; got {v!r}"
-            )
-    return dict(value)
-
-
 def _component(value: Any, source: str, key: str) -> ComponentSpec:
     if not isinstance(value, dict):
         raise ConfigurationError(f"{_where(source, key)} must be a table with 'fmu'; got {value!r}")
-    _check_keys(value, _COMPONENT_KEYS, source, key)
+    check_keys(value, _COMPONENT_KEYS, _where(source, key))
     if "fmu" not in value:
         raise ConfigurationError(f"{_where(source, key)}: missing key 'fmu'")
     return ComponentSpec(
-        _string(value["fmu"], source, f"{key}.fmu"),
-        _params(value.get("parameters", {}), source, f"{key}.parameters"),
+        string(value["fmu"], _where(source, f"{key}.fmu")),
+        params(value.get("parameters", {}), _where(source, f"{key}.parameters")),
     )
-
-
-#: Quantities of a ``printed_values`` claim (see ``orchestrator.runner``).
-PRINTED_QUANTITIES = (
-    "kp_initial",
-    "kp_final",
-    "kv_initial",
-    "kv_final",
-    "kv_max",
-    "max_abs_tau",
-    "l2_ratio",
-)
-
-
-def _check_claim_args(kind: str, args: dict[str, Any], source: str, where: str) -> None:
-    """Types of the claim keys that the verdict logic reads."""
-    for key in ("tolerance", "note", "by_construction"):
-        if key in args and not isinstance(args[key], str):
-            raise ConfigurationError(f"{_where(source, where)}.{key} must be a string")
-    if "quantifier" in args and args["quantifier"] not in ("all", "any"):
-        raise ConfigurationError(
-            f"{_where(source, where)}.quantifier must be 'all' or 'any'; got {args['quantifier']!r}"
-        )
-    if kind == "printed_values":
-        for key in ("run", "quantity", "printed", "tol"):
-            if key not in args:
-                raise ConfigurationError(f"{_where(source, where)}: printed_values needs {key!r}")
-        if args["quantity"] not in PRINTED_QUANTITIES:
-            raise ConfigurationError(
-                f"{_where(source, where)}.quantity must be one of {', '.join(PRINTED_QUANTITIES)}; "
-                f"got {args['quantity']!r}"
-            )
-        if args["quantity"] == "l2_ratio" and "b" not in args:
-            raise ConfigurationError(f"{_where(source, where)}: quantity 'l2_ratio' needs 'b'")
-        printed = args["printed"]
-        tol = args["tol"]
-        if not isinstance(printed, list) or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) for x in printed
-        ):
-            raise ConfigurationError(f"{_where(source, where)}.printed must be a list of numbers")
-        tols = tol if isinstance(tol, list) else [tol]
-        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and x >= 0 for x in tols):
-            raise ConfigurationError(
-                f"{_where(source, where)}.tol must be a number >= 0 or a list of them"
-            )
-        if isinstance(tol, list) and len(tol) != len(printed):
-            raise ConfigurationError(
-                f"{_where(source, where)}.tol must have as many entries as printed"
-            )
 
 
 def experiment_from_dict(data: dict[str, Any], source: str = "") -> Experiment:
     """Validate a parsed experiment table (errors name the key and ``source``)."""
     if not isinstance(data, dict):
         raise ConfigurationError(f"{source or 'experiment'} must be a table")
-    _check_keys(data, _TOP_KEYS, source, "top level")
-    name = _string(data.get("name", ""), source, "name")
+    check_keys(data, _TOP_KEYS, _where(source, "top level"))
+    name = string(data.get("name", ""), _where(source, "name"))
     include = data.get("include", [])
     if not isinstance(include, list) or not all(isinstance(x, str) for x in include):
         raise ConfigurationError(f"{_where(source, 'include')} must be a list of experiment names")
@@ -302,13 +172,13 @@ def experiment_from_dict(data: dict[str, Any], source: str = "") -> Experiment:
             source=source,
         )
     robot = data.get("robot", "")
-    if robot not in ROBOT_JOINTS:
+    if robot not in robot_names():
         raise ConfigurationError(
-            f"{_where(source, 'robot')} must be one of {', '.join(map(repr, ROBOT_JOINTS))}; "
+            f"{_where(source, 'robot')} must be one of {', '.join(map(repr, robot_names()))}; "
             f"got robot={robot!r}"
         )
-    stop_time = _number(data.get("stop_time", 20.0), source, "stop_time")
-    step_size = _number(data.get("step_size", 0.0025), source, "step_size")
+    stop_time = number(data.get("stop_time", 20.0), _where(source, "stop_time"), positive=True)
+    step_size = number(data.get("step_size", 0.0025), _where(source, "step_size"), positive=True)
     if step_size > stop_time:
         raise ConfigurationError(
             f"{_where(source, 'step_size')} must be <= stop_time; got step_size={step_size}, "
@@ -340,11 +210,11 @@ def experiment_from_dict(data: dict[str, Any], source: str = "") -> Experiment:
         where = f"controllers[{i}]"
         if not isinstance(c, dict):
             raise ConfigurationError(f"{_where(source, where)} must be a table")
-        _check_keys(c, _CONTROLLER_KEYS, source, where)
+        check_keys(c, _CONTROLLER_KEYS, _where(source, where))
         for req in ("name", "fmu"):
             if req not in c:
                 raise ConfigurationError(f"{_where(source, where)}: missing key {req!r}")
-        cname = _string(c["name"], source, f"{where}.name")
+        cname = string(c["name"], _where(source, f"{where}.name"))
         if cname in seen:
             raise ConfigurationError(
                 f"{_where(source, where)}: controller name {cname!r} used twice"
@@ -353,25 +223,25 @@ def experiment_from_dict(data: dict[str, Any], source: str = "") -> Experiment:
         controllers.append(
             ControllerRun(
                 name=cname,
-                fmu=_string(c["fmu"], source, f"{where}.fmu"),
+                fmu=string(c["fmu"], _where(source, f"{where}.fmu")),
                 label=str(c.get("label", cname)),
-                parameters=_params(c.get("parameters", {}), source, f"{where}.parameters"),
-                plant_parameters=_params(
-                    c.get("plant_parameters", {}), source, f"{where}.plant_parameters"
+                parameters=params(c.get("parameters", {}), _where(source, f"{where}.parameters")),
+                plant_parameters=params(
+                    c.get("plant_parameters", {}), _where(source, f"{where}.plant_parameters")
                 ),
             )
         )
     metrics = data.get("metrics", {})
     if not isinstance(metrics, dict):
         raise ConfigurationError(f"{_where(source, 'metrics')} must be a table")
-    _check_keys(metrics, _METRIC_KEYS, source, "metrics")
+    check_keys(metrics, _METRIC_KEYS, _where(source, "metrics"))
     windows: dict[str, tuple[float, float]] = {}
     for wname, w in metrics.get("windows", {}).items():
         key = f"metrics.windows.{wname}"
         if not (isinstance(w, list) and len(w) == 2):
             raise ConfigurationError(f"{_where(source, key)} must be [start, end] in s; got {w!r}")
-        a = _number(w[0], source, key, positive=False)
-        b = _number(w[1], source, key, positive=False)
+        a = number(w[0], _where(source, key))
+        b = number(w[1], _where(source, key))
         if not (0 <= a < b <= stop_time):
             raise ConfigurationError(
                 f"{_where(source, key)} must satisfy 0 <= start < end <= stop_time={stop_time}; "
@@ -381,33 +251,10 @@ def experiment_from_dict(data: dict[str, Any], source: str = "") -> Experiment:
     cartesian = metrics.get("cartesian", False)
     if not isinstance(cartesian, bool):
         raise ConfigurationError(f"{_where(source, 'metrics.cartesian')} must be true or false")
-    claims = []
-    for i, cl in enumerate(data.get("claims", [])):
-        where = f"claims[{i}]"
-        if not isinstance(cl, dict):
-            raise ConfigurationError(f"{_where(source, where)} must be a table")
-        _check_keys(cl, _CLAIM_KEYS, source, where)
-        kind = cl.get("kind")
-        if kind not in CLAIM_KINDS:
-            raise ConfigurationError(
-                f"{_where(source, where)}.kind must be one of {', '.join(CLAIM_KINDS)}; got {kind!r}"
-            )
-        args = {k: v for k, v in cl.items() if k not in ("kind", "text")}
-        for k in ("a", "b", "run"):
-            if k in args and args[k] not in seen:
-                raise ConfigurationError(
-                    f"{_where(source, where)}.{k} names unknown controller run {args[k]!r}"
-                )
-        for r in args.get("runs", []):
-            if r not in seen:
-                raise ConfigurationError(f"{_where(source, where)}.runs names unknown run {r!r}")
-        _check_claim_args(kind, args, source, where)
-        if "window" in args and args["window"] not in windows and args["window"] != "whole":
-            raise ConfigurationError(
-                f"{_where(source, where)}.window must be 'whole' or one of "
-                f"{', '.join(windows) or '(none defined)'}; got {args['window']!r}"
-            )
-        claims.append(Claim(kind=kind, text=str(cl.get("text", kind)), args=args))
+    claims = [
+        claim_from_table(cl, source, f"claims[{i}]", runs=seen, windows=windows)
+        for i, cl in enumerate(data.get("claims", []))
+    ]
     record = data.get("record", [])
     if not isinstance(record, list) or not all(isinstance(r, str) for r in record):
         raise ConfigurationError(
@@ -456,10 +303,7 @@ def load_experiment(name_or_path: str | Path) -> Experiment:
         path = candidate
     if not path.is_file():
         raise ConfigurationError(f"experiment file {path} does not exist")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError(f"{path}: invalid TOML: {exc}") from None
+    data = read_toml(path)
     return experiment_from_dict(data, source=str(path))
 
 
@@ -510,8 +354,8 @@ def list_experiments() -> list[tuple[str, str]]:
     out = []
     for path in sorted(EXPERIMENT_DIR.glob("*.toml")):
         try:
-            data = tomllib.loads(path.read_text())
-        except tomllib.TOMLDecodeError:
+            data = read_toml(path)
+        except ConfigurationError:
             continue
         out.append((path.stem, str(data.get("description", ""))))
     return out

@@ -6,11 +6,24 @@ The L2 norm of the tracking error (SOF-PD paper §4.4, after [43])::
 
 is evaluated with the trapezoidal rule on the 2.5 ms samples.  The per-joint
 norm replaces q̃ᵀq̃ by q̃_i².
+
+:func:`run_metrics` is the ``summary.json`` entry of one controller run (and a
+sweep row's metrics): L2 norms over the experiment's windows, torque peaks and
+saturation against the robot's own limits (:mod:`orchestrator.studies.robots`),
+gain ranges and, where asked, the Cartesian error.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+
+from orchestrator.studies.robots import torque_limits
+
+if TYPE_CHECKING:
+    from orchestrator.master import SimulationResult
+    from orchestrator.studies.experiments import Experiment
 
 
 def _trapezoid(y: np.ndarray, t: np.ndarray) -> float:
@@ -47,3 +60,60 @@ def _window(
 def value_range(x: np.ndarray) -> list[list[float]]:
     """Per-column [min, max] of an (N, n) array."""
     return [[float(np.min(x[:, i])), float(np.max(x[:, i]))] for i in range(x.shape[1])]
+
+
+def tracking_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
+    """q̃ = qd − q (rad), shape (N+1, n)."""
+    n = exp.n
+    return result.signal("reference", "qd", n) - result.signal("plant", "q", n)
+
+
+def cartesian_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
+    """Tip position error in the shoulder/elbow plane (m), shape (N+1, 2)."""
+    from reference_fmu.references import planar_fk
+
+    qd = result.signal("reference", "qd", exp.n)
+    q = result.signal("plant", "q", exp.n)
+    pd = np.array([planar_fk(a[1], a[2]) for a in qd])
+    pa = np.array([planar_fk(a[1], a[2]) for a in q])
+    return pd - pa
+
+
+def run_metrics(exp: Experiment, result: SimulationResult) -> dict[str, Any]:
+    """The summary.json entry of one run."""
+    n = exp.n
+    t = result.time
+    out: dict[str, Any] = {
+        "completed": result.completed,
+        "error": result.error,
+        "steps": max(len(t) - 1, 0),
+        "wall_time_s": result.wall_time,
+    }
+    if len(t) < 2:
+        return out
+    e = tracking_error(exp, result)
+    out["l2"] = l2_norm(t, e)
+    out["l2_per_joint"] = l2_per_joint(t, e)
+    out["l2_windows"] = {
+        name: {"l2": l2_norm(t, e, w), "l2_per_joint": l2_per_joint(t, e, w), "window": list(w)}
+        for name, w in exp.windows.items()
+    }
+    tau = result.signal("controller", "tau", n)
+    limits = np.asarray(torque_limits(exp.robot))
+    out["max_abs_tau"] = [float(x) for x in np.max(np.abs(tau), axis=0)]
+    out["saturated"] = bool(np.any(np.abs(tau) > limits + 1e-12))
+    out["saturated_fraction"] = float(np.mean(np.any(np.abs(tau) > limits + 1e-12, axis=1)))
+    for gain in ("kp", "kv"):
+        name = f"controller.{gain}[1]"
+        if name in result.names:
+            g = result.signal("controller", gain, n)
+            out[f"{gain}_range"] = value_range(g)
+            out[f"{gain}_initial"] = [float(x) for x in g[0]]  # gain at t0 (first sample)
+            out[f"{gain}_final"] = [float(x) for x in g[-1]]  # gain at the stop time
+    out["final_error"] = [float(x) for x in e[-1]]
+    if exp.cartesian:
+        ce = cartesian_error(exp, result)
+        out["cartesian_l2"] = l2_norm(t, ce)
+        out["cartesian_l2_windows"] = {name: l2_norm(t, ce, w) for name, w in exp.windows.items()}
+        out["cartesian_max_error"] = float(np.max(np.linalg.norm(ce, axis=1)))
+    return out

@@ -33,7 +33,7 @@ def write_figures_and_report(
     exp: Any, outcomes: list[Any], summary: dict[str, Any], out: Path
 ) -> list[str]:
     """Write every figure and ``report.md``; return the figure file names."""
-    from orchestrator.runner import TAU_MAX, cartesian_error, tracking_error
+    from orchestrator.studies.metrics import cartesian_error, torque_limits, tracking_error
 
     plt = _plt()
     figs: list[str] = []
@@ -54,7 +54,7 @@ def write_figures_and_report(
         fig.savefig(out / name, dpi=110)
         plt.close(fig)
         figs.append(name)
-    limits = TAU_MAX[exp.robot]
+    limits = torque_limits(exp.robot)
     for o in ok:
         tau = o.result.signal("controller", "tau", n)
         fig, axes = plt.subplots(n, 1, figsize=(7, 2.2 * n), sharex=True)

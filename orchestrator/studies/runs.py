@@ -9,7 +9,7 @@ compute the papers' metrics, check the claims and write the results.
   ``completed`` and ``error``; plus the claims with their verdicts;
 * ``DIR/<run>.csv`` — every recorded signal, time first, header
   ``name [unit]``, plus the tracking errors ``error.q[i]``;
-* PNG figures and ``DIR/report.md`` (:mod:`orchestrator.report`).
+* PNG figures and ``DIR/report.md`` (:mod:`orchestrator.studies.report`).
 
 Results are written even when a run fails: the CSV then stops at the fault and
 ``summary.json`` carries the diagnosis.
@@ -28,12 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.experiments import PRINTED_QUANTITIES, Experiment, load_experiment
 from orchestrator.master import Component, SimulationResult, System, SystemSpec, connections_from
-from orchestrator.metrics import l2_norm, l2_per_joint, value_range
+from orchestrator.studies.claims import check_claims
+from orchestrator.studies.experiments import Experiment, load_experiment
+from orchestrator.studies.metrics import l2_norm, l2_per_joint, run_metrics, tracking_error
 from vargain.errors import ConfigurationError, OutputError
-
-TAU_MAX = {"cicese2": (150.0, 15.0), "rotradi3": (50.0, 150.0, 15.0)}
 
 
 @dataclass
@@ -92,227 +91,6 @@ def system_spec(
         mode=mode or exp.mode,
         record=tuple(record),
     )
-
-
-def tracking_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
-    """q̃ = qd − q (rad), shape (N+1, n)."""
-    n = exp.n
-    return result.signal("reference", "qd", n) - result.signal("plant", "q", n)
-
-
-def cartesian_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
-    """Tip position error in the shoulder/elbow plane (m), shape (N+1, 2)."""
-    from reference_fmu.references import planar_fk
-
-    qd = result.signal("reference", "qd", exp.n)
-    q = result.signal("plant", "q", exp.n)
-    pd = np.array([planar_fk(a[1], a[2]) for a in qd])
-    pa = np.array([planar_fk(a[1], a[2]) for a in q])
-    return pd - pa
-
-
-def run_metrics(exp: Experiment, result: SimulationResult) -> dict[str, Any]:
-    """The summary.json entry of one run."""
-    n = exp.n
-    t = result.time
-    out: dict[str, Any] = {
-        "completed": result.completed,
-        "error": result.error,
-        "steps": max(len(t) - 1, 0),
-        "wall_time_s": result.wall_time,
-    }
-    if len(t) < 2:
-        return out
-    e = tracking_error(exp, result)
-    out["l2"] = l2_norm(t, e)
-    out["l2_per_joint"] = l2_per_joint(t, e)
-    out["l2_windows"] = {
-        name: {"l2": l2_norm(t, e, w), "l2_per_joint": l2_per_joint(t, e, w), "window": list(w)}
-        for name, w in exp.windows.items()
-    }
-    tau = result.signal("controller", "tau", n)
-    limits = np.asarray(TAU_MAX[exp.robot])
-    out["max_abs_tau"] = [float(x) for x in np.max(np.abs(tau), axis=0)]
-    out["saturated"] = bool(np.any(np.abs(tau) > limits + 1e-12))
-    out["saturated_fraction"] = float(np.mean(np.any(np.abs(tau) > limits + 1e-12, axis=1)))
-    for gain in ("kp", "kv"):
-        name = f"controller.{gain}[1]"
-        if name in result.names:
-            g = result.signal("controller", gain, n)
-            out[f"{gain}_range"] = value_range(g)
-            out[f"{gain}_initial"] = [float(x) for x in g[0]]  # gain at t0 (first sample)
-            out[f"{gain}_final"] = [float(x) for x in g[-1]]  # gain at the stop time
-    out["final_error"] = [float(x) for x in e[-1]]
-    if exp.cartesian:
-        ce = cartesian_error(exp, result)
-        out["cartesian_l2"] = l2_norm(t, ce)
-        out["cartesian_l2_windows"] = {name: l2_norm(t, ce, w) for name, w in exp.windows.items()}
-        out["cartesian_max_error"] = float(np.max(np.linalg.norm(ce, axis=1)))
-    return out
-
-
-def _l2_of(metrics: dict[str, Any], window: str, per_joint: bool) -> Any:
-    if window == "whole":
-        return metrics["l2_per_joint"] if per_joint else metrics["l2"]
-    w = metrics["l2_windows"][window]
-    return w["l2_per_joint"] if per_joint else w["l2"]
-
-
-def _quantity(runs: dict[str, dict[str, Any]], a: dict[str, Any]) -> np.ndarray:
-    """Per-joint value of ``a["quantity"]`` for run ``a["run"]``."""
-    q = a["quantity"]
-    m = runs[a["run"]]
-    if q == "kv_max":
-        return np.array([r[1] for r in m["kv_range"]])
-    if q == "l2_ratio":
-        window = a.get("window", "whole")
-        return np.asarray(_l2_of(m, window, True)) / np.asarray(
-            _l2_of(runs[a["b"]], window, True)
-        )
-    if q not in PRINTED_QUANTITIES:
-        raise ValueError(f"unknown quantity {q!r}")
-    return np.asarray(m[q], dtype=float)
-
-
-def _fmt(v: Any) -> str:
-    return ", ".join(f"{x:.4g}" for x in np.atleast_1d(v))
-
-
-def _evaluate(kind: str, a: dict[str, Any], runs: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """Verdict of one claim: ``ok``, ``detail`` and, where they exist, ``printed``/``value``."""
-    printed = value = ""
-    if kind == "l2_less":
-        window = a.get("window", "whole")
-        others = [a["b"]] if "b" in a else list(a["runs"])
-        la = _l2_of(runs[a["a"]], window, False)
-        lbs = {r: _l2_of(runs[r], window, False) for r in others}
-        quant = a.get("quantifier", "all")
-        hits = [la < lb for lb in lbs.values()]
-        ok = all(hits) if quant == "all" else any(hits)
-        detail = f"L2 ({window}) {a['a']} = {la:.6g} rad vs " + ", ".join(
-            f"{r} = {v:.6g} rad" for r, v in lbs.items()
-        )
-        if quant == "any":
-            detail += " (smaller than at least one)"
-        value = f"{la:.4g} rad"
-    elif kind == "l2_ratio_below":
-        window = a.get("window", "whole")
-        per_joint = bool(a.get("per_joint", True))
-        la = np.atleast_1d(_l2_of(runs[a["a"]], window, per_joint))
-        lb = np.atleast_1d(_l2_of(runs[a["b"]], window, per_joint))
-        ratio = la / lb
-        ok = bool(np.all(ratio < float(a["ratio"])))
-        value = ", ".join(f"{100 * r:.1f} %" for r in ratio)
-        printed = f"< {100 * float(a['ratio']):.4g} %"
-        detail = f"{a['a']}/{a['b']} L2 ratio ({window}{', per joint' if per_joint else ''}) = {value}"
-    elif kind == "l2_largest":
-        window = a.get("window", "whole")
-        la = _l2_of(runs[a["a"]], window, False)
-        lbs = {r: _l2_of(runs[r], window, False) for r in a["runs"]}
-        ok = all(la > lb for lb in lbs.values())
-        detail = f"L2 ({window}) {a['a']} = {la:.6g} rad vs " + ", ".join(
-            f"{r} = {v:.6g} rad" for r, v in lbs.items()
-        )
-        value = f"{la:.4g} rad, rank {1 + sum(lb > la for lb in lbs.values())} of {1 + len(lbs)}"
-        printed = "largest"
-    elif kind == "printed_values":
-        got = _quantity(runs, a)
-        want = np.asarray(a["printed"], dtype=float)
-        tol = np.broadcast_to(np.asarray(a["tol"], dtype=float), want.shape)
-        dev = got - want
-        ok = bool(np.all(np.abs(dev) <= tol))
-        printed = _fmt(want)
-        value = _fmt(got)
-        rel = [f"{100 * d / w:+.1f} %" if w else f"{d:+.3g}" for d, w in zip(dev, want, strict=True)]
-        detail = (
-            f"{a['quantity']} of {a['run']}: {value} vs printed {printed} "
-            f"(deviation {', '.join(rel)}; tolerance ±{_fmt(tol)})"
-        )
-    elif kind == "gains_within":
-        m = runs[a["run"]]
-        ok = True
-        parts = []
-        for gain in ("kp", "kv"):
-            if gain in a:
-                lo, hi = a[gain]
-                rng = m[f"{gain}_range"]
-                inside = all(lo - 1e-9 <= r[0] and r[1] <= hi + 1e-9 for r in rng)
-                ok = ok and inside
-                parts.append(
-                    f"{gain} ranges {[[round(x, 4) for x in r] for r in rng]} in [{lo}, {hi}]"
-                )
-        detail = "; ".join(parts)
-    elif kind == "gain_max_above":
-        m = runs[a["run"]]
-        gain = a.get("gain", "kp")
-        highs = [r[1] for r in m[f"{gain}_range"]]
-        ok = any(h > float(a["above"]) for h in highs)
-        value = _fmt(highs)
-        printed = f"> {a['above']:g} on some joint"
-        detail = f"max {gain} of {a['run']} per joint = {value} (threshold {a['above']:g})"
-    elif kind in ("max_tau_within", "max_tau_exceeds"):
-        limits = np.asarray(a["limits"], dtype=float)
-        worst = {r: runs[r]["max_abs_tau"] for r in a["runs"]}
-        within = {r: bool(np.all(np.asarray(v) <= limits + 1e-9)) for r, v in worst.items()}
-        ok = all(within.values()) if kind == "max_tau_within" else not any(within.values())
-        value = "; ".join(f"{r}: {_fmt(v)}" for r, v in worst.items())
-        printed = ("≤ " if kind == "max_tau_within" else "> ") + _fmt(limits) + " N m"
-        detail = f"max |tau| [N m] {value}"
-    elif kind == "cartesian_l2_less":
-        ratio = float(a.get("ratio", 1.0))
-        la = runs[a["a"]]["cartesian_l2"]
-        lbs = {r: runs[r]["cartesian_l2"] for r in a["runs"]}
-        ok = all(la < ratio * lb for lb in lbs.values())
-        value = ", ".join(f"{100 * la / v:.1f} % of {r}" for r, v in lbs.items())
-        printed = f"< {100 * ratio:.4g} %" if ratio != 1.0 else "less"
-        detail = f"Cartesian L2 {a['a']} = {la:.4g} m vs " + ", ".join(
-            f"{r} = {v:.4g} m" for r, v in lbs.items()
-        )
-    elif kind == "completed":
-        ok = all(m.get("completed", False) for m in runs.values())
-        detail = ""
-    else:  # pragma: no cover - validated at load time
-        raise ValueError(f"unknown claim kind {kind!r}")
-    return {"ok": bool(ok), "detail": detail, "printed": printed, "value": value}
-
-
-def check_claims(exp: Experiment, runs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Evaluate every claim of ``exp`` against the run metrics.
-
-    Each verdict carries ``status``: ``"reproduced"``, ``"not reproduced"`` or,
-    for a claim the TOML marks ``by_construction`` (it holds for every state of
-    the shipped code, so the simulation cannot contradict it),
-    ``"holds by construction"`` -- such a claim is reported, but it is not
-    evidence for the paper.  A by-construction claim whose check fails is
-    ``"not reproduced"`` (a bug in the construction).
-    """
-    verdicts = []
-    for claim in exp.claims:
-        a = claim.args
-        try:
-            v = _evaluate(claim.kind, a, runs)
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            v = {"ok": False, "detail": f"could not be evaluated: {exc!r}", "printed": "", "value": ""}
-        ok = v["ok"]
-        construction = a.get("by_construction", "")
-        status = (
-            ("holds by construction" if construction else "reproduced") if ok else "not reproduced"
-        )
-        verdicts.append(
-            {
-                "kind": claim.kind,
-                "text": claim.text,
-                "reproduced": bool(ok),
-                "status": status,
-                "detail": v["detail"],
-                "printed": v["printed"],
-                "value": v["value"],
-                "tolerance": a.get("tolerance", ""),
-                "note": a.get("note", ""),
-                "by_construction": construction,
-            }
-        )
-    return verdicts
 
 
 def write_csv(path: Path, exp: Experiment, result: SimulationResult) -> None:
@@ -419,7 +197,7 @@ def run_experiment(
     with _writing(out_dir / "summary.json", summary):
         _write_json(out_dir / "summary.json", summary)
     if plots:
-        from orchestrator.report import write_figures_and_report
+        from orchestrator.studies.report import write_figures_and_report
 
         with _writing(out_dir / "figures and report.md", summary):
             write_figures_and_report(exp, outcomes, summary, out_dir)

@@ -21,8 +21,8 @@ STOP = 2.0
 
 
 def _spec(fmu_dir: Path, experiment: str = "sofpd-vs-pd", run: str = "sofpd"):
-    from orchestrator.experiments import load_experiment
-    from orchestrator.runner import system_spec
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.runs import system_spec
 
     return system_spec(load_experiment(experiment), run, fmu_dir)
 

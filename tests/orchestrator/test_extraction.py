@@ -26,9 +26,9 @@ def _leftovers() -> set[str]:
 
 @pytest.mark.fmu
 def test_a_run_leaves_no_extracted_folder(fmu_dir: Path) -> None:
-    from orchestrator.experiments import load_experiment
     from orchestrator.master import simulate
-    from orchestrator.runner import system_spec
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.runs import system_spec
 
     spec = system_spec(load_experiment("sofpd-vs-pd"), "sofpd", fmu_dir)
     for _ in range(3):
@@ -40,9 +40,9 @@ def test_a_run_leaves_no_extracted_folder(fmu_dir: Path) -> None:
 
 @pytest.mark.fmu
 def test_systems_alive_together_share_one_folder(fmu_dir: Path) -> None:
-    from orchestrator.experiments import load_experiment
     from orchestrator.master import System
-    from orchestrator.runner import system_spec
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.runs import system_spec
 
     spec = system_spec(load_experiment("sofpd-vs-pd"), "sofpd", fmu_dir)
     with System(spec) as a:
@@ -59,9 +59,9 @@ def test_systems_alive_together_share_one_folder(fmu_dir: Path) -> None:
 def test_a_system_that_cannot_run_leaves_no_folder(fmu_dir: Path) -> None:
     from dataclasses import replace
 
-    from orchestrator.experiments import load_experiment
     from orchestrator.master import Connection, System
-    from orchestrator.runner import system_spec
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.runs import system_spec
 
     spec = system_spec(load_experiment("sofpd-vs-pd"), "sofpd", fmu_dir)
     bad = replace(
@@ -76,9 +76,9 @@ def test_a_system_that_cannot_run_leaves_no_folder(fmu_dir: Path) -> None:
 @pytest.mark.fmu
 def test_reextracting_reuses_the_loaded_binary(fmu_dir: Path) -> None:
     """Runs one after another load no new copy of the native libraries."""
-    from orchestrator.experiments import load_experiment
     from orchestrator.master import simulate
-    from orchestrator.runner import system_spec
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.runs import system_spec
 
     def copies() -> int:
         with open("/proc/self/maps") as f:

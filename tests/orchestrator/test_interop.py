@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 
 from orchestrator import interop
-from orchestrator.experiments import ComponentSpec, load_experiment
 from orchestrator.master import simulate
-from orchestrator.runner import system_spec
 from orchestrator.ssp import export_ssp
+from orchestrator.studies.experiments import ComponentSpec, load_experiment
+from orchestrator.studies.runs import system_spec
 
 ROOT = Path(__file__).resolve().parents[2]
 RUNS = [("sofpd-vs-pd", r) for r in ("sofpd", "pd")] + [

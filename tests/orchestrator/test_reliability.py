@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from orchestrator.experiments import (
+from orchestrator.studies.experiments import (
     experiment_from_dict,
     experiment_to_dict,
     load_experiment,

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.experiments import load_experiment
 from orchestrator.master import simulate
-from orchestrator.runner import system_spec
 from orchestrator.ssp import NS, export_ssp, load_ssp_as_spec
+from orchestrator.studies.experiments import load_experiment
+from orchestrator.studies.runs import system_spec
 from vargain.errors import ConfigurationError
 
 pytestmark = pytest.mark.fmu

@@ -1,4 +1,4 @@
-"""Tests for orchestrator.bounds: Proposition 3.1 (SOF-PD) and the SINH conditions."""
+"""Tests for orchestrator.analysis (sofpd_certificate, sofpd_search, sinh): Proposition 3.1 (SOF-PD) and the SINH conditions."""
 
 from __future__ import annotations
 
@@ -9,18 +9,22 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from orchestrator.bounds import (
-    PAPER_SOFPD_INPUTS,
+from orchestrator.analysis.sinh import (
     SinhBoundInputs,
-    SofpdBoundInputs,
-    plot_sofpd_bound_vs_alpha,
     sinh_certificate,
     sinh_designed_gains_check,
+)
+from orchestrator.analysis.sofpd_certificate import (
+    PAPER_SOFPD_INPUTS,
+    SofpdBoundInputs,
+    sofpd_certificate,
+    sofpd_inputs_from_robot,
+)
+from orchestrator.analysis.sofpd_search import (
+    plot_sofpd_bound_vs_alpha,
     sofpd_alpha_for_bound,
     sofpd_best_alpha,
-    sofpd_certificate,
     sofpd_feasible_alpha_intervals,
-    sofpd_inputs_from_robot,
     sofpd_tune,
 )
 from vargain.errors import ParameterError

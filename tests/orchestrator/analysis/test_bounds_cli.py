@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from orchestrator.bounds_cli import bound_sinh_main, bound_sofpd_main
+from orchestrator.analysis.bounds_cli import bound_sinh_main, bound_sofpd_main
 
 
 def run_json(capsys, argv: list[str], main=bound_sofpd_main) -> dict:

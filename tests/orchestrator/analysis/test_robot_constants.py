@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.robot_constants import (
+from orchestrator.analysis.robot_constants import (
     PAPER_CICESE2,
     compare_sofpd_constants,
     compute_robot_constants,

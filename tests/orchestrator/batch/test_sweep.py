@@ -1,4 +1,4 @@
-"""Parameter sweeps (orchestrator.sweep): spec validation, expansion, Dask runs,
+"""Parameter sweeps (orchestrator.batch): spec validation, expansion, Dask runs,
 resume after an interruption, failures, equality with a run done alone."""
 
 from __future__ import annotations
@@ -15,18 +15,10 @@ from typing import Any
 
 import pytest
 
-from orchestrator.experiments import load_experiment
-from orchestrator.sweep import (
-    expand,
-    flatten_metrics,
-    load_sweep,
-    read_results,
-    read_rows,
-    run_sweep,
-    sweep_from_dict,
-    validate_targets,
-    write_report,
-)
+from orchestrator.batch.execution import run_sweep
+from orchestrator.batch.results import flatten_metrics, read_results, read_rows, write_report
+from orchestrator.batch.spec import expand, load_sweep, sweep_from_dict, validate_targets
+from orchestrator.studies.experiments import load_experiment
 from vargain.errors import ConfigurationError
 
 #: Columns that legitimately differ between two executions of the same run.
@@ -328,7 +320,8 @@ def test_sweep_end_to_end_on_dask_with_a_failing_run(
     """6 runs on 2 worker processes; the k_pu < k_pl points fail, the others succeed;
     a run inside the sweep equals the same run done alone, bit for bit."""
     from orchestrator.master import System
-    from orchestrator.runner import run_experiment, run_metrics, system_spec
+    from orchestrator.studies.metrics import run_metrics
+    from orchestrator.studies.runs import run_experiment, system_spec
 
     spec = _load(
         tmp_path,
@@ -551,7 +544,7 @@ def test_interrupt_right_after_a_row_is_fsynced_keeps_it_in_the_results(
     """The narrowest interrupt window: the second row is durable in rows.jsonl,
     then KeyboardInterrupt arrives before the sweep's own bookkeeping sees it;
     results.parquet must still hold every row of rows.jsonl."""
-    import orchestrator.sweep as sweep_mod
+    import orchestrator.batch.execution as sweep_mod  # the module that calls _append_row
 
     spec = _load(
         tmp_path,

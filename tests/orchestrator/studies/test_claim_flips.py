@@ -24,10 +24,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.experiments import ControllerRun, load_experiment
-from orchestrator.runner import _l2_of, _quantity, check_claims, run_experiment
+from orchestrator.studies.claims import _l2_of, _quantity, check_claims
+from orchestrator.studies.experiments import ControllerRun, load_experiment
+from orchestrator.studies.runs import run_experiment
 
-DATA = Path(__file__).resolve().parents[1] / "data" / "claims"
+DATA = Path(__file__).resolve().parents[2] / "data" / "claims"
 EXPERIMENTS = ["sofpd-vs-pd", "sofpd-table7", "regulation", "circle"]
 
 

@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.experiments import (
+from orchestrator.studies.experiments import (
     experiment_from_dict,
     experiment_to_dict,
     list_experiments,
     load_experiment,
     save_experiment,
 )
-from orchestrator.runner import run_experiment
+from orchestrator.studies.runs import run_experiment
 from vargain.errors import ConfigurationError
 
 SHIPPED = ["sofpd-vs-pd", "sofpd-table7", "regulation", "circle", "paper"]

@@ -10,8 +10,8 @@ import sys
 import numpy as np
 import pytest
 
-from orchestrator import runner
-from orchestrator.experiments import load_experiment
+from orchestrator.studies import runs as runner
+from orchestrator.studies.experiments import load_experiment
 from vargain.cli import main
 from vargain.errors import OutputError
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from orchestrator.experiments import load_experiment
-from orchestrator.runner import run_experiment, run_ssp
+from orchestrator.studies.experiments import load_experiment
+from orchestrator.studies.runs import run_experiment, run_ssp
 
 pytestmark = pytest.mark.fmu
 

@@ -1,0 +1,19 @@
+"""Studies: experiments, controller runs, metrics, paper claims and reports.
+
+* :mod:`~orchestrator.studies.experiments` -- experiment TOML files validated
+  into frozen records (``load_experiment``, ``experiment_from_dict``, ...);
+* :mod:`~orchestrator.studies.claims` -- claim kinds, their load-time checks
+  and verdicts (``check_claims``);
+* :mod:`~orchestrator.studies.metrics` -- L2 norms, tracking errors and the
+  ``summary.json`` entry of a run (``run_metrics``);
+* :mod:`~orchestrator.studies.robots` -- robot names, joint counts and torque
+  limits, read from the robot models (``plant_fmu.model``);
+* :mod:`~orchestrator.studies.runs` -- ``system_spec``, ``run_experiment``,
+  ``run_ssp`` and the ``vargain run`` command;
+* :mod:`~orchestrator.studies.report` -- figures and ``report.md``.
+
+May import: the engine (``orchestrator.master``, ``.ssp``, ``.progress``),
+``orchestrator.tomlcheck``, ``vargain`` and the robot/reference cores
+(``plant_fmu.model``, ``reference_fmu.references``).  Must not import
+``orchestrator.batch`` or ``orchestrator.analysis``.
+"""

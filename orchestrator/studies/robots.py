@@ -1,0 +1,34 @@
+"""The robot facts a study needs, read from the robot models (one source).
+
+Robot names, joint counts and torque limits come from ``plant_fmu.model`` (the
+URDF files the plant FMUs ship), never from a table kept here.  The robot
+module (which imports pinocchio) is loaded on first use, so loading an
+experiment list stays cheap.
+"""
+
+from __future__ import annotations
+
+import functools
+
+
+def robot_names() -> tuple[str, ...]:
+    """The robots an experiment may name (``plant_fmu.model.ROBOTS``)."""
+    from plant_fmu.model import ROBOTS
+
+    return ROBOTS
+
+
+@functools.cache
+def joint_count(robot: str) -> int:
+    """Number of actuated joints of ``robot``, from its URDF."""
+    from plant_fmu.model import robot_dof
+
+    return robot_dof(robot)
+
+
+@functools.cache
+def torque_limits(robot: str) -> tuple[float, ...]:
+    """Actuator torque limits ``tau_max`` of ``robot`` (N m), from its URDF."""
+    from plant_fmu.model import load_robot
+
+    return tuple(float(x) for x in load_robot(robot).tau_max)
