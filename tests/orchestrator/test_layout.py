@@ -1,0 +1,202 @@
+"""Package layout (docs/architecture.md): the import graph of ``orchestrator.*``
+is acyclic and its dependencies point one way (batch -> studies -> engine;
+analysis -> robot/law cores only); the FMU packages never import host tooling.
+
+The graph is built with :mod:`ast` from the source files, counting every import
+(module level and inside functions) except those under ``if TYPE_CHECKING:``.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+#: Engine modules (they move to ``orchestrator/engine/`` in phase 2).
+ENGINE = {
+    "orchestrator.master",
+    "orchestrator.ssp",
+    "orchestrator.interop",
+    "orchestrator.extraction",
+    "orchestrator.progress",
+    "orchestrator.bench",
+}
+#: Re-export modules kept at the old paths; the new packages must not use them.
+SHIMS = {
+    "orchestrator.experiments",
+    "orchestrator.runner",
+    "orchestrator.metrics",
+    "orchestrator.report",
+    "orchestrator.sweep",
+    "orchestrator.bounds",
+    "orchestrator.robot_constants",
+    "orchestrator.bounds_cli",
+}
+#: Engine -> studies imports that phase 2 removes (lazy imports inside functions
+#: of files other engineers own during phase 1).  No others may appear.
+PHASE2_BACK_EDGES = {
+    ("orchestrator.ssp", "orchestrator.runner"),  # export_ssp: system_spec
+    ("orchestrator.ssp", "orchestrator.experiments"),  # export_ssp: load_experiment
+    ("orchestrator.bench", "orchestrator.runner"),  # _spec: system_spec
+    ("orchestrator.bench", "orchestrator.experiments"),  # _spec: load_experiment
+}
+FMU_PACKAGES = ("vargain", "plant_fmu", "controller_fmu", "reference_fmu")
+#: Host tooling that still lives in ``vargain/`` until phase 2.
+FMU_PACKAGE_HOST_TOOLING = {"vargain.cli"}
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _type_checking_nodes(tree: ast.AST) -> set[int]:
+    """ids of the import nodes under ``if TYPE_CHECKING:`` blocks."""
+    skip: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If):
+            test = node.test
+            name = test.id if isinstance(test, ast.Name) else getattr(test, "attr", "")
+            if name == "TYPE_CHECKING":
+                for sub in node.body:
+                    skip.update(id(n) for n in ast.walk(sub))
+    return skip
+
+
+def imports_of(path: Path) -> set[str]:
+    """Absolute module names imported by ``path`` (``from a import b`` gives
+    ``a.b`` when that is a module of the tree, else ``a``)."""
+    tree = ast.parse(path.read_text(), str(path))
+    skip = _type_checking_nodes(tree)
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
+        if isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+            out.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return out
+
+
+def import_graph(package: str = "orchestrator") -> dict[str, set[str]]:
+    """``module -> modules of the same package it imports``."""
+    files = {_module_name(p): p for p in (ROOT / package).rglob("*.py")}
+    return {
+        mod: {m for m in imports_of(path) if m in files and m != mod}
+        for mod, path in files.items()
+    }
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle of ``graph`` (``[a, b, ..., a]``), or None."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == 1:
+                return stack[stack.index(nxt) :] + [nxt]
+            if nxt not in state and (found := visit(nxt)):
+                return found
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state and (found := visit(node)):
+            return found
+    return None
+
+
+def _without(graph: dict[str, set[str]], edges: set[tuple[str, str]]) -> dict[str, set[str]]:
+    return {a: {b for b in bs if (a, b) not in edges} for a, bs in graph.items()}
+
+
+@pytest.fixture(scope="module")
+def graph() -> dict[str, set[str]]:
+    return import_graph()
+
+
+def test_the_graph_sees_the_packages(graph: dict[str, set[str]]) -> None:
+    assert "orchestrator.studies.runs" in graph and "orchestrator.batch.execution" in graph
+    assert "orchestrator.studies.metrics" in graph["orchestrator.studies.report"]
+    assert "orchestrator.master" in graph["orchestrator.studies.runs"]
+
+
+def test_no_import_cycles(graph: dict[str, set[str]]) -> None:
+    assert find_cycle(_without(graph, PHASE2_BACK_EDGES)) is None
+
+
+def test_only_the_known_engine_back_edges_remain(graph: dict[str, set[str]]) -> None:
+    back = {
+        (a, b)
+        for a in ENGINE
+        for b in graph.get(a, ())
+        if b not in ENGINE and b.startswith("orchestrator.")
+    }
+    assert back <= PHASE2_BACK_EDGES
+
+
+def test_the_cycle_check_catches_runner_and_report_importing_each_other(
+    graph: dict[str, set[str]],
+) -> None:
+    # report taking TAU_MAX/tracking_error from the runner again (as before
+    # issue 16): runs -> report (lazy) and report -> runner -> runs
+    g = _without(graph, PHASE2_BACK_EDGES)
+    g["orchestrator.studies.report"] = g["orchestrator.studies.report"] | {"orchestrator.runner"}
+    cycle = find_cycle(g)
+    assert cycle is not None
+    assert {"orchestrator.studies.report", "orchestrator.studies.runs"} <= set(cycle)
+
+
+def _imports_into(graph: dict[str, set[str]], src: str, prefixes: tuple[str, ...]) -> set[str]:
+    return {
+        f"{a} -> {b}"
+        for a, bs in graph.items()
+        if a == src or a.startswith(src + ".")
+        for b in bs
+        if any(b == p or b.startswith(p + ".") for p in prefixes)
+    }
+
+
+def test_studies_import_neither_batch_nor_analysis(graph: dict[str, set[str]]) -> None:
+    banned = ("orchestrator.batch", "orchestrator.analysis", *SHIMS)
+    assert _imports_into(graph, "orchestrator.studies", banned) == set()
+
+
+def test_batch_does_not_import_analysis(graph: dict[str, set[str]]) -> None:
+    banned = ("orchestrator.analysis", *SHIMS)
+    assert _imports_into(graph, "orchestrator.batch", banned) == set()
+
+
+def test_analysis_imports_only_itself(graph: dict[str, set[str]]) -> None:
+    others = tuple(m for m in graph if not m.startswith("orchestrator.analysis"))
+    others = tuple(m for m in others if m != "orchestrator")
+    assert _imports_into(graph, "orchestrator.analysis", others) == set()
+
+
+def test_the_shared_toml_checks_import_no_orchestrator_module(graph: dict[str, set[str]]) -> None:
+    assert graph["orchestrator.tomlcheck"] == set()
+
+
+def test_fmu_packages_never_import_host_tooling() -> None:
+    bad = []
+    for package in FMU_PACKAGES:
+        for path in (ROOT / package).rglob("*.py"):
+            mod = _module_name(path)
+            if mod in FMU_PACKAGE_HOST_TOOLING:
+                continue
+            for m in imports_of(path):
+                top = m.split(".")[0]
+                if top in ("orchestrator", "pydantic", "msgspec", "cattrs"):
+                    bad.append(f"{mod} -> {m}")
+    assert bad == []
