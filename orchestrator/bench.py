@@ -94,57 +94,49 @@ def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict
 
     exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
     pc = time.perf_counter
+    import ctypes
+
+    from orchestrator.master import _MEMMOVE
+
     with System(spec) as system:
         system.initialize(0.0, stop)
         h = spec.step_size
         n_steps = round(stop / h)
-        fmus, order = system.fmus, system.order
-        out_arrays, in_early, in_late = system.out_arrays, system.in_early, system.in_late
+        t_now = ctypes.c_double(0.0)
+        sweep, _, step_ops = system.call_plan(t_now, h)
         acc: dict[str, float] = {}
-
-        def add(key: str, dt: float) -> None:
-            acc[key] = acc.get(key, 0.0) + dt
-
-        def set_inputs(name: str, plan: Any) -> None:
-            vrs, vals, n = plan[0], plan[1], plan[2]
-            t0 = pc()
-            system.copy_inputs(plan)
-            t1 = pc()
-            f = fmus[name]
-            f._set(f._c, vrs, n, vals)
-            t2 = pc()
-            add("transfer (master copies)", t1 - t0)
-            add(f"{name}.setReal", t2 - t1)
-
-        values = np.empty((n_steps + 1, len(system.signal_names)))
-        magnitude = np.empty(len(system.signal_names))
+        # the same prebuilt calls as System.run, each timed on its own
+        keys = [(f"{op[3]}.{op[4][4:]}", "transfer (master copies)") for op in sweep]
+        step_keys = [f"{op[3]}.doStep" for op in step_ops]
+        for key, _ in keys:
+            acc[key] = 0.0
+        acc["transfer (master copies)"] = 0.0
+        out = system.out_all
+        values = np.empty((n_steps + 1, system.n_signals))
+        magnitude = np.empty(system.n_signals)
         t_start = pc()
         for k in range(n_steps + 1):
             t = k * h
-            for name in order:
-                plan = in_early.get(name)
-                if plan is not None:
-                    set_inputs(name, plan)
-                arr = out_arrays.get(name)
-                if arr is not None:
-                    f = fmus[name]
+            for op, (key, copy_key) in zip(sweep, keys, strict=True):
+                if op[2]:
                     t0 = pc()
-                    f._get(f._c, arr[0], arr[2], arr[1])
-                    add(f"{name}.getReal", pc() - t0)
-            for name, plan in in_late.items():
-                set_inputs(name, plan)
+                    for m in op[2]:
+                        _MEMMOVE(*m)
+                    acc[copy_key] += pc() - t0
+                t0 = pc()
+                op[0](*op[1])
+                acc[key] += pc() - t0
             t0 = pc()
-            row = values[k]
-            system.fill_row(row)
-            _ = np.abs(row, out=magnitude).max() <= spec.divergence_limit  # as System.run
-            add("recording", pc() - t0)
+            _ = np.maximum.reduce(np.abs(out, out=magnitude)) <= spec.divergence_limit
+            values[k] = out  # as System.run
+            acc["recording"] = acc.get("recording", 0.0) + pc() - t0
             if k == n_steps:
                 break
-            for name in order:
-                f = fmus[name]
+            t_now.value = t
+            for op, key in zip(step_ops, step_keys, strict=True):
                 t0 = pc()
-                f._step(f._c, t, h, 1)
-                add(f"{name}.doStep", pc() - t0)
+                op[0](*op[1])
+                acc[key] = acc.get(key, 0.0) + pc() - t0
         total = pc() - t_start
     per_step = {k: v / n_steps * 1e6 for k, v in sorted(acc.items())}
     per_step["loop overhead"] = total / n_steps * 1e6 - sum(per_step.values())

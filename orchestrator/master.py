@@ -38,7 +38,7 @@ import zipfile
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -137,6 +137,38 @@ class SimulationResult:
 
 
 # ---------------------------------------------------------------------- FMU wrapper
+def is_python_fmu(unzipdir: str | Path, md: Any) -> bool:
+    """Whether an extracted FMU runs pythonfmu's export library (it takes the GIL itself).
+
+    Any one of: vargain's build record ``resources/vargain_build.json``,
+    pythonfmu's ``resources/slavemodule.txt`` or ``libpythonfmu-export`` next to
+    the binary, or a ``generationTool`` that names PythonFMU.
+    """
+    root = Path(unzipdir)
+    if (root / "resources" / "vargain_build.json").is_file():
+        return True
+    if (root / "resources" / "slavemodule.txt").is_file():
+        return True
+    binaries = root / "binaries"
+    if binaries.is_dir() and any(binaries.glob("*/libpythonfmu-export.*")):
+        return True
+    return "pythonfmu" in (getattr(md, "generationTool", None) or "").lower()
+
+
+def fast_library(dll: ctypes.CDLL, *, gil: bool) -> ctypes.CDLL:
+    """A second ctypes view of an already loaded FMU library, for the hot path.
+
+    ``gil=True`` (pythonfmu FMUs): :class:`ctypes.PyDLL` semantics, the calls
+    keep the GIL (pythonfmu's bridge takes it on entry anyway, so releasing and
+    re-taking it is pure cost).  ``gil=False`` (any other FMU):
+    :class:`ctypes.CDLL` semantics, the GIL is released during the call.  The
+    handle is fmpy's (no second ``dlopen``); fmpy's own function objects, with
+    their argtypes, are untouched.
+    """
+    cls = ctypes.PyDLL if gil else ctypes.CDLL
+    return cls(dll._name, handle=dll._handle)
+
+
 class LoadedFmu:
     """One extracted FMU and its instance; hot-path calls go straight to ctypes."""
 
@@ -209,10 +241,22 @@ class LoadedFmu:
             ) from None
         self.alive = True
         f = self.slave._functions
+        # fmpy's functions (argtypes converted on every call): kept for the benchmarks
         self._get = f["fmi2GetReal"]
         self._set = f["fmi2SetReal"]
         self._step = f["fmi2DoStep"]
         self._c = self.slave.component
+        self._bind_fast_calls()
+
+    def _bind_fast_calls(self) -> None:
+        """Function pointers of the loaded library for the hot path (see :func:`fast_library`)."""
+        self.python_fmu = is_python_fmu(self.unzipdir, self.md)
+        lib = fast_library(self.slave.dll, gil=self.python_fmu)
+        get, set_, step = lib.fmi2GetReal, lib.fmi2SetReal, lib.fmi2DoStep
+        for fn in (get, set_, step):
+            fn.restype = ctypes.c_int  # fmi2Status; argtypes stay None: no conversion
+        self.fast_get, self.fast_set, self.fast_step = get, set_, step
+        self.fast_component = ctypes.c_void_p(self.slave.component)
 
     def last_errors(self) -> str:
         """Log messages with status warning or worse, formatted for a diagnosis."""
@@ -486,20 +530,39 @@ class System:
             if var not in needed[comp]:
                 needed[comp].append(var)
         self.out_names = needed
-        self.out_arrays = {n: fmus[n].real_array(v) for n, v in needed.items() if v}
-        # numpy views of the ctypes value buffers (no copies): getReal writes into
-        # them, recording and input transfers read them
-        self.out_views = {n: np.ctypeslib.as_array(a[1]) for n, a in self.out_arrays.items()}
-        # Per destination: its inputs and where each comes from (component, position).
-        # ``in_plan`` sets every input at once (jacobi).  For the sampled sweep the
-        # inputs are split: ``in_early`` come from components earlier in the
-        # feedthrough order (set before the destination's outputs are read),
-        # ``in_late`` from later ones (set after the sweep, before stepping; by
-        # construction of the order they feed no output read at t_k).
+        # Outputs connected to an input come first in each component's list (the
+        # order above); ``n_connected`` of them are read at every step, the
+        # record-only rest at recorded steps only (see :meth:`run`).
+        connected = {(c.src, c.src_var) for c in spec.connections}
+        self.n_connected = {n: sum((n, v) in connected for v in vs) for n, vs in needed.items()}
+        # One output buffer for the whole system, in spec order = the recorded
+        # columns: every getReal writes straight into its component's block.
+        self._col = {}
+        col = 0
+        for n in fmus:
+            self._col[n] = col
+            col += len(needed[n])
+        self.n_signals = col
+        self.out_buffer = (ctypes.c_double * max(col, 1))()
+        self.out_all = np.ctypeslib.as_array(self.out_buffer)[:col]
+        self.out_arrays: dict[str, tuple[Any, Any, int]] = {}
+        self.out_views: dict[str, np.ndarray] = {}
+        for n, names in needed.items():
+            if names:
+                vrs = (ctypes.c_uint * len(names))(*[fmus[n].vr(x) for x in names])
+                c0 = self._col[n]
+                self.out_arrays[n] = (vrs, self._out_block(c0, len(names)), len(names))
+                self.out_views[n] = self.out_all[c0 : c0 + len(names)]
+        # Per destination: its inputs and where each comes from.  ``in_plan`` sets
+        # every input at once (jacobi).  For the sampled sweep the inputs are split:
+        # ``in_early`` come from components earlier in the feedthrough order (set
+        # before the destination's outputs are read), ``in_late`` from later ones
+        # (set after the sweep, before stepping; by construction of the order they
+        # feed no output read at t_k).
         rank = {n: i for i, n in enumerate(self.order)}
-        self.in_plan: dict[str, Any] = {}
-        self.in_early: dict[str, Any] = {}
-        self.in_late: dict[str, Any] = {}
+        self.in_plan: dict[str, InputPlan] = {}
+        self.in_early: dict[str, InputPlan] = {}
+        self.in_late: dict[str, InputPlan] = {}
         for dst in fmus:
             conns = [c for c in spec.connections if c.dst == dst]
             early = [c for c in conns if rank[c.src] < rank[dst]]
@@ -510,25 +573,56 @@ class System:
                 (self.in_late, late),
             ):
                 if group:
-                    vrs, vals, n = fmus[dst].real_array([c.dst_var for c in group])
-                    by_src: dict[str, tuple[list[int], list[int]]] = {}
-                    for j, c in enumerate(group):
-                        spos, dpos = by_src.setdefault(c.src, ([], []))
-                        spos.append(needed[c.src].index(c.src_var))
-                        dpos.append(j)
-                    copies = [(src, _index(sp), _index(dp)) for src, (sp, dp) in by_src.items()]
-                    target[dst] = (vrs, vals, n, np.ctypeslib.as_array(vals), copies)
+                    target[dst] = self._input_plan(dst, group)
         # Recorded columns: every needed output of every component, in spec order.
         self.signal_names = [f"{n}.{v}" for n in fmus for v in needed[n]]
         self.signal_units = []
         for n in fmus:
             for v in needed[n]:
                 self.signal_units.append(fmus[n].variables[v].unit or "")
-        self._col = {}
-        col = 0
-        for n in fmus:
-            self._col[n] = col
-            col += len(needed[n])
+
+    def _out_block(self, first: int, n: int) -> Any:
+        """``c_double * n`` over positions ``first ..`` of the system's output buffer."""
+        return (ctypes.c_double * n).from_buffer(
+            self.out_buffer, first * ctypes.sizeof(ctypes.c_double)
+        )
+
+    def _input_plan(self, dst: str, group: list[Connection]) -> InputPlan:
+        """How one fmi2SetReal of ``dst`` gets its values from the output buffer.
+
+        The inputs are ordered by the buffer position of their source.  When those
+        positions are consecutive the call reads the output buffer itself (no
+        copy); otherwise the values are gathered into the plan's own buffer, one
+        ``memmove`` per run of consecutive positions.
+        """
+        f = self.fmus[dst]
+        pos = sorted(
+            (self._col[c.src] + self.out_names[c.src].index(c.src_var), f.vr(c.dst_var))
+            for c in group
+        )
+        n = len(pos)
+        vrs = (ctypes.c_uint * n)(*[vr for _, vr in pos])
+        first = pos[0][0]
+        if [p for p, _ in pos] == list(range(first, first + n)):
+            return InputPlan(vrs, self._out_block(first, n), n, ())
+        vals = (ctypes.c_double * n)()
+        size = ctypes.sizeof(ctypes.c_double)
+        runs: list[list[int]] = []  # [dst index, src position, length]
+        for j, (p, _) in enumerate(pos):
+            if runs and runs[-1][1] + runs[-1][2] == p:
+                runs[-1][2] += 1
+            else:
+                runs.append([j, p, 1])
+        base_dst, base_src = ctypes.addressof(vals), ctypes.addressof(self.out_buffer)
+        moves = tuple(
+            (
+                ctypes.c_void_p(base_dst + j * size),
+                ctypes.c_void_p(base_src + p * size),
+                ctypes.c_size_t(length * size),
+            )
+            for j, p, length in runs
+        )
+        return InputPlan(vrs, vals, n, moves)
 
     # ---------------------------------------------------------------- lifecycle
     def initialize(
@@ -621,88 +715,56 @@ class System:
                 f"record_every must be an integer >= 1; got record_every={record_every!r}"
             )
         self.initialize(start_time, stop_time, parameters)
-        n_sig = len(self.signal_names)
+        n_sig = self.n_signals
         every = record_every
         rec_steps = np.arange(0, n_steps + 1, every)
         if rec_steps[-1] != n_steps:
             rec_steps = np.append(rec_steps, n_steps)
         values = np.empty((len(rec_steps), n_sig))
         times = start_time + h * rec_steps
-        scratch = np.empty(n_sig)
         magnitude = np.empty(n_sig)
+        out = self.out_all
         j = 0  # next row of ``values``
-        jacobi = self.spec.mode == "jacobi"
-        order = self.order
-        fmus = self.fmus
-        out_arrays = self.out_arrays
-        in_plan = self.in_plan
-        in_early = self.in_early
-        in_late = self.in_late
+        t_now = ctypes.c_double(start_time)
+        ops_rec, ops_skip, step_ops = self.call_plan(t_now, h)
+        move = _MEMMOVE
+        absolute, reduce_max = np.abs, np.maximum.reduce
         limit = self.spec.divergence_limit
         error: str | None = None
         k = 0
+        t = start_time
+        op: Any = None
+        recording = True
         t0 = _time.perf_counter()
-        comp_name = ""
-        phase = ""
         report_every = max(1, n_steps // 100)
         try:
             for k in range(n_steps + 1):
                 t = start_time + h * k
                 recording = k % every == 0 or k == n_steps
-                row = values[j] if recording else scratch
-                if jacobi:
-                    phase = "getReal"
-                    for name in order:
-                        comp_name = name
-                        arr = out_arrays.get(name)
-                        if arr is not None:
-                            f = fmus[name]
-                            st = f._get(f._c, arr[0], arr[2], arr[1])
-                            if st > 1:
-                                raise _FmuCallError(name, "fmi2GetReal", t, st)
-                    phase = "setReal"
-                    for name in order:
-                        comp_name = name
-                        plan = in_plan.get(name)
-                        if plan is not None:
-                            self._apply_inputs(name, plan, t)
-                else:
-                    for name in order:
-                        comp_name = name
-                        plan = in_early.get(name)
-                        if plan is not None:
-                            phase = "setReal"
-                            self._apply_inputs(name, plan, t)
-                        arr = out_arrays.get(name)
-                        if arr is not None:
-                            phase = "getReal"
-                            f = fmus[name]
-                            st = f._get(f._c, arr[0], arr[2], arr[1])
-                            if st > 1:
-                                raise _FmuCallError(name, "fmi2GetReal", t, st)
-                    phase = "setReal"
-                    for name, plan in in_late.items():
-                        comp_name = name
-                        self._apply_inputs(name, plan, t)
-                self.fill_row(row)
+                for op in ops_rec if recording else ops_skip:
+                    for m in op[2]:
+                        move(*m)
+                    st = op[0](*op[1])
+                    if st > 1:
+                        raise _FmuCallError(op[3], op[4], t, st)
+                op = None
                 # max |x| <= limit for every signal; a NaN makes the max NaN, so fails too
-                if not np.abs(row, out=magnitude).max() <= limit:
-                    raise _SignalError(self._bad_signal(row, limit), t)
+                if not reduce_max(absolute(out, out=magnitude)) <= limit:
+                    raise _SignalError(self._bad_signal(out, limit), t)
                 if recording:
+                    values[j] = out
                     j += 1
                 if k == n_steps:
                     break
-                phase = "doStep"
-                for name in order:
-                    comp_name = name
-                    f = fmus[name]
-                    st = f._step(f._c, t, h, 1)
+                t_now.value = t
+                for op in step_ops:
+                    st = op[0](*op[1])
                     if st > 1:
-                        raise _FmuCallError(name, "fmi2DoStep", t, st)
+                        raise _FmuCallError(op[3], op[4], t, st)
                 if progress is not None and k % report_every == 0:
                     progress(float(t))
         except _FmuCallError as exc:
-            f = fmus[exc.component]
+            f = self.fmus[exc.component]
             f.failed = True
             f.fatal = exc.status >= 4  # then the instance is leaked, never called again
             status = {2: "discard", 3: "error", 4: "fatal"}.get(exc.status, str(exc.status))
@@ -714,14 +776,13 @@ class System:
         except _SignalError as exc:
             error = f"{exc.message} at t={exc.time:.6g} s (limit {limit:g}); run stopped"
             # keep the offending sample as the last row
-            if recording:
-                values, times = values[: j + 1], times[: j + 1]
-            else:
-                values = np.vstack([values[:j], scratch])
-                times = np.append(times[:j], exc.time)
+            if not recording:
+                self._read_record_only(ops_rec)
+            values = np.vstack([values[:j], out])
+            times = np.append(times[:j], exc.time)
         except Exception as exc:  # noqa: BLE001 - never lose the recorded signals
-            t_fail = start_time + h * k
-            error = f"{comp_name}: {phase} raised {type(exc).__name__}: {exc} at t={t_fail:.6g} s"
+            where = "" if op is None else f"{op[3]}: {_PHASE[op[4]]} "
+            error = f"{where}raised {type(exc).__name__}: {exc} at t={t:.6g} s"
             values, times = values[:j], times[:j]
         wall = _time.perf_counter() - t0
         if progress is not None:
@@ -736,27 +797,68 @@ class System:
             wall_time=wall,
         )
 
-    def copy_inputs(self, plan: Any) -> None:
-        """Gather a destination's input values from its sources' output buffers."""
-        views = self.out_views
-        view = plan[3]
-        for src, spos, dpos in plan[4]:
-            view[dpos] = views[src][spos]
+    def call_plan(self, t_now: Any, h: float) -> tuple[list[Any], list[Any], list[Any]]:
+        """The FMI calls of one communication step, with every argument prebuilt.
 
-    def fill_row(self, row: np.ndarray) -> None:
-        """Copy every output buffer into one recorded row."""
-        cols = self._col
-        for name, view in self.out_views.items():
-            c0 = cols[name]
-            row[c0 : c0 + len(view)] = view
+        Returns ``(sweep, sweep_unrecorded, steps)``: the getReal/setReal calls
+        at t_k in the mode's order (every output read, or only the connected
+        ones, for points that are not recorded), then the doStep calls.  Each
+        call is ``(function, args, memmoves, component, fmi function name)``;
+        ``t_now`` is the ``c_double`` that holds t_k for doStep.  Built after
+        :meth:`initialize` (an instance pointer may change).
+        """
+        fmus = self.fmus
 
-    def _apply_inputs(self, name: str, plan: Any, t: float) -> None:
-        self.copy_inputs(plan)
-        vrs, vals, n = plan[0], plan[1], plan[2]
-        f = self.fmus[name]
-        st = f._set(f._c, vrs, n, vals)
-        if st > 1:
-            raise _FmuCallError(name, "fmi2SetReal", t, st)
+        def get(name: str, every_output: bool) -> tuple[Any, ...] | None:
+            arr = self.out_arrays.get(name)
+            n = arr[2] if arr is not None and every_output else self.n_connected[name]
+            if arr is None or n == 0:
+                return None
+            f = fmus[name]
+            args = (f.fast_component, arr[0], ctypes.c_size_t(n), arr[1])
+            return (f.fast_get, args, (), name, "fmi2GetReal")
+
+        def set_(name: str, plan: InputPlan) -> tuple[Any, ...]:
+            f = fmus[name]
+            args = (f.fast_component, plan.vrs, ctypes.c_size_t(plan.n), plan.vals)
+            return (f.fast_set, args, plan.moves, name, "fmi2SetReal")
+
+        sweeps = []
+        for every_output in (True, False):
+            ops: list[Any] = []
+            if self.spec.mode == "jacobi":
+                ops += [get(name, every_output) for name in self.order]
+                ops += [
+                    set_(name, self.in_plan[name]) for name in self.order if name in self.in_plan
+                ]
+            else:
+                for name in self.order:
+                    if name in self.in_early:
+                        ops.append(set_(name, self.in_early[name]))
+                    ops.append(get(name, every_output))
+                ops += [set_(name, plan) for name, plan in self.in_late.items()]
+            sweeps.append([o for o in ops if o is not None])
+        h_c, no_rollback = ctypes.c_double(h), ctypes.c_int(1)
+        steps = [
+            (
+                fmus[name].fast_step,
+                (fmus[name].fast_component, t_now, h_c, no_rollback),
+                (),
+                name,
+                "fmi2DoStep",
+            )
+            for name in self.order
+        ]
+        return sweeps[0], sweeps[1], steps
+
+    def _read_record_only(self, ops_rec: list[Any]) -> None:
+        """Best effort: read every output (the record-only ones too) for a fault's last row."""
+        for op in ops_rec:
+            if op[4] == "fmi2GetReal":
+                try:
+                    op[0](*op[1])
+                except Exception:  # noqa: BLE001, S110 - the fault is reported anyway
+                    pass
 
     def _bad_signal(self, row: np.ndarray, limit: float) -> str:
         bad = ~(np.abs(row) <= limit)
@@ -766,11 +868,19 @@ class System:
         return f"signal {self.signal_names[j]} {what} (value {value:g})"
 
 
-def _index(positions: list[int]) -> slice | np.ndarray:
-    """A slice for consecutive positions (cheaper numpy copies), else an index array."""
-    if positions == list(range(positions[0], positions[0] + len(positions))):
-        return slice(positions[0], positions[0] + len(positions))
-    return np.array(positions)
+class InputPlan(NamedTuple):
+    """One fmi2SetReal of a destination: value references, value array, count, gathers."""
+
+    vrs: Any
+    vals: Any
+    n: int
+    moves: tuple[tuple[Any, Any, Any], ...]
+
+
+#: libc ``memmove`` without argtypes (arguments prebuilt as ``c_void_p``/``c_size_t``).
+_MEMMOVE = ctypes.PyDLL(None).memmove
+_MEMMOVE.restype = None
+_PHASE = {"fmi2GetReal": "getReal", "fmi2SetReal": "setReal", "fmi2DoStep": "doStep"}
 
 
 class _FmuCallError(Exception):
