@@ -106,7 +106,7 @@ def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict
         sweep, _, step_ops = system.call_plan(t_now, h)
         acc: dict[str, float] = {}
         # the same prebuilt calls as System.run, each timed on its own
-        keys = [(f"{op[3]}.{op[4][4:]}", "transfer (master copies)") for op in sweep]
+        keys = [(f"{op[3]}.{op[4][4].lower()}{op[4][5:]}", "transfer (master copies)") for op in sweep]
         step_keys = [f"{op[3]}.doStep" for op in step_ops]
         for key, _ in keys:
             acc[key] = 0.0

@@ -91,6 +91,10 @@ DEFAULT_ENCODER_COUNTS = 1_024_000
 _V_STICK = 1e-12  # |q'| below this (rad/s) counts as "at rest" for the stick test
 _V_EVENT_TOL = 1e-11  # velocity tolerance of the stop-event location (rad/s)
 _EVENT_ITER = 12  # max regula-falsi iterations per stop event
+#: Least number of substeps per communication step in which the stick–slip path
+#: (mode selection, release tests, stop events) runs once a joint is at rest or
+#: stops: the release delay stays below h / 4 whatever ``substeps`` is.
+_STICK_SUBSTEPS = 4
 
 
 @dataclass(frozen=True)
@@ -260,6 +264,8 @@ class PlantCore:
         self._aba = self.robot.forward_dynamics_function()
         self._crba, self._nle = self.robot.crba_nle_functions()
         self._buf_q, self._buf_v, self._buf_t = np.zeros(n), np.zeros(n), np.zeros(n)
+        # substeps of the stick–slip path per substep of sliding motion (see step)
+        self._refine = -(-_STICK_SUBSTEPS // p.substeps)
         self._kernel = moving_kernel(n, _V_STICK)
         self._smooth_kernel = moving_kernel(n, _V_STICK, coulomb=False, viscous=self._viscous)
         self.reset()
@@ -541,6 +547,7 @@ class PlantCore:
         bit-identical); the others take :meth:`_substep_stick_slip`.
         """
         count = self.params.substeps
+        refine = self._refine
         kernel, aba, fv, fc = self._kernel, self._aba, self._fv_list, self._fc_list
         bq, bv, bt = self._buf_q, self._buf_v, self._buf_t
         qs, dqs, taus = q.tolist(), dq.tolist(), tau.tolist()
@@ -554,6 +561,11 @@ class PlantCore:
             count -= done
             if count == 0:
                 return q, dq
+            if refine > 1:
+                # a joint is at rest or stops: the rest of the step in substeps of at
+                # most h / _STICK_SUBSTEPS, so mode selection (release tests) runs as
+                # often as with the previous default (exact halving: dt / 2**k)
+                dt, count, refine = dt / refine, count * refine, 1
             q, dq, held = self._substep_stick_slip(q, dq, tau, dt)
             count -= 1
             if held:

@@ -329,6 +329,11 @@ class Table3Trajectory:
         same order, so the values equal those of :meth:`position`,
         :meth:`velocity` and :meth:`acceleration` to the bit.
         """
+        qd, dqd, ddqd = self.evaluate_lists(t)
+        return np.array(qd), np.array(dqd), np.array(ddqd)
+
+    def evaluate_lists(self, t: float) -> tuple[list[float], list[float], list[float]]:
+        """:meth:`evaluate` as lists of floats (the FMU's outputs; no array round trip)."""
         t = _check_time(t)
         t3, t4 = np.power(t, _POWERS_3_4).tolist()  # as tt**3, tt**4 (same numpy power)
         t2 = t * t  # numpy's tt**2 is the square t * t
@@ -347,7 +352,7 @@ class Table3Trajectory:
             qd.append(a + amp * s)
             dqd.append(amp * ds + cw * csi * s)
             ddqd.append(amp * dds + cw2x2 * csi * ds - cw2 * sni * s)
-        return np.array(qd), np.array(dqd), np.array(ddqd)
+        return qd, dqd, ddqd
 
     def maxima(
         self,

@@ -109,6 +109,10 @@ class ReferenceSlave(VargainSlave):
         self._evaluate(self._time)
 
     def _evaluate(self, t: float) -> None:
+        as_lists = getattr(self._ref, "evaluate_lists", None)
+        if as_lists is not None:  # the same floats without the array round trip
+            self._values = list(as_lists(t))
+            return
         qd, dqd, ddqd = self._ref.evaluate(t)
         self._values = [qd.tolist(), dqd.tolist(), ddqd.tolist()]
 

@@ -131,7 +131,7 @@ class VargainSlave(Fmi2Slave):
         self._flat: dict[str, Any] = {}
         self._initialized = False
         # vector variables: vr -> (values source, index) / (setter, on_set callback)
-        self._vector_out: dict[int, tuple[Callable[[], Sequence[float]], int]] = {}
+        self._vector_out: dict[int, tuple[Callable[[], Sequence[float]], int, int]] = {}
         self._vector_in: dict[int, tuple[Callable[[float], None], Callable[[], None] | None]] = {}
         self._get_plans: dict[tuple[int, ...], Callable[[], list[float]]] = {}
         self._set_plans: dict[tuple[int, ...], Callable[[list[float]], None]] = {}
@@ -227,7 +227,7 @@ class VargainSlave(Fmi2Slave):
                     unit=unit,
                     description=description,
                 )
-                self._vector_out[self._names[var_name]] = (values, i)
+                self._vector_out[self._names[var_name]] = (values, i, n)
 
     def add_parameter(
         self,
@@ -345,16 +345,33 @@ class VargainSlave(Fmi2Slave):
                 runs[-1][1].append(member[1])
             else:
                 runs.append((member[0], [member[1]]))
-        frozen = tuple((src, None if idx is None else tuple(idx)) for src, idx in runs)
+        sizes = {id(m[0]): m[2] for m in self._vector_out.values()}
+        # idx () marks a run that reads a whole vector in order (extended as is)
+        frozen = tuple(
+            (src, None if idx is None else () if idx == list(range(sizes[id(src)])) else tuple(idx))
+            for src, idx in runs
+        )
+        if len(frozen) > 0 and all(idx == () for _, idx in frozen):
+            sources = tuple(src for src, _ in frozen)
+
+            def plan_whole() -> list[float]:  # whole vectors only: the common case
+                out: list[float] = []
+                for src in sources:
+                    out += src()
+                return out
+
+            return plan_whole
 
         def plan() -> list[float]:
             out: list[float] = []
             for src, idx in frozen:
                 if idx is None:
                     out.append(float(src()))
-                else:
+                elif idx:
                     vals = src()
                     out.extend([vals[i] for i in idx])
+                else:
+                    out += src()
             return out
 
         return plan

@@ -130,6 +130,8 @@ from controller_fmu.laws.base import (
 from vargain.errors import ParameterError
 from vargain.validation import check_int, check_less, check_positive
 
+copysign, floor = math.copysign, math.floor
+
 #: Table 1 of the SOF-PD paper: performance index for P gains (rows e_QI, cols de_QI).
 TABLE1_P: tuple[tuple[float, ...], ...] = (
     (0.0, 0.0, 0.0, 0.0),
@@ -415,11 +417,17 @@ class SofTuner:
             u, gu = 2, g2
         if g3 > gu:
             u, gu = 3, g3
-        u1 = -1
-        gu1 = 0.0
-        for j, g in enumerate(grades):
-            if j != u and (u1 < 0 or g > gu1):
-                u1, gu1 = j, g
+        # second largest: the first maximum over the grades other than G_u
+        if u == 0:
+            u1, gu1 = 1, g1
+        else:
+            u1, gu1 = 0, g0
+            if u != 1 and g1 > gu1:
+                u1, gu1 = 1, g1
+        if u != 2 and g2 > gu1:
+            u1, gu1 = 2, g2
+        if u != 3 and g3 > gu1:
+            u1, gu1 = 3, g3
         rules = self.rules
         dk = (gu * rules[u] + gu1 * rules[u1]) / 2.0
         k_new = self.k + dk * self.d_k  # eq. (1)
@@ -526,7 +534,19 @@ class SofpdLaw(ControlLaw):
         vd = abs(xd) if magnitude else xd
         e_qi = 1 if ve < qi_z else 2 if ve < qi_s else 3 if ve < qi_m else 4
         de_qi = 1 if vd < qi_z else 2 if vd < qi_s else 3 if vd < qi_m else 4
-        return e_qi, de_qi, quantize_f(xe), quantize_f(self._scale_de_f[i] * de)
+        # Q_F written out, operation for operation quantize_f (clip, round half away)
+        x = xe
+        if x > SF_MAX:
+            x = SF_MAX
+        elif x < -SF_MAX:
+            x = -SF_MAX
+        e_qf = copysign(floor(2.0 * abs(x) + 0.5) / 2.0, x) + 0.0
+        x = self._scale_de_f[i] * de
+        if x > SF_MAX:
+            x = SF_MAX
+        elif x < -SF_MAX:
+            x = -SF_MAX
+        return e_qi, de_qi, e_qf, copysign(floor(2.0 * abs(x) + 0.5) / 2.0, x) + 0.0
 
     def _compute(
         self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float
