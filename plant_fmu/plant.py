@@ -16,13 +16,18 @@ each hold interval) on the closed-form cicese2 model, 5 s of random piecewise-co
 torques (uniform in ±30 N m, ±5 N m; joint speeds up to ~10 rad/s), friction off,
 h = 2.5 ms (``tests/plant_fmu/test_plant.py::test_rk4_matches_solve_ivp``), the max joint
 error over two torque sequences is 4.9e-8 rad with 1 substep, 3.0e-9 with 2 and 1.9e-10
-with 4 (4th order: x16 per halving).  The default ``substeps=4`` keeps a margin of more
-than two decades below the 1e-7 rad requirement for faster motions, payloads and the
-rotradi3 arm, and shortens the stick–slip release delay (below) to 0.625 ms.  Cost per
-2.5 ms step with 4 substeps (cicese2, one core, see BENCHMARKS.md): ~0.06 ms without friction
-and ~0.08 ms with all joints sliding (the unrolled kernels of :mod:`plant_fmu.rk4_kernel`),
-~0.4 ms with one joint stuck and the other sliding (the general path below), ~0.01 ms at
-rest under a torque it held at the previous step.
+with 4 (4th order: x16 per halving).  The default ``substeps=1`` meets the 1e-7 rad
+requirement on that test (a harder motion than any experiment's: replaying each
+experiment's applied torques open loop, 1 substep is within 2.2e-9 rad of 64 substeps
+wherever 4 substeps are within 1e-11, see BENCHMARKS.md) at a quarter of the ``aba``
+calls.  The stick–slip path does not follow ``substeps`` below 4: once a joint is at rest
+or stops, the rest of the communication step runs in substeps of h / 4 (``_STICK_SUBSTEPS``),
+so the release delay (below) stays at most 0.625 ms and the stick–slip results are those
+of 4 substeps.  Cost per 2.5 ms step (cicese2, one core, see BENCHMARKS.md): with 4
+substeps ~0.06 ms without friction and ~0.08 ms with all joints sliding (the unrolled
+kernels of :mod:`plant_fmu.rk4_kernel`), about a quarter of that with 1; ~0.4 ms with one
+joint stuck and the other sliding (the general path below), ~0.01 ms at rest under a
+torque it held at the previous step.
 
 Joint friction
 --------------
@@ -54,7 +59,7 @@ evaluated at the start of every RK4 substep and at every stop event:
 
 The release test at the start of each substep means a stuck joint whose holding torque
 exceeds ``Fc`` during a substep is released at the next substep (a delay below
-h/substeps = 0.625 ms).  Releasing one joint at a time is the usual heuristic for the
+h / max(substeps, 4) = 0.625 ms by default).  Releasing one joint at a time is the usual heuristic for the
 coupled case; in the rare event that a just-released joint would move against its
 release direction, its velocity is set to zero at the end of the substep.
 With ``friction=False`` the plant is the pure rigid body (``pinocchio.aba``); with all
@@ -106,8 +111,11 @@ class PlantParams:
     robot : str
         ``"cicese2"`` or ``"rotradi3"``.
     substeps : int
-        RK4 substeps per communication step (>= 1).  Default 4: with h = 2.5 ms the
-        integration error is ~2e-10 rad over 5 s (see the module docstring).
+        RK4 substeps per communication step while every joint slides (>= 1); once a
+        joint is at rest or stops, the stick–slip path runs in substeps of at most
+        h / 4 whatever this is.  Default 1: with h = 2.5 ms the integration error is
+        4.9e-8 rad over 5 s of the test below the 1e-7 rad requirement (see the module
+        docstring and BENCHMARKS.md).
     friction : bool
         Include joint friction (viscous + Coulomb, stick–slip model).
     saturation : bool
@@ -132,7 +140,7 @@ class PlantParams:
     """
 
     robot: str = "cicese2"
-    substeps: int = 4
+    substeps: int = 1
     friction: bool = True
     saturation: bool = True
     quantization: bool = False

@@ -95,6 +95,7 @@ def test_rk4_matches_solve_ivp(zoh_case):
           f" rad/s): {errors}")
     assert errors[4] < 1e-7
     assert errors[2] < 1e-7
+    assert errors[1] < 1e-7  # the default (PlantParams.substeps = 1)
     # 4th-order convergence: halving the substep divides the error by ~16
     assert errors[1] / errors[2] > 10 and errors[2] / errors[4] > 10
 
@@ -263,7 +264,7 @@ def test_quantization_per_joint_counts():
 def test_reset_and_defaults():
     p = PlantParams()
     assert (p.robot, p.substeps, p.friction, p.saturation, p.quantization) == (
-        "cicese2", 4, True, True, False
+        "cicese2", 1, True, True, False
     )
     assert p.encoder_counts_per_rev == 1_024_000 and p.payload == 0.0
     plant = PlantCore(PlantParams(q0=[0.1, 0.2], dq0=np.array([0.0, 1.0])))
