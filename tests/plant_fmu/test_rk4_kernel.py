@@ -96,13 +96,43 @@ def test_kernel_discards_a_substep_in_which_a_joint_stops():
 
 def test_plant_step_uses_kernel_and_matches_general_substeps():
     """Four kernel substeps inside PlantCore.step == four general-path substeps."""
-    p = PlantCore(PlantParams(robot="rotradi3", q0=(0.1, 0.5, -0.3), dq0=(0.8, -1.2, 2.0)))
+    p = PlantCore(
+        PlantParams(robot="rotradi3", substeps=4, q0=(0.1, 0.5, -0.3), dq0=(0.8, -1.2, 2.0))
+    )
     q, dq = p.q.copy(), p.dq.copy()
     tau = np.array([5.0, 20.0, -3.0])
     p.step(tau, 4 * DT)
     for _ in range(4):
         q, dq = _general(p, q, dq, tau)
     assert np.array_equal(p.q, q) and np.array_equal(p.dq, dq)
+
+
+def test_default_single_substep_is_one_general_substep_while_sliding():
+    """substeps=1 (the default): one kernel substep of h == one general-path substep."""
+    p = PlantCore(PlantParams(robot="rotradi3", q0=(0.1, 0.5, -0.3), dq0=(0.8, -1.2, 2.0)))
+    assert p.params.substeps == 1
+    q, dq = p.q.copy(), p.dq.copy()
+    tau = np.array([5.0, 20.0, -3.0])
+    p.step(tau, DT)
+    q, dq = _general(p, q, dq, tau)
+    assert np.array_equal(p.q, q) and np.array_equal(p.dq, dq)
+
+
+def test_stick_slip_steps_of_one_substep_equal_four():
+    """A step that starts with a joint at rest runs in h/4 substeps whatever substeps is."""
+    for q0, dq0, tau in (
+        ((0.9, -0.6), (0.0, 0.0), (30.0, 2.0)),  # both at rest, released
+        ((0.9, -0.6), (0.5, 0.0), (0.0, 0.5)),  # one at rest, one sliding
+        ((0.9, -0.6), (1e-4, 0.2), (-40.0, 0.0)),  # a joint stops within the step
+    ):
+        one = PlantCore(PlantParams(substeps=1, q0=q0, dq0=dq0))
+        four = PlantCore(PlantParams(substeps=4, q0=q0, dq0=dq0))
+        steps = 0
+        while steps == 0 or (one.stuck.any() and steps < 40):  # every step that starts stuck
+            one.step(tau, 4 * DT)
+            four.step(tau, 4 * DT)
+            steps += 1
+            assert np.array_equal(one.q, four.q) and np.array_equal(one.dq, four.dq)
 
 
 def test_source_is_unrolled_per_joint():
