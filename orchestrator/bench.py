@@ -25,6 +25,7 @@ import gc
 import json
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -106,7 +107,9 @@ def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict
         sweep, _, step_ops = system.call_plan(t_now, h)
         acc: dict[str, float] = {}
         # the same prebuilt calls as System.run, each timed on its own
-        keys = [(f"{op[3]}.{op[4][4].lower()}{op[4][5:]}", "transfer (master copies)") for op in sweep]
+        keys = [
+            (f"{op[3]}.{op[4][4].lower()}{op[4][5:]}", "transfer (master copies)") for op in sweep
+        ]
         step_keys = [f"{op[3]}.doStep" for op in step_ops]
         for key, _ in keys:
             acc[key] = 0.0
@@ -268,6 +271,107 @@ def bench_boundary(
         "fmu_wall_s": f,
         "ratio": f / p,
         "max_abs_q_difference": float(np.max(np.abs(q_fmu - qs))),
+    }
+
+
+# ---------------------------------------------------------------------- fmpy loop
+def bench_fmpy_loop(
+    exp_name: str, run: str, fmu_dir: Path, repeats: int, stop: float | None = None
+) -> dict[str, Any]:
+    """A hand-written fmpy loop on the same FMUs, against our master (sampled).
+
+    fmpy's ``FMU2Slave`` convenience methods (``getReal``/``setReal``/``doStep``
+    with Python lists), the sampled sweep of :class:`System` (reference, plant,
+    then the controller's inputs and outputs, then the plant's torque), every
+    connected and recorded output read once per step into a preallocated array.
+    """
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    from orchestrator.master import LoadedFmu, System
+
+    exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
+    stop = exp.stop_time if stop is None else stop
+    h = spec.step_size
+    n_steps = round(stop / h)
+    with System(spec) as system:  # only for the order, the transfers and the parameters
+        order, needed = system.order, system.out_names
+        fmus = {c.name: c for c in spec.components}
+        md = {n: read_model_description(str(c.fmu)) for n, c in fmus.items()}
+        vr = {n: {v.name: v.valueReference for v in md[n].modelVariables} for n in fmus}
+        conns = {d: [c for c in spec.connections if c.dst == d] for d in fmus}
+        names = [f"{n}.{v}" for n in fmus for v in needed[n]]
+        walls = []
+        for _ in range(repeats):
+            slaves = {}
+            dirs = []
+            for n, c in fmus.items():
+                d = extract(str(c.fmu))
+                dirs.append(d)
+                s = FMU2Slave(
+                    guid=md[n].guid,
+                    unzipDirectory=d,
+                    modelIdentifier=md[n].coSimulation.modelIdentifier,
+                    instanceName=n,
+                )
+                s.instantiate()
+                s.setupExperiment(startTime=0.0, stopTime=stop)
+                s.enterInitializationMode()
+                loaded = system.fmus[n]
+                shim = type("Start", (), {"slave": s, "variables": loaded.variables})()
+                LoadedFmu.set_start_values(shim, c.parameters)  # type: ignore[arg-type]
+                s.exitInitializationMode()
+                slaves[n] = s
+            out_vrs = {n: [vr[n][v] for v in needed[n]] for n in fmus}
+            rank = {n: i for i, n in enumerate(order)}
+            in_plans = {}
+            for d in fmus:
+                for part in ("early", "late"):
+                    cs = [c for c in conns[d] if (rank[c.src] < rank[d]) == (part == "early")]
+                    if cs:
+                        in_plans[(d, part)] = (
+                            [vr[d][c.dst_var] for c in cs],
+                            [(c.src, needed[c.src].index(c.src_var)) for c in cs],
+                        )
+            values = np.empty((n_steps + 1, len(names)))
+            cur: dict[str, list[float]] = {n: [] for n in fmus}
+            t0 = time.perf_counter()
+            for k in range(n_steps + 1):
+                t = k * h
+                for n in order:
+                    plan = in_plans.get((n, "early"))
+                    if plan is not None:
+                        slaves[n].setReal(plan[0], [cur[s][i] for s, i in plan[1]])
+                    if out_vrs[n]:
+                        cur[n] = slaves[n].getReal(out_vrs[n])
+                for (n, part), plan in in_plans.items():
+                    if part == "late":
+                        slaves[n].setReal(plan[0], [cur[s][i] for s, i in plan[1]])
+                values[k] = [x for n in fmus for x in cur[n]]
+                if k == n_steps:
+                    break
+                for n in order:
+                    slaves[n].doStep(t, h)
+            walls.append(time.perf_counter() - t0)
+            for s in slaves.values():
+                s.terminate()
+                s.freeInstance()
+            for d in dirs:
+                shutil.rmtree(d, ignore_errors=True)
+        ours = system.run(stop)
+    same = bool(np.array_equal(ours.values, values))
+    wall = statistics.median(walls)
+    master = bench_rtf(exp_name, run, "sampled", fmu_dir, repeats, stop)
+    return {
+        "experiment": exp_name,
+        "run": run,
+        "stop_time": stop,
+        "fmpy_loop_wall_s": wall,
+        "fmpy_loop_rtf": stop / wall,
+        "master_wall_s": master["wall_s"],
+        "master_rtf": master["rtf"],
+        "ratio": wall / master["wall_s"],
+        "same_trace": same,
     }
 
 
@@ -506,6 +610,25 @@ def _bridge_floor_child(calls: int) -> dict[str, Any]:
             for k in range(calls):
                 step(c, k * 0.0025, 0.0025, 1)
             t3 = pc()
+            # the master's path (System.call_plan): PyDLL function pointers of the
+            # same library, no argtypes, every argument prebuilt
+            from orchestrator.master import fast_library
+
+            lib = fast_library(slave.dll, gil=True)
+            fget, fset, fstep = lib.fmi2GetReal, lib.fmi2SetReal, lib.fmi2DoStep
+            cp, one = ctypes.c_void_p(c), ctypes.c_size_t(1)
+            tc, hc, yes = ctypes.c_double(0.0), ctypes.c_double(0.0025), ctypes.c_int(1)
+            t4 = pc()
+            for _ in range(calls):
+                fget(cp, vr_out, one, value)
+            t5 = pc()
+            for _ in range(calls):
+                fset(cp, vr_in, one, value)
+            t6 = pc()
+            for k in range(calls):
+                tc.value = k * 0.0025
+                fstep(cp, tc, hc, yes)
+            t7 = pc()
             slave.terminate()
         finally:
             slave.freeInstance()
@@ -516,6 +639,13 @@ def _bridge_floor_child(calls: int) -> dict[str, Any]:
     }
     # a step of the three-FMU loop makes 3 doStep, 3 getReal and 2 setReal calls
     per["per_step_us"] = 3 * per["doStep_us"] + 3 * per["getReal_us"] + 2 * per["setReal_us"]
+    fast = {
+        "getReal_us": (t5 - t4) / calls * 1e6,
+        "setReal_us": (t6 - t5) / calls * 1e6,
+        "doStep_us": (t7 - t6) / calls * 1e6,
+    }
+    fast["per_step_us"] = 3 * fast["doStep_us"] + 3 * fast["getReal_us"] + 2 * fast["setReal_us"]
+    per["fast_path"] = fast  # the master's calls (PyDLL, prebuilt arguments)
     return per
 
 
@@ -564,6 +694,7 @@ def run_all(fmu_dir: Path, repeats: int = 5, quick: bool = False) -> dict[str, A
             out["rtf"].append(bench_rtf(exp_name, run, mode, fmu_dir, repeats, short))
         out["breakdown"].append(bench_breakdown(exp_name, run, fmu_dir, short or 5.0))
         out["boundary"].append(bench_boundary(exp_name, run, fmu_dir, repeats, short))
+    out["fmpy_loop"] = [bench_fmpy_loop("sofpd-vs-pd", "sofpd", fmu_dir, repeats, short)]
     out["libcosim"].append(
         bench_libcosim("sofpd-vs-pd", "sofpd", fmu_dir, min(repeats, 3), short or 5.0)
     )
@@ -599,13 +730,27 @@ def format_table(res: dict[str, Any]) -> str:
             f"plain {b['plain_wall_s']:.3f} s = {b['ratio']:.2f}x "
             f"(max |q_fmu - q_plain| = {b['max_abs_q_difference']:.1e} rad)"
         )
+    for c in res.get("fmpy_loop", []):
+        lines.append(
+            f"hand-written fmpy loop {c['experiment']}/{c['run']}: {c['fmpy_loop_wall_s']:.3f} s, "
+            f"ours (sampled) {c['master_wall_s']:.3f} s: ours {c['ratio']:.2f}x faster "
+            f"(same trace: {c['same_trace']})"
+        )
     fl = res.get("bridge_floor")
     if fl:
         lines.append(
             f"pythonfmu bridge floor (empty FMU): getReal {fl['getReal_us']:.2f}, setReal "
             f"{fl['setReal_us']:.2f}, doStep {fl['doStep_us']:.2f} us per call = "
-            f"{fl['per_step_us']:.1f} us per 3-FMU step (3 doStep + 3 getReal + 2 setReal)"
+            f"{fl['per_step_us']:.1f} us per 3-FMU step (3 doStep + 3 getReal + 2 setReal), "
+            "fmpy argtypes"
         )
+        fa = fl.get("fast_path")
+        if fa:
+            lines.append(
+                f"  master's path (PyDLL, prebuilt args): getReal {fa['getReal_us']:.2f}, "
+                f"setReal {fa['setReal_us']:.2f}, doStep {fa['doStep_us']:.2f} us per call = "
+                f"{fa['per_step_us']:.1f} us per 3-FMU step"
+            )
     for c in res["libcosim"]:
         if "speedup" in c:
             lines.append(
