@@ -93,6 +93,7 @@ __all__ = ["PlantCore", "PlantParams", "DEFAULT_ENCODER_COUNTS"]
 #: cicese2, see the module docstring).
 DEFAULT_ENCODER_COUNTS = 1_024_000
 
+_FLOAT = np.dtype(float)
 _V_STICK = 1e-12  # |q'| below this (rad/s) counts as "at rest" for the stick test
 _V_EVENT_TOL = 1e-11  # velocity tolerance of the stop-event location (rad/s)
 _EVENT_ITER = 12  # max regula-falsi iterations per stop event
@@ -267,6 +268,7 @@ class PlantCore:
         self._resolution = 2.0 * math.pi / counts
         self._tau_max = self.robot.tau_max.copy()
         self._neg_tau_max = -self._tau_max
+        self._tau_max_list = self._tau_max.tolist()
         self._fv_list = self._fv.tolist()
         self._fc_list = self._fc.tolist()
         self._aba = self.robot.forward_dynamics_function()
@@ -352,6 +354,18 @@ class PlantCore:
         ParameterError
             If ``tau`` has the wrong size or is not finite, or ``h`` is not finite > 0.
         """
+        if (
+            self._coulomb
+            and type(tau) is np.ndarray
+            and tau.dtype == _FLOAT
+            and tau.shape == (self.n,)
+            and type(h) is float
+            and 0.0 < h < math.inf
+        ):
+            taus = tau.tolist()
+            if math.isfinite(sum(taus)):  # else the checks below report the bad entry
+                self._step_floats(taus, h)
+                return
         tau_v = self._check_vector("tau", tau)
         h = check_positive("h", h)
         if self.params.saturation:  # clip to [-tau_max, tau_max] (two ufuncs: cheaper than clip)
@@ -369,6 +383,27 @@ class PlantCore:
         else:
             q, dq = self._advance_stick_slip(q, dq, tau_v, dt)
             self.stuck = dq == 0.0
+        self.q, self.dq = q, dq
+        self.t += h
+
+    def _step_floats(self, taus: list[float], h: float) -> None:
+        """:meth:`step` with friction for a checked torque list (the FMU's hot path).
+
+        The same operations as the array path: the clip as ``maximum`` then
+        ``minimum`` per joint (for finite values numpy's ufuncs pick the same
+        operand), and :meth:`_advance_stick_slip` on the same state.
+        """
+        if self.params.saturation:
+            clipped = []
+            for x, hi in zip(taus, self._tau_max_list, strict=True):
+                lo = -hi
+                x = x if x >= lo else lo  # np.maximum(tau, -tau_max)
+                clipped.append(x if x <= hi else hi)  # np.minimum(., tau_max)
+            taus = clipped
+        tau_v = np.array(taus)
+        self.tau_applied = tau_v
+        q, dq = self._advance_stick_slip(self.q, self.dq, tau_v, h / self.params.substeps)
+        self.stuck = dq == 0.0
         self.q, self.dq = q, dq
         self.t += h
 

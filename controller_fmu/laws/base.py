@@ -327,6 +327,7 @@ class ControlLaw:
         self.n: int = int(params.n)
         self._velocity = VelocityEstimator(self.n, params.velocity_source)
         self._steps = 0
+        self._h_checked = math.nan  # the last sample period that passed the checks of step
 
     # -- lifecycle ----------------------------------------------------------
     def reset(self) -> None:
@@ -357,13 +358,19 @@ class ControlLaw:
         ParameterError
             Non-finite or wrongly shaped inputs, or an invalid ``h``.
         """
-        h = check_period(h)
         n = self.n
+        # the checks of h are pure functions of h and the (frozen) parameters: a
+        # period that passed them at the previous sample passes again
+        new_h = type(h) is not float or h != self._h_checked
+        if new_h:
+            h = check_period(h)
         q = check_input("q", q, n)
         dq = check_input("dq", dq, n)
         qd = check_input("qd", qd, n)
         dqd = check_input("dqd", dqd, n)
-        self._check_h(h)
+        if new_h:
+            self._check_h(h)
+            self._h_checked = h
         v = self._velocity(q, dq, h)
         out = self._compute(q, v, qd, dqd, h)
         self._steps += 1

@@ -339,7 +339,7 @@ class SofTuner:
         """Return to the initial gain and buffers."""
         self.k = self.k0
         kq0 = quantize_f(self.scale_k * self.k0)
-        self.past = [kq0] * self.depth
+        self.past: tuple[float, ...] = (kq0,) * self.depth  # replaced, never mutated
         r0 = kq0 if self.rule_init == "gain" else 0.0
         self.rules: tuple[float, ...] = (r0,) * N_RULES
         self._last: tuple[Any, ...] | None = None
@@ -380,8 +380,9 @@ class SofTuner:
             x = -SF_MAX
         k_q = math.copysign(math.floor(2.0 * abs(x) + 0.5) / 2.0, x) + 0.0
         p_index = self.table[e_qi - 1][de_qi - 1]  # Table 1 / Table 2
-        past = self.past.pop(0)  # past-states buffer output k_Q(t - D T)
-        self.past.append(k_q)
+        buffer = self.past
+        past = buffer[0]  # past-states buffer output k_Q(t - D T)
+        self.past = (*buffer[1:], k_q)
         rule = p_index + past
         r1, r2, r3, _ = self.rules
         self.rules = (rule, r1, r2, r3)  # rule buffer R1..R4, R1 newest
@@ -454,7 +455,7 @@ class SofTuner:
                 f"got {len(past)} and {len(rules)}"
             )
         self.k = float(state["k"])
-        self.past = past
+        self.past = tuple(past)
         self.rules = tuple(rules)
 
 
@@ -581,16 +582,13 @@ class SofpdLaw(ControlLaw):
         }
 
     def _snapshot_extra(self) -> Any:
-        # e_prev and the rule tuples are replaced, never mutated; past is mutated
-        return (
-            self._e_prev,
-            tuple((t.k, tuple(t.past), t.rules) for t in self._tuners),
-        )
+        # e_prev and the past/rule tuples are replaced, never mutated
+        return (self._e_prev, tuple([(t.k, t.past, t.rules) for t in self._tuners]))
 
     def _restore_extra(self, extra: Any) -> None:
         self._e_prev, tuners = extra
         for t, (k, past, rules) in zip(self._tuners, tuners, strict=True):
-            t.k, t.past, t.rules = k, list(past), rules
+            t.k, t.past, t.rules = k, past, rules
 
     def _set_extra(self, extra: dict[str, Any]) -> None:
         ep = extra["e_prev"]
