@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import gc
 import json
+import math
 import os
 import platform
 import shutil
@@ -566,84 +567,97 @@ def bench_bridge_floor(calls: int = 20000) -> dict[str, Any]:
 
 
 def _bridge_floor_child(calls: int) -> dict[str, Any]:
-    import ctypes
+    import shutil as _shutil
     import tempfile
 
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
     from pythonfmu.builder import FmuBuilder
 
     with tempfile.TemporaryDirectory(prefix="vargain-bench-null-") as tmp:
         script = Path(tmp) / "vargain_bench_null.py"
         script.write_text(_NULL_SLAVE)
-        fmu = FmuBuilder.build_FMU(script, dest=tmp)
-        md = read_model_description(str(fmu))
-        unzip = extract(str(fmu), unzipdir=str(Path(tmp) / "unzip"))
-        slave = FMU2Slave(
-            guid=md.guid,
-            unzipDirectory=unzip,
-            modelIdentifier=md.coSimulation.modelIdentifier,
-            instanceName="null",
-        )
-        slave.instantiate()
+        fmu = Path(FmuBuilder.build_FMU(script, dest=tmp))
+        per = _floor_of(fmu, Path(tmp) / "unzip", calls)
+        # the same FMU with vargain's front library as its Linux binary (what vargain
+        # ships): one more indirect call per fmi2 call
         try:
-            slave.setupExperiment(startTime=0.0)
-            slave.enterInitializationMode()
-            slave.exitInitializationMode()
-            vr_in = (ctypes.c_uint * 1)(0)
-            vr_out = (ctypes.c_uint * 1)(1)
-            value = (ctypes.c_double * 1)(0.0)
-            get, set_, step, c = (
-                slave.dll.fmi2GetReal,
-                slave.dll.fmi2SetReal,
-                slave.dll.fmi2DoStep,
-                slave.component,
-            )
-            pc = time.perf_counter
-            t0 = pc()
-            for _ in range(calls):
-                get(c, vr_out, 1, value)
-            t1 = pc()
-            for _ in range(calls):
-                set_(c, vr_in, 1, value)
-            t2 = pc()
-            for k in range(calls):
-                step(c, k * 0.0025, 0.0025, 1)
-            t3 = pc()
-            # the master's path (System.call_plan): PyDLL function pointers of the
-            # same library, no argtypes, every argument prebuilt
-            from orchestrator.master import fast_library
+            from vargain import native
 
-            lib = fast_library(slave.dll, gil=True)
-            fget, fset, fstep = lib.fmi2GetReal, lib.fmi2SetReal, lib.fmi2DoStep
-            cp, one = ctypes.c_void_p(c), ctypes.c_size_t(1)
-            tc, hc, yes = ctypes.c_double(0.0), ctypes.c_double(0.0025), ctypes.c_int(1)
-            t4 = pc()
-            for _ in range(calls):
-                fget(cp, vr_out, one, value)
-            t5 = pc()
-            for _ in range(calls):
-                fset(cp, vr_in, one, value)
-            t6 = pc()
-            for k in range(calls):
-                tc.value = k * 0.0025
-                fstep(cp, tc, hc, yes)
-            t7 = pc()
-            slave.terminate()
-        finally:
-            slave.freeInstance()
-    per = {
-        "getReal_us": (t1 - t0) / calls * 1e6,
-        "setReal_us": (t2 - t1) / calls * 1e6,
-        "doStep_us": (t3 - t2) / calls * 1e6,
-    }
+            front = Path(tmp) / "front" / fmu.name
+            front.parent.mkdir()
+            _shutil.copy(fmu, front)
+            shim = native.compile_teardown_shim(Path(tmp) / "front.so")
+            native.install_shim(front, shim, "VargainBenchNull")
+        except Exception as exc:  # noqa: BLE001 - no compiler: report the stock figures only
+            per["front_library"] = {"error": str(exc)[:300]}
+            return per
+        per["front_library"] = _floor_of(front, Path(tmp) / "unzip-front", calls)
+        per["front_library"].pop("front_library", None)
+    return per
+
+
+def _floor_of(fmu: Path, unzipdir: Path, calls: int) -> dict[str, Any]:
+    """Per-call cost of getReal(1)/setReal(1)/doStep on an empty FMU: fmpy's argtypes
+    functions (as the master called them before) and the master's path."""
+    import ctypes
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    from orchestrator.master import fast_library
+
+    md = read_model_description(str(fmu))
+    unzip = extract(str(fmu), unzipdir=str(unzipdir))
+    slave = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=unzip,
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName="null",
+    )
+    slave.instantiate()
+    try:
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        vr_in = (ctypes.c_uint * 1)(0)
+        vr_out = (ctypes.c_uint * 1)(1)
+        value = (ctypes.c_double * 1)(0.0)
+        get, set_, step, c = (
+            slave.dll.fmi2GetReal,
+            slave.dll.fmi2SetReal,
+            slave.dll.fmi2DoStep,
+            slave.component,
+        )
+        lib = fast_library(slave.dll, gil=True)  # the master's path (System.call_plan)
+        fget, fset, fstep = lib.fmi2GetReal, lib.fmi2SetReal, lib.fmi2DoStep
+        cp, one = ctypes.c_void_p(c), ctypes.c_size_t(1)
+        tc, hc, yes = ctypes.c_double(0.0), ctypes.c_double(0.0025), ctypes.c_int(1)
+        fmpy_calls = (
+            ("getReal_us", get, (c, vr_out, 1, value)),
+            ("setReal_us", set_, (c, vr_in, 1, value)),
+            ("doStep_us", step, (c, 0.0, 0.0025, 1)),
+        )
+        fast_calls = (
+            ("getReal_us", fget, (cp, vr_out, one, value)),
+            ("setReal_us", fset, (cp, vr_in, one, value)),
+            ("doStep_us", fstep, (cp, tc, hc, yes)),
+        )
+        # minimum over blocks (a shared, noisy host), fmpy and fast paths interleaved
+        per: dict[str, Any] = {k: math.inf for k, _, _ in fmpy_calls}
+        fast: dict[str, Any] = dict(per)
+        block = max(1, calls // 10)
+        pc = time.perf_counter
+        for _ in range(10):
+            for out, table in ((per, fmpy_calls), (fast, fast_calls)):
+                for key, fn, args in table:
+                    t0 = pc()
+                    for _ in range(block):
+                        fn(*args)
+                    out[key] = min(out[key], (pc() - t0) / block * 1e6)
+        slave.terminate()
+    finally:
+        slave.freeInstance()
     # a step of the three-FMU loop makes 3 doStep, 3 getReal and 2 setReal calls
     per["per_step_us"] = 3 * per["doStep_us"] + 3 * per["getReal_us"] + 2 * per["setReal_us"]
-    fast = {
-        "getReal_us": (t5 - t4) / calls * 1e6,
-        "setReal_us": (t6 - t5) / calls * 1e6,
-        "doStep_us": (t7 - t6) / calls * 1e6,
-    }
     fast["per_step_us"] = 3 * fast["doStep_us"] + 3 * fast["getReal_us"] + 2 * fast["setReal_us"]
     per["fast_path"] = fast  # the master's calls (PyDLL, prebuilt arguments)
     return per
@@ -750,6 +764,14 @@ def format_table(res: dict[str, Any]) -> str:
                 f"  master's path (PyDLL, prebuilt args): getReal {fa['getReal_us']:.2f}, "
                 f"setReal {fa['setReal_us']:.2f}, doStep {fa['doStep_us']:.2f} us per call = "
                 f"{fa['per_step_us']:.1f} us per 3-FMU step"
+            )
+        fr = fl.get("front_library", {})
+        if "fast_path" in fr:
+            ff = fr["fast_path"]
+            lines.append(
+                f"  same FMU with vargain's front library (master's path): getReal "
+                f"{ff['getReal_us']:.2f}, setReal {ff['setReal_us']:.2f}, doStep "
+                f"{ff['doStep_us']:.2f} us per call = {ff['per_step_us']:.1f} us per 3-FMU step"
             )
     for c in res["libcosim"]:
         if "speedup" in c:
