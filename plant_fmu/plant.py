@@ -288,7 +288,6 @@ class PlantCore:
         self.dq = np.zeros(self.n) if p.dq0 is None else np.array(p.dq0, dtype=float)
         self.t = 0.0
         self.tau_applied = np.zeros(self.n)
-        self.stuck = self.dq == 0.0 if self._coulomb else np.zeros(self.n, dtype=bool)
         self._held_at: tuple[list[float], list[float]] | None = None
 
     def set_state(self, q: Sequence[float] | np.ndarray, dq: Sequence[float] | np.ndarray) -> None:
@@ -306,7 +305,15 @@ class PlantCore:
         """
         self.q = self._check_vector("q", q)
         self.dq = self._check_vector("dq", dq)
-        self.stuck = self.dq == 0.0 if self._coulomb else np.zeros(self.n, dtype=bool)
+
+    @property
+    def stuck(self) -> np.ndarray:
+        """Joints held by static friction (bool per joint): with Coulomb friction the
+        joints whose velocity is exactly zero (the integrator snaps a stopping or
+        held joint's velocity to 0), else none.  Derived from :attr:`dq`."""
+        if self._coulomb:
+            return self.dq == 0.0
+        return np.zeros(self.n, dtype=bool)
 
     @property
     def q_measured(self) -> np.ndarray:
@@ -382,7 +389,6 @@ class PlantCore:
             q, dq = np.array(qs), np.array(dqs)
         else:
             q, dq = self._advance_stick_slip(q, dq, tau_v, dt)
-            self.stuck = dq == 0.0
         self.q, self.dq = q, dq
         self.t += h
 
@@ -403,7 +409,6 @@ class PlantCore:
         tau_v = np.array(taus)
         self.tau_applied = tau_v
         q, dq = self._advance_stick_slip(self.q, self.dq, tau_v, h / self.params.substeps)
-        self.stuck = dq == 0.0
         self.q, self.dq = q, dq
         self.t += h
 

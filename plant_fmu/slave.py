@@ -144,4 +144,4 @@ class PlantSlave(VargainSlave):
             core.dq = np.array(c["dq"], dtype=float)
             core.t = float(c["t"])
             core.tau_applied = np.array(c["tau_applied"], dtype=float)
-            core.stuck = np.array(c["stuck"], dtype=bool)
+            # c["stuck"] is kept in the state for readers; the core derives it from dq

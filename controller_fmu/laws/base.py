@@ -185,7 +185,11 @@ def check_input(name: str, value: object, n: int) -> np.ndarray:
         If the shape is wrong or an entry is not finite; the message names the
         input and the (1-based) joint.
     """
-    if type(value) is np.ndarray and value.dtype == _FLOAT and value.shape == (n,):
+    if (
+        type(value) is np.ndarray
+        and (value.dtype is _FLOAT or value.dtype == _FLOAT)
+        and value.shape == (n,)
+    ):
         arr = value.copy()  # the usual case: a float vector of the right size
     else:
         try:
