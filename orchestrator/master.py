@@ -25,7 +25,22 @@ Stepping modes (communication points t_k = t_0 + k h):
 
 Recording: row k of every trace holds the values transferred at t_k (and the
 extra outputs read at t_k), for k = 0 … N; row N is a final transfer at the
-stop time without stepping.
+stop time without stepping.  With ``record_every > 1`` the outputs that feed
+no input (recorded only) are read at the recorded points only; the divergence
+check covers every signal at every point with the values last read.
+
+Calls (the hot path, :meth:`System.call_plan`).  fmpy extracts, reads the
+model description, loads the binary and instantiates; each step then calls
+``fmi2GetReal``/``fmi2SetReal``/``fmi2DoStep`` through function pointers of
+the loaded library with every argument prebuilt (instance pointer, value
+reference and value arrays, ``c_size_t`` counts, ``c_double`` times) and no
+argtypes conversion: one getReal per component (every needed output into one
+system output buffer, in the recorded column order), one setReal per
+destination (reading that buffer in place when its sources are consecutive
+there, else gathered by ``memmove``), one doStep per component.  pythonfmu
+FMUs (:func:`is_python_fmu`) are called with :class:`ctypes.PyDLL` semantics
+(the GIL stays held; pythonfmu's bridge takes it on entry anyway), any other
+FMU with :class:`ctypes.CDLL` semantics (the GIL is released during the call).
 """
 
 from __future__ import annotations
