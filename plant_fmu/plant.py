@@ -209,19 +209,22 @@ def _solve_free(M: np.ndarray, rhs: np.ndarray, free: tuple[int, ...]) -> np.nda
     Closed form for one or two free joints (the only cases for n <= 3 with a joint
     stuck), to keep the per-call overhead small.
     """
+    if len(free) <= 2:  # in Python floats: the same IEEE operations as on numpy scalars
+        acc = [0.0] * rhs.shape[0]
+        m, r = M.tolist(), rhs.tolist()
+        if len(free) == 1:
+            i = free[0]
+            acc[i] = r[i] / m[i][i]
+        else:
+            i, j = free
+            a, c, d = m[i][i], m[i][j], m[j][j]
+            det = a * d - c * c
+            acc[i] = (d * r[i] - c * r[j]) / det
+            acc[j] = (a * r[j] - c * r[i]) / det
+        return np.array(acc)
     acc = np.zeros(rhs.shape[0])
-    if len(free) == 1:
-        i = free[0]
-        acc[i] = rhs[i] / M[i, i]
-    elif len(free) == 2:
-        i, j = free
-        a, c, d = M[i, i], M[i, j], M[j, j]
-        det = a * d - c * c
-        acc[i] = (d * rhs[i] - c * rhs[j]) / det
-        acc[j] = (a * rhs[j] - c * rhs[i]) / det
-    else:
-        idx = np.asarray(free)
-        acc[idx] = np.linalg.solve(M[np.ix_(idx, idx)], rhs[idx])
+    idx = np.asarray(free)
+    acc[idx] = np.linalg.solve(M[np.ix_(idx, idx)], rhs[idx])
     return acc
 
 
@@ -635,21 +638,41 @@ class PlantCore:
         """
         dq = dq.copy()
         remaining = dt
-        for _ in range(2 * self.n + 2):
+        n = self.n
+        for _ in range(2 * n + 2):
             stuck, sgn, _ = self._select_mode(q, dq, tau, friction=False)
-            if stuck.all():
+            st = stuck.tolist()
+            if all(st):
                 return q, dq, remaining == dt  # everything held: state exactly unchanged
-            kin = self._fc * sgn
-            moving = dq != 0.0  # free joints already in motion (not just released)
-            q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, kin)
-            phi1 = sgn * dq1
-            if not (moving & (phi1 <= 0.0)).any():
-                released_bad = (~stuck) & (~moving) & (phi1 <= 0.0)
-                if released_bad.any():
-                    dq1[released_bad] = 0.0
-                return q1, dq1, False
+            # The rest of the substep in floats, element for element the array
+            # expressions of _rk4_mode and of the event tests (kin = Fc sgn,
+            # moving = q' != 0, phi1 = sgn q'1), which the event path gets as arrays.
+            sg = sgn.tolist()
+            dql = dq.tolist()
+            moving = [v != 0.0 for v in dql]  # free joints already in motion (not just released)
+            if any(st):  # frozen mode with a joint stuck: the unrolled kernel
+                free = tuple(i for i in range(n) if not st[i])
+                kin_l = [c * s for c, s in zip(self._fc_list, sg, strict=True)]
+                q1l, dq1l = mode_kernel(n, free)(
+                    q.tolist(), dql, tau.tolist(), remaining, kin_l,
+                    self._crba, self._nle, self._buf_q, self._buf_v, self._fv_list,
+                )  # fmt: skip
+            else:
+                q1, dq1 = self._rk4_mode_reference(q, dq, tau, remaining, stuck, self._fc * sgn)
+                q1l, dq1l = q1.tolist(), dq1.tolist()
+            phi1 = [s * v for s, v in zip(sg, dq1l, strict=True)]
+            if not any(m and p <= 0.0 for m, p in zip(moving, phi1, strict=True)):
+                # a just-released joint moving against its release direction is stopped
+                dq1l = [
+                    0.0 if not (s or m) and p <= 0.0 else v
+                    for s, m, p, v in zip(st, moving, phi1, dq1l, strict=True)
+                ]
+                return np.array(q1l), np.array(dq1l), False
             # A moving joint stops inside the interval: locate the first stop.
-            theta, q, dq = self._locate_stop(q, dq, tau, remaining, stuck, kin, sgn, moving, phi1)
+            kin = self._fc * sgn
+            theta, q, dq = self._locate_stop(
+                q, dq, tau, remaining, stuck, kin, sgn, np.array(moving), np.array(phi1)
+            )
             remaining *= 1.0 - theta
             if remaining <= 0.0:
                 return q, dq, False
