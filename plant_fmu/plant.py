@@ -514,6 +514,59 @@ class PlantCore:
             if not held:
                 return stuck, sgn, fv * dq + kin if friction else None
 
+    def _select_mode_floats(
+        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray
+    ) -> tuple[list[bool], list[float]]:
+        """:meth:`_select_mode` with ``friction=False``, as lists (the substep's hot path).
+
+        Element for element the same operations (only ``M @ a`` stays a numpy
+        product, as there); ``dq`` is snapped in place the same way.  Returns the
+        stuck flags and the Coulomb directions.
+        """
+        dql = dq.tolist()
+        st = [abs(v) <= _V_STICK for v in dql]
+        if not any(st):  # np.sign of a nonzero (or NaN) velocity
+            return st, [1.0 if v > 0.0 else -1.0 if v < 0.0 else v for v in dql]
+        for i, s in enumerate(st):
+            if s:
+                dq[i] = 0.0
+                dql[i] = 0.0
+        sg = [1.0 if v > 0.0 else -1.0 if v < 0.0 else v for v in dql]  # np.sign, 0 when stuck
+        fc_list = self._fc_list
+        kin = [c * s for c, s in zip(fc_list, sg, strict=True)]
+        robot = self.robot
+        M = robot.mass_matrix(q)
+        h = robot.nonlinear_effects(q, dq).tolist()
+        # tau - h - Fv q' (the viscous term vanishes on stuck joints)
+        rhs = [
+            (t - hh) - f * v
+            for t, hh, f, v in zip(tau.tolist(), h, self._fv_list, dql, strict=True)
+        ]
+        n = self.n
+        held = [i for i in range(n) if st[i]]
+        while True:
+            free = tuple(i for i in range(n) if not st[i])
+            if free:
+                # holding torques f_S = tau_S - h_S - M_SF q''_F  (q''_S = 0)
+                r = np.array([a - k for a, k in zip(rhs, kin, strict=True)])
+                m_acc = (M @ _solve_free(M, r, free)).tolist()
+                hold = [a - b for a, b in zip(rhs, m_acc, strict=True)]
+            else:
+                hold = rhs
+            worst, excess = -1, 0.0
+            for i in held:
+                e = abs(hold[i]) - fc_list[i]
+                if e > excess:
+                    worst, excess = i, e
+            if worst < 0:
+                return st, sg
+            st[worst] = False
+            held.remove(worst)
+            sg[worst] = 1.0 if hold[worst] > 0.0 else -1.0
+            kin[worst] = fc_list[worst] * sg[worst]
+            if not held:
+                return st, sg
+
     def _accel_mode(
         self,
         q: np.ndarray,
@@ -640,14 +693,12 @@ class PlantCore:
         remaining = dt
         n = self.n
         for _ in range(2 * n + 2):
-            stuck, sgn, _ = self._select_mode(q, dq, tau, friction=False)
-            st = stuck.tolist()
+            st, sg = self._select_mode_floats(q, dq, tau)
             if all(st):
                 return q, dq, remaining == dt  # everything held: state exactly unchanged
             # The rest of the substep in floats, element for element the array
             # expressions of _rk4_mode and of the event tests (kin = Fc sgn,
             # moving = q' != 0, phi1 = sgn q'1), which the event path gets as arrays.
-            sg = sgn.tolist()
             dql = dq.tolist()
             moving = [v != 0.0 for v in dql]  # free joints already in motion (not just released)
             if any(st):  # frozen mode with a joint stuck: the unrolled kernel
@@ -658,6 +709,7 @@ class PlantCore:
                     self._crba, self._nle, self._buf_q, self._buf_v, self._fv_list,
                 )  # fmt: skip
             else:
+                stuck, sgn = np.array(st), np.array(sg)
                 q1, dq1 = self._rk4_mode_reference(q, dq, tau, remaining, stuck, self._fc * sgn)
                 q1l, dq1l = q1.tolist(), dq1.tolist()
             phi1 = [s * v for s, v in zip(sg, dq1l, strict=True)]
@@ -669,6 +721,7 @@ class PlantCore:
                 ]
                 return np.array(q1l), np.array(dq1l), False
             # A moving joint stops inside the interval: locate the first stop.
+            stuck, sgn = np.array(st), np.array(sg)
             kin = self._fc * sgn
             theta, q, dq = self._locate_stop(
                 q, dq, tau, remaining, stuck, kin, sgn, np.array(moving), np.array(phi1)
