@@ -892,9 +892,18 @@ class InputPlan(NamedTuple):
     moves: tuple[tuple[Any, Any, Any], ...]
 
 
-#: libc ``memmove`` without argtypes (arguments prebuilt as ``c_void_p``/``c_size_t``).
-_MEMMOVE = ctypes.PyDLL(None).memmove
-_MEMMOVE.restype = None
+def _libc_memmove() -> Any:
+    """libc ``memmove`` without argtypes (arguments prebuilt as ``c_void_p``/``c_size_t``);
+    ctypes' own (with argtypes) where the C library cannot be opened by ``dlopen(NULL)``."""
+    try:
+        fn = ctypes.PyDLL(None).memmove
+    except (OSError, TypeError, AttributeError):  # e.g. Windows
+        return ctypes.memmove
+    fn.restype = None
+    return fn
+
+
+_MEMMOVE = _libc_memmove()
 _PHASE = {"fmi2GetReal": "getReal", "fmi2SetReal": "setReal", "fmi2DoStep": "doStep"}
 
 

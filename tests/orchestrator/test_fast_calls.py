@@ -24,7 +24,7 @@ _C_SOURCE = r"""
 #include <string.h>
 #include "fmi2Functions.h"
 
-typedef struct { double u; int steps, gets, sets; } Inst;
+typedef struct { double u, u2; int steps, gets, sets; } Inst;
 
 const char* fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char* fmi2GetVersion(void) { return fmi2Version; }
@@ -46,10 +46,11 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
     for (size_t i = 0; i < n; i++) {
         switch (vr[i]) {
         case 0: v[i] = s->u; break;
-        case 1: v[i] = 2.0 * s->u + s->steps; break;
+        case 1: v[i] = 2.0 * s->u + 10.0 * s->u2 + s->steps; break;
         case 2: v[i] = s->steps; break;
         case 3: v[i] = s->gets; break;
         case 4: v[i] = s->sets; break;
+        case 5: v[i] = s->u2; break;
         default: return fmi2Error;
         }
     }
@@ -59,8 +60,9 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
     Inst* s = (Inst*)c;
     s->sets++;
     for (size_t i = 0; i < n; i++) {
-        if (vr[i] != 0) return fmi2Error;
-        s->u = v[i];
+        if (vr[i] == 0) s->u = v[i];
+        else if (vr[i] == 5) s->u2 = v[i];
+        else return fmi2Error;
     }
     return fmi2OK;
 }
@@ -120,10 +122,12 @@ _MODEL_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
       <Real/></ScalarVariable>
     <ScalarVariable name="n_set" valueReference="4" causality="output" variability="discrete">
       <Real/></ScalarVariable>
+    <ScalarVariable name="u2" valueReference="5" causality="input" variability="continuous">
+      <Real start="0"/></ScalarVariable>
   </ModelVariables>
   <ModelStructure>
     <Outputs>
-      <Unknown index="2" dependencies="1" dependenciesKind="dependent"/>
+      <Unknown index="2" dependencies="1 6" dependenciesKind="dependent dependent"/>
       <Unknown index="3" dependencies=""/>
       <Unknown index="4" dependencies=""/>
       <Unknown index="5" dependencies=""/>
@@ -229,3 +233,29 @@ def test_pythonfmu_fmus_are_called_with_the_gil_held(fmu_dir):
         # the inputs are consecutive in the system's output buffer: no gathers
         assert all(op[2] == () for op in sweep)
         assert [op[3] for op in steps] == system.order
+
+
+@pytest.mark.parametrize("mode", ["sampled", "jacobi"])
+def test_inputs_from_scattered_outputs_are_gathered(c_fmu, mode):
+    """b's two inputs come from a.y and c.y, not consecutive in the output buffer."""
+    spec = SystemSpec(
+        components=(
+            Component("a", c_fmu, {"u": 1.0}),
+            Component("b", c_fmu),
+            Component("c", c_fmu, {"u": 3.0}),
+        ),
+        connections=(Connection.parse("a.y -> b.u"), Connection.parse("c.y -> b.u2")),
+        mode=mode,
+        record=("b.y", "b.n_step"),
+    )
+    with System(spec) as system:
+        res = system.run(0.0025 * 6)
+        plan = system.in_plan["b"] if mode == "jacobi" else system.in_early["b"]
+        assert len(plan.moves) == 2  # one memmove per source run
+    assert res.completed, res.error
+    k = np.arange(7.0)
+    a_y, c_y = 2.0 + k, 6.0 + k
+    if mode == "jacobi":  # b reads the outputs of the previous point
+        a_y = np.concatenate([[0.0], a_y[:-1]])
+        c_y = np.concatenate([[0.0], c_y[:-1]])
+    np.testing.assert_array_equal(res["b.y"], 2.0 * a_y + 10.0 * c_y + k)
