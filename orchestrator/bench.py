@@ -23,8 +23,10 @@ from __future__ import annotations
 
 import gc
 import json
+import math
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -94,57 +96,51 @@ def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict
 
     exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
     pc = time.perf_counter
+    import ctypes
+
+    from orchestrator.master import _MEMMOVE
+
     with System(spec) as system:
         system.initialize(0.0, stop)
         h = spec.step_size
         n_steps = round(stop / h)
-        fmus, order = system.fmus, system.order
-        out_arrays, in_early, in_late = system.out_arrays, system.in_early, system.in_late
+        t_now = ctypes.c_double(0.0)
+        sweep, _, step_ops = system.call_plan(t_now, h)
         acc: dict[str, float] = {}
-
-        def add(key: str, dt: float) -> None:
-            acc[key] = acc.get(key, 0.0) + dt
-
-        def set_inputs(name: str, plan: Any) -> None:
-            vrs, vals, n = plan[0], plan[1], plan[2]
-            t0 = pc()
-            system.copy_inputs(plan)
-            t1 = pc()
-            f = fmus[name]
-            f._set(f._c, vrs, n, vals)
-            t2 = pc()
-            add("transfer (master copies)", t1 - t0)
-            add(f"{name}.setReal", t2 - t1)
-
-        values = np.empty((n_steps + 1, len(system.signal_names)))
-        magnitude = np.empty(len(system.signal_names))
+        # the same prebuilt calls as System.run, each timed on its own
+        keys = [
+            (f"{op[3]}.{op[4][4].lower()}{op[4][5:]}", "transfer (master copies)") for op in sweep
+        ]
+        step_keys = [f"{op[3]}.doStep" for op in step_ops]
+        for key, _ in keys:
+            acc[key] = 0.0
+        acc["transfer (master copies)"] = 0.0
+        out = system.out_all
+        values = np.empty((n_steps + 1, system.n_signals))
+        magnitude = np.empty(system.n_signals)
         t_start = pc()
         for k in range(n_steps + 1):
             t = k * h
-            for name in order:
-                plan = in_early.get(name)
-                if plan is not None:
-                    set_inputs(name, plan)
-                arr = out_arrays.get(name)
-                if arr is not None:
-                    f = fmus[name]
+            for op, (key, copy_key) in zip(sweep, keys, strict=True):
+                if op[2]:
                     t0 = pc()
-                    f._get(f._c, arr[0], arr[2], arr[1])
-                    add(f"{name}.getReal", pc() - t0)
-            for name, plan in in_late.items():
-                set_inputs(name, plan)
+                    for m in op[2]:
+                        _MEMMOVE(*m)
+                    acc[copy_key] += pc() - t0
+                t0 = pc()
+                op[0](*op[1])
+                acc[key] += pc() - t0
             t0 = pc()
-            row = values[k]
-            system.fill_row(row)
-            _ = np.abs(row, out=magnitude).max() <= spec.divergence_limit  # as System.run
-            add("recording", pc() - t0)
+            _ = np.maximum.reduce(np.abs(out, out=magnitude)) <= spec.divergence_limit
+            values[k] = out  # as System.run
+            acc["recording"] = acc.get("recording", 0.0) + pc() - t0
             if k == n_steps:
                 break
-            for name in order:
-                f = fmus[name]
+            t_now.value = t
+            for op, key in zip(step_ops, step_keys, strict=True):
                 t0 = pc()
-                f._step(f._c, t, h, 1)
-                add(f"{name}.doStep", pc() - t0)
+                op[0](*op[1])
+                acc[key] = acc.get(key, 0.0) + pc() - t0
         total = pc() - t_start
     per_step = {k: v / n_steps * 1e6 for k, v in sorted(acc.items())}
     per_step["loop overhead"] = total / n_steps * 1e6 - sum(per_step.values())
@@ -276,6 +272,107 @@ def bench_boundary(
         "fmu_wall_s": f,
         "ratio": f / p,
         "max_abs_q_difference": float(np.max(np.abs(q_fmu - qs))),
+    }
+
+
+# ---------------------------------------------------------------------- fmpy loop
+def bench_fmpy_loop(
+    exp_name: str, run: str, fmu_dir: Path, repeats: int, stop: float | None = None
+) -> dict[str, Any]:
+    """A hand-written fmpy loop on the same FMUs, against our master (sampled).
+
+    fmpy's ``FMU2Slave`` convenience methods (``getReal``/``setReal``/``doStep``
+    with Python lists), the sampled sweep of :class:`System` (reference, plant,
+    then the controller's inputs and outputs, then the plant's torque), every
+    connected and recorded output read once per step into a preallocated array.
+    """
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    from orchestrator.master import LoadedFmu, System
+
+    exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
+    stop = exp.stop_time if stop is None else stop
+    h = spec.step_size
+    n_steps = round(stop / h)
+    with System(spec) as system:  # only for the order, the transfers and the parameters
+        order, needed = system.order, system.out_names
+        fmus = {c.name: c for c in spec.components}
+        md = {n: read_model_description(str(c.fmu)) for n, c in fmus.items()}
+        vr = {n: {v.name: v.valueReference for v in md[n].modelVariables} for n in fmus}
+        conns = {d: [c for c in spec.connections if c.dst == d] for d in fmus}
+        names = [f"{n}.{v}" for n in fmus for v in needed[n]]
+        walls = []
+        for _ in range(repeats):
+            slaves = {}
+            dirs = []
+            for n, c in fmus.items():
+                d = extract(str(c.fmu))
+                dirs.append(d)
+                s = FMU2Slave(
+                    guid=md[n].guid,
+                    unzipDirectory=d,
+                    modelIdentifier=md[n].coSimulation.modelIdentifier,
+                    instanceName=n,
+                )
+                s.instantiate()
+                s.setupExperiment(startTime=0.0, stopTime=stop)
+                s.enterInitializationMode()
+                loaded = system.fmus[n]
+                shim = type("Start", (), {"slave": s, "variables": loaded.variables})()
+                LoadedFmu.set_start_values(shim, c.parameters)  # type: ignore[arg-type]
+                s.exitInitializationMode()
+                slaves[n] = s
+            out_vrs = {n: [vr[n][v] for v in needed[n]] for n in fmus}
+            rank = {n: i for i, n in enumerate(order)}
+            in_plans = {}
+            for d in fmus:
+                for part in ("early", "late"):
+                    cs = [c for c in conns[d] if (rank[c.src] < rank[d]) == (part == "early")]
+                    if cs:
+                        in_plans[(d, part)] = (
+                            [vr[d][c.dst_var] for c in cs],
+                            [(c.src, needed[c.src].index(c.src_var)) for c in cs],
+                        )
+            values = np.empty((n_steps + 1, len(names)))
+            cur: dict[str, list[float]] = {n: [] for n in fmus}
+            t0 = time.perf_counter()
+            for k in range(n_steps + 1):
+                t = k * h
+                for n in order:
+                    plan = in_plans.get((n, "early"))
+                    if plan is not None:
+                        slaves[n].setReal(plan[0], [cur[s][i] for s, i in plan[1]])
+                    if out_vrs[n]:
+                        cur[n] = slaves[n].getReal(out_vrs[n])
+                for (n, part), plan in in_plans.items():
+                    if part == "late":
+                        slaves[n].setReal(plan[0], [cur[s][i] for s, i in plan[1]])
+                values[k] = [x for n in fmus for x in cur[n]]
+                if k == n_steps:
+                    break
+                for n in order:
+                    slaves[n].doStep(t, h)
+            walls.append(time.perf_counter() - t0)
+            for s in slaves.values():
+                s.terminate()
+                s.freeInstance()
+            for d in dirs:
+                shutil.rmtree(d, ignore_errors=True)
+        ours = system.run(stop)
+    same = bool(np.array_equal(ours.values, values))
+    wall = statistics.median(walls)
+    master = bench_rtf(exp_name, run, "sampled", fmu_dir, repeats, stop)
+    return {
+        "experiment": exp_name,
+        "run": run,
+        "stop_time": stop,
+        "fmpy_loop_wall_s": wall,
+        "fmpy_loop_rtf": stop / wall,
+        "master_wall_s": master["wall_s"],
+        "master_rtf": master["rtf"],
+        "ratio": wall / master["wall_s"],
+        "same_trace": same,
     }
 
 
@@ -470,60 +567,99 @@ def bench_bridge_floor(calls: int = 20000) -> dict[str, Any]:
 
 
 def _bridge_floor_child(calls: int) -> dict[str, Any]:
-    import ctypes
+    import shutil as _shutil
     import tempfile
 
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
     from pythonfmu.builder import FmuBuilder
 
     with tempfile.TemporaryDirectory(prefix="vargain-bench-null-") as tmp:
         script = Path(tmp) / "vargain_bench_null.py"
         script.write_text(_NULL_SLAVE)
-        fmu = FmuBuilder.build_FMU(script, dest=tmp)
-        md = read_model_description(str(fmu))
-        unzip = extract(str(fmu), unzipdir=str(Path(tmp) / "unzip"))
-        slave = FMU2Slave(
-            guid=md.guid,
-            unzipDirectory=unzip,
-            modelIdentifier=md.coSimulation.modelIdentifier,
-            instanceName="null",
-        )
-        slave.instantiate()
+        fmu = Path(FmuBuilder.build_FMU(script, dest=tmp))
+        per = _floor_of(fmu, Path(tmp) / "unzip", calls)
+        # the same FMU with vargain's front library as its Linux binary (what vargain
+        # ships): one more indirect call per fmi2 call
         try:
-            slave.setupExperiment(startTime=0.0)
-            slave.enterInitializationMode()
-            slave.exitInitializationMode()
-            vr_in = (ctypes.c_uint * 1)(0)
-            vr_out = (ctypes.c_uint * 1)(1)
-            value = (ctypes.c_double * 1)(0.0)
-            get, set_, step, c = (
-                slave.dll.fmi2GetReal,
-                slave.dll.fmi2SetReal,
-                slave.dll.fmi2DoStep,
-                slave.component,
-            )
-            pc = time.perf_counter
-            t0 = pc()
-            for _ in range(calls):
-                get(c, vr_out, 1, value)
-            t1 = pc()
-            for _ in range(calls):
-                set_(c, vr_in, 1, value)
-            t2 = pc()
-            for k in range(calls):
-                step(c, k * 0.0025, 0.0025, 1)
-            t3 = pc()
-            slave.terminate()
-        finally:
-            slave.freeInstance()
-    per = {
-        "getReal_us": (t1 - t0) / calls * 1e6,
-        "setReal_us": (t2 - t1) / calls * 1e6,
-        "doStep_us": (t3 - t2) / calls * 1e6,
-    }
+            from vargain import native
+
+            front = Path(tmp) / "front" / fmu.name
+            front.parent.mkdir()
+            _shutil.copy(fmu, front)
+            shim = native.compile_teardown_shim(Path(tmp) / "front.so")
+            native.install_shim(front, shim, "VargainBenchNull")
+        except Exception as exc:  # noqa: BLE001 - no compiler: report the stock figures only
+            per["front_library"] = {"error": str(exc)[:300]}
+            return per
+        per["front_library"] = _floor_of(front, Path(tmp) / "unzip-front", calls)
+        per["front_library"].pop("front_library", None)
+    return per
+
+
+def _floor_of(fmu: Path, unzipdir: Path, calls: int) -> dict[str, Any]:
+    """Per-call cost of getReal(1)/setReal(1)/doStep on an empty FMU: fmpy's argtypes
+    functions (as the master called them before) and the master's path."""
+    import ctypes
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    from orchestrator.master import fast_library
+
+    md = read_model_description(str(fmu))
+    unzip = extract(str(fmu), unzipdir=str(unzipdir))
+    slave = FMU2Slave(
+        guid=md.guid,
+        unzipDirectory=unzip,
+        modelIdentifier=md.coSimulation.modelIdentifier,
+        instanceName="null",
+    )
+    slave.instantiate()
+    try:
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        vr_in = (ctypes.c_uint * 1)(0)
+        vr_out = (ctypes.c_uint * 1)(1)
+        value = (ctypes.c_double * 1)(0.0)
+        get, set_, step, c = (
+            slave.dll.fmi2GetReal,
+            slave.dll.fmi2SetReal,
+            slave.dll.fmi2DoStep,
+            slave.component,
+        )
+        lib = fast_library(slave.dll, gil=True)  # the master's path (System.call_plan)
+        fget, fset, fstep = lib.fmi2GetReal, lib.fmi2SetReal, lib.fmi2DoStep
+        cp, one = ctypes.c_void_p(c), ctypes.c_size_t(1)
+        tc, hc, yes = ctypes.c_double(0.0), ctypes.c_double(0.0025), ctypes.c_int(1)
+        fmpy_calls = (
+            ("getReal_us", get, (c, vr_out, 1, value)),
+            ("setReal_us", set_, (c, vr_in, 1, value)),
+            ("doStep_us", step, (c, 0.0, 0.0025, 1)),
+        )
+        fast_calls = (
+            ("getReal_us", fget, (cp, vr_out, one, value)),
+            ("setReal_us", fset, (cp, vr_in, one, value)),
+            ("doStep_us", fstep, (cp, tc, hc, yes)),
+        )
+        # minimum over blocks (a shared, noisy host), fmpy and fast paths interleaved
+        per: dict[str, Any] = {k: math.inf for k, _, _ in fmpy_calls}
+        fast: dict[str, Any] = dict(per)
+        block = max(1, calls // 10)
+        pc = time.perf_counter
+        for _ in range(10):
+            for out, table in ((per, fmpy_calls), (fast, fast_calls)):
+                for key, fn, args in table:
+                    t0 = pc()
+                    for _ in range(block):
+                        fn(*args)
+                    out[key] = min(out[key], (pc() - t0) / block * 1e6)
+        slave.terminate()
+    finally:
+        slave.freeInstance()
     # a step of the three-FMU loop makes 3 doStep, 3 getReal and 2 setReal calls
     per["per_step_us"] = 3 * per["doStep_us"] + 3 * per["getReal_us"] + 2 * per["setReal_us"]
+    fast["per_step_us"] = 3 * fast["doStep_us"] + 3 * fast["getReal_us"] + 2 * fast["setReal_us"]
+    per["fast_path"] = fast  # the master's calls (PyDLL, prebuilt arguments)
     return per
 
 
@@ -572,6 +708,7 @@ def run_all(fmu_dir: Path, repeats: int = 5, quick: bool = False) -> dict[str, A
             out["rtf"].append(bench_rtf(exp_name, run, mode, fmu_dir, repeats, short))
         out["breakdown"].append(bench_breakdown(exp_name, run, fmu_dir, short or 5.0))
         out["boundary"].append(bench_boundary(exp_name, run, fmu_dir, repeats, short))
+    out["fmpy_loop"] = [bench_fmpy_loop("sofpd-vs-pd", "sofpd", fmu_dir, repeats, short)]
     out["libcosim"].append(
         bench_libcosim("sofpd-vs-pd", "sofpd", fmu_dir, min(repeats, 3), short or 5.0)
     )
@@ -607,13 +744,35 @@ def format_table(res: dict[str, Any]) -> str:
             f"plain {b['plain_wall_s']:.3f} s = {b['ratio']:.2f}x "
             f"(max |q_fmu - q_plain| = {b['max_abs_q_difference']:.1e} rad)"
         )
+    for c in res.get("fmpy_loop", []):
+        lines.append(
+            f"hand-written fmpy loop {c['experiment']}/{c['run']}: {c['fmpy_loop_wall_s']:.3f} s, "
+            f"ours (sampled) {c['master_wall_s']:.3f} s: ours {c['ratio']:.2f}x faster "
+            f"(same trace: {c['same_trace']})"
+        )
     fl = res.get("bridge_floor")
     if fl:
         lines.append(
             f"pythonfmu bridge floor (empty FMU): getReal {fl['getReal_us']:.2f}, setReal "
             f"{fl['setReal_us']:.2f}, doStep {fl['doStep_us']:.2f} us per call = "
-            f"{fl['per_step_us']:.1f} us per 3-FMU step (3 doStep + 3 getReal + 2 setReal)"
+            f"{fl['per_step_us']:.1f} us per 3-FMU step (3 doStep + 3 getReal + 2 setReal), "
+            "fmpy argtypes"
         )
+        fa = fl.get("fast_path")
+        if fa:
+            lines.append(
+                f"  master's path (PyDLL, prebuilt args): getReal {fa['getReal_us']:.2f}, "
+                f"setReal {fa['setReal_us']:.2f}, doStep {fa['doStep_us']:.2f} us per call = "
+                f"{fa['per_step_us']:.1f} us per 3-FMU step"
+            )
+        fr = fl.get("front_library", {})
+        if "fast_path" in fr:
+            ff = fr["fast_path"]
+            lines.append(
+                f"  same FMU with vargain's front library (master's path): getReal "
+                f"{ff['getReal_us']:.2f}, setReal {ff['setReal_us']:.2f}, doStep "
+                f"{ff['doStep_us']:.2f} us per call = {ff['per_step_us']:.1f} us per 3-FMU step"
+            )
     for c in res["libcosim"]:
         if "speedup" in c:
             lines.append(

@@ -16,13 +16,18 @@ each hold interval) on the closed-form cicese2 model, 5 s of random piecewise-co
 torques (uniform in ±30 N m, ±5 N m; joint speeds up to ~10 rad/s), friction off,
 h = 2.5 ms (``tests/plant_fmu/test_plant.py::test_rk4_matches_solve_ivp``), the max joint
 error over two torque sequences is 4.9e-8 rad with 1 substep, 3.0e-9 with 2 and 1.9e-10
-with 4 (4th order: x16 per halving).  The default ``substeps=4`` keeps a margin of more
-than two decades below the 1e-7 rad requirement for faster motions, payloads and the
-rotradi3 arm, and shortens the stick–slip release delay (below) to 0.625 ms.  Cost per
-2.5 ms step with 4 substeps (cicese2, one core, see BENCHMARKS.md): ~0.06 ms without friction
-and ~0.08 ms with all joints sliding (the unrolled kernels of :mod:`plant_fmu.rk4_kernel`),
-~0.4 ms with one joint stuck and the other sliding (the general path below), ~0.01 ms at
-rest under a torque it held at the previous step.
+with 4 (4th order: x16 per halving).  The default ``substeps=1`` meets the 1e-7 rad
+requirement on that test (a harder motion than any experiment's: replaying each
+experiment's applied torques open loop, 1 substep is within 2.2e-9 rad of 64 substeps
+wherever 4 substeps are within 1e-11, see BENCHMARKS.md) at a quarter of the ``aba``
+calls.  The stick–slip path does not follow ``substeps`` below 4: once a joint is at rest
+or stops, the rest of the communication step runs in substeps of h / 4 (``_STICK_SUBSTEPS``),
+so the release delay (below) stays at most 0.625 ms and the stick–slip results are those
+of 4 substeps.  Cost per 2.5 ms step (cicese2, one core, see BENCHMARKS.md): with 4
+substeps ~0.06 ms without friction and ~0.08 ms with all joints sliding (the unrolled
+kernels of :mod:`plant_fmu.rk4_kernel`), about a quarter of that with 1; ~0.4 ms with one
+joint stuck and the other sliding (the general path below), ~0.01 ms at rest under a
+torque it held at the previous step.
 
 Joint friction
 --------------
@@ -54,7 +59,7 @@ evaluated at the start of every RK4 substep and at every stop event:
 
 The release test at the start of each substep means a stuck joint whose holding torque
 exceeds ``Fc`` during a substep is released at the next substep (a delay below
-h/substeps = 0.625 ms).  Releasing one joint at a time is the usual heuristic for the
+h / max(substeps, 4) = 0.625 ms by default).  Releasing one joint at a time is the usual heuristic for the
 coupled case; in the rare event that a just-released joint would move against its
 release direction, its velocity is set to zero at the end of the substep.
 With ``friction=False`` the plant is the pure rigid body (``pinocchio.aba``); with all
@@ -88,9 +93,14 @@ __all__ = ["PlantCore", "PlantParams", "DEFAULT_ENCODER_COUNTS"]
 #: cicese2, see the module docstring).
 DEFAULT_ENCODER_COUNTS = 1_024_000
 
+_FLOAT = np.dtype(float)
 _V_STICK = 1e-12  # |q'| below this (rad/s) counts as "at rest" for the stick test
 _V_EVENT_TOL = 1e-11  # velocity tolerance of the stop-event location (rad/s)
 _EVENT_ITER = 12  # max regula-falsi iterations per stop event
+#: Least number of substeps per communication step in which the stick–slip path
+#: (mode selection, release tests, stop events) runs once a joint is at rest or
+#: stops: the release delay stays below h / 4 whatever ``substeps`` is.
+_STICK_SUBSTEPS = 4
 
 
 @dataclass(frozen=True)
@@ -102,8 +112,11 @@ class PlantParams:
     robot : str
         ``"cicese2"`` or ``"rotradi3"``.
     substeps : int
-        RK4 substeps per communication step (>= 1).  Default 4: with h = 2.5 ms the
-        integration error is ~2e-10 rad over 5 s (see the module docstring).
+        RK4 substeps per communication step while every joint slides (>= 1); once a
+        joint is at rest or stops, the stick–slip path runs in substeps of at most
+        h / 4 whatever this is.  Default 1: with h = 2.5 ms the integration error is
+        4.9e-8 rad over 5 s of the test below the 1e-7 rad requirement (see the module
+        docstring and BENCHMARKS.md).
     friction : bool
         Include joint friction (viscous + Coulomb, stick–slip model).
     saturation : bool
@@ -128,7 +141,7 @@ class PlantParams:
     """
 
     robot: str = "cicese2"
-    substeps: int = 4
+    substeps: int = 1
     friction: bool = True
     saturation: bool = True
     quantization: bool = False
@@ -196,19 +209,22 @@ def _solve_free(M: np.ndarray, rhs: np.ndarray, free: tuple[int, ...]) -> np.nda
     Closed form for one or two free joints (the only cases for n <= 3 with a joint
     stuck), to keep the per-call overhead small.
     """
+    if len(free) <= 2:  # in Python floats: the same IEEE operations as on numpy scalars
+        acc = [0.0] * rhs.shape[0]
+        m, r = M.tolist(), rhs.tolist()
+        if len(free) == 1:
+            i = free[0]
+            acc[i] = r[i] / m[i][i]
+        else:
+            i, j = free
+            a, c, d = m[i][i], m[i][j], m[j][j]
+            det = a * d - c * c
+            acc[i] = (d * r[i] - c * r[j]) / det
+            acc[j] = (a * r[j] - c * r[i]) / det
+        return np.array(acc)
     acc = np.zeros(rhs.shape[0])
-    if len(free) == 1:
-        i = free[0]
-        acc[i] = rhs[i] / M[i, i]
-    elif len(free) == 2:
-        i, j = free
-        a, c, d = M[i, i], M[i, j], M[j, j]
-        det = a * d - c * c
-        acc[i] = (d * rhs[i] - c * rhs[j]) / det
-        acc[j] = (a * rhs[j] - c * rhs[i]) / det
-    else:
-        idx = np.asarray(free)
-        acc[idx] = np.linalg.solve(M[np.ix_(idx, idx)], rhs[idx])
+    idx = np.asarray(free)
+    acc[idx] = np.linalg.solve(M[np.ix_(idx, idx)], rhs[idx])
     return acc
 
 
@@ -255,11 +271,14 @@ class PlantCore:
         self._resolution = 2.0 * math.pi / counts
         self._tau_max = self.robot.tau_max.copy()
         self._neg_tau_max = -self._tau_max
+        self._tau_max_list = self._tau_max.tolist()
         self._fv_list = self._fv.tolist()
         self._fc_list = self._fc.tolist()
         self._aba = self.robot.forward_dynamics_function()
         self._crba, self._nle = self.robot.crba_nle_functions()
         self._buf_q, self._buf_v, self._buf_t = np.zeros(n), np.zeros(n), np.zeros(n)
+        # substeps of the stick–slip path per substep of sliding motion (see step)
+        self._refine = -(-_STICK_SUBSTEPS // p.substeps)
         self._kernel = moving_kernel(n, _V_STICK)
         self._smooth_kernel = moving_kernel(n, _V_STICK, coulomb=False, viscous=self._viscous)
         self.reset()
@@ -272,7 +291,6 @@ class PlantCore:
         self.dq = np.zeros(self.n) if p.dq0 is None else np.array(p.dq0, dtype=float)
         self.t = 0.0
         self.tau_applied = np.zeros(self.n)
-        self.stuck = self.dq == 0.0 if self._coulomb else np.zeros(self.n, dtype=bool)
         self._held_at: tuple[list[float], list[float]] | None = None
 
     def set_state(self, q: Sequence[float] | np.ndarray, dq: Sequence[float] | np.ndarray) -> None:
@@ -290,7 +308,15 @@ class PlantCore:
         """
         self.q = self._check_vector("q", q)
         self.dq = self._check_vector("dq", dq)
-        self.stuck = self.dq == 0.0 if self._coulomb else np.zeros(self.n, dtype=bool)
+
+    @property
+    def stuck(self) -> np.ndarray:
+        """Joints held by static friction (bool per joint): with Coulomb friction the
+        joints whose velocity is exactly zero (the integrator snaps a stopping or
+        held joint's velocity to 0), else none.  Derived from :attr:`dq`."""
+        if self._coulomb:
+            return self.dq == 0.0
+        return np.zeros(self.n, dtype=bool)
 
     @property
     def q_measured(self) -> np.ndarray:
@@ -338,6 +364,18 @@ class PlantCore:
         ParameterError
             If ``tau`` has the wrong size or is not finite, or ``h`` is not finite > 0.
         """
+        if (
+            self._coulomb
+            and type(tau) is np.ndarray
+            and tau.dtype == _FLOAT
+            and tau.shape == (self.n,)
+            and type(h) is float
+            and 0.0 < h < math.inf
+        ):
+            taus = tau.tolist()
+            if math.isfinite(sum(taus)):  # else the checks below report the bad entry
+                self._step_floats(taus, h)
+                return
         tau_v = self._check_vector("tau", tau)
         h = check_positive("h", h)
         if self.params.saturation:  # clip to [-tau_max, tau_max] (two ufuncs: cheaper than clip)
@@ -354,7 +392,26 @@ class PlantCore:
             q, dq = np.array(qs), np.array(dqs)
         else:
             q, dq = self._advance_stick_slip(q, dq, tau_v, dt)
-            self.stuck = dq == 0.0
+        self.q, self.dq = q, dq
+        self.t += h
+
+    def _step_floats(self, taus: list[float], h: float) -> None:
+        """:meth:`step` with friction for a checked torque list (the FMU's hot path).
+
+        The same operations as the array path: the clip as ``maximum`` then
+        ``minimum`` per joint (for finite values numpy's ufuncs pick the same
+        operand), and :meth:`_advance_stick_slip` on the same state.
+        """
+        if self.params.saturation:
+            clipped = []
+            for x, hi in zip(taus, self._tau_max_list, strict=True):
+                lo = -hi
+                x = x if x >= lo else lo  # np.maximum(tau, -tau_max)
+                clipped.append(x if x <= hi else hi)  # np.minimum(., tau_max)
+            taus = clipped
+        tau_v = np.array(taus)
+        self.tau_applied = tau_v
+        q, dq = self._advance_stick_slip(self.q, self.dq, tau_v, h / self.params.substeps)
         self.q, self.dq = q, dq
         self.t += h
 
@@ -457,6 +514,59 @@ class PlantCore:
             if not held:
                 return stuck, sgn, fv * dq + kin if friction else None
 
+    def _select_mode_floats(
+        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray
+    ) -> tuple[list[bool], list[float]]:
+        """:meth:`_select_mode` with ``friction=False``, as lists (the substep's hot path).
+
+        Element for element the same operations (only ``M @ a`` stays a numpy
+        product, as there); ``dq`` is snapped in place the same way.  Returns the
+        stuck flags and the Coulomb directions.
+        """
+        dql = dq.tolist()
+        st = [abs(v) <= _V_STICK for v in dql]
+        if not any(st):  # np.sign of a nonzero (or NaN) velocity
+            return st, [1.0 if v > 0.0 else -1.0 if v < 0.0 else v for v in dql]
+        for i, s in enumerate(st):
+            if s:
+                dq[i] = 0.0
+                dql[i] = 0.0
+        sg = [1.0 if v > 0.0 else -1.0 if v < 0.0 else v for v in dql]  # np.sign, 0 when stuck
+        fc_list = self._fc_list
+        kin = [c * s for c, s in zip(fc_list, sg, strict=True)]
+        robot = self.robot
+        M = robot.mass_matrix(q)
+        h = robot.nonlinear_effects(q, dq).tolist()
+        # tau - h - Fv q' (the viscous term vanishes on stuck joints)
+        rhs = [
+            (t - hh) - f * v
+            for t, hh, f, v in zip(tau.tolist(), h, self._fv_list, dql, strict=True)
+        ]
+        n = self.n
+        held = [i for i in range(n) if st[i]]
+        while True:
+            free = tuple(i for i in range(n) if not st[i])
+            if free:
+                # holding torques f_S = tau_S - h_S - M_SF q''_F  (q''_S = 0)
+                r = np.array([a - k for a, k in zip(rhs, kin, strict=True)])
+                m_acc = (M @ _solve_free(M, r, free)).tolist()
+                hold = [a - b for a, b in zip(rhs, m_acc, strict=True)]
+            else:
+                hold = rhs
+            worst, excess = -1, 0.0
+            for i in held:
+                e = abs(hold[i]) - fc_list[i]
+                if e > excess:
+                    worst, excess = i, e
+            if worst < 0:
+                return st, sg
+            st[worst] = False
+            held.remove(worst)
+            sg[worst] = 1.0 if hold[worst] > 0.0 else -1.0
+            kin[worst] = fc_list[worst] * sg[worst]
+            if not held:
+                return st, sg
+
     def _accel_mode(
         self,
         q: np.ndarray,
@@ -541,6 +651,7 @@ class PlantCore:
         bit-identical); the others take :meth:`_substep_stick_slip`.
         """
         count = self.params.substeps
+        refine = self._refine
         kernel, aba, fv, fc = self._kernel, self._aba, self._fv_list, self._fc_list
         bq, bv, bt = self._buf_q, self._buf_v, self._buf_t
         qs, dqs, taus = q.tolist(), dq.tolist(), tau.tolist()
@@ -554,6 +665,11 @@ class PlantCore:
             count -= done
             if count == 0:
                 return q, dq
+            if refine > 1:
+                # a joint is at rest or stops: the rest of the step in substeps of at
+                # most h / _STICK_SUBSTEPS, so mode selection (release tests) runs as
+                # often as with the previous default (exact halving: dt / 2**k)
+                dt, count, refine = dt / refine, count * refine, 1
             q, dq, held = self._substep_stick_slip(q, dq, tau, dt)
             count -= 1
             if held:
@@ -575,21 +691,41 @@ class PlantCore:
         """
         dq = dq.copy()
         remaining = dt
-        for _ in range(2 * self.n + 2):
-            stuck, sgn, _ = self._select_mode(q, dq, tau, friction=False)
-            if stuck.all():
+        n = self.n
+        for _ in range(2 * n + 2):
+            st, sg = self._select_mode_floats(q, dq, tau)
+            if all(st):
                 return q, dq, remaining == dt  # everything held: state exactly unchanged
-            kin = self._fc * sgn
-            moving = dq != 0.0  # free joints already in motion (not just released)
-            q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, kin)
-            phi1 = sgn * dq1
-            if not (moving & (phi1 <= 0.0)).any():
-                released_bad = (~stuck) & (~moving) & (phi1 <= 0.0)
-                if released_bad.any():
-                    dq1[released_bad] = 0.0
-                return q1, dq1, False
+            # The rest of the substep in floats, element for element the array
+            # expressions of _rk4_mode and of the event tests (kin = Fc sgn,
+            # moving = q' != 0, phi1 = sgn q'1), which the event path gets as arrays.
+            dql = dq.tolist()
+            moving = [v != 0.0 for v in dql]  # free joints already in motion (not just released)
+            if any(st):  # frozen mode with a joint stuck: the unrolled kernel
+                free = tuple(i for i in range(n) if not st[i])
+                kin_l = [c * s for c, s in zip(self._fc_list, sg, strict=True)]
+                q1l, dq1l = mode_kernel(n, free)(
+                    q.tolist(), dql, tau.tolist(), remaining, kin_l,
+                    self._crba, self._nle, self._buf_q, self._buf_v, self._fv_list,
+                )  # fmt: skip
+            else:
+                stuck, sgn = np.array(st), np.array(sg)
+                q1, dq1 = self._rk4_mode_reference(q, dq, tau, remaining, stuck, self._fc * sgn)
+                q1l, dq1l = q1.tolist(), dq1.tolist()
+            phi1 = [s * v for s, v in zip(sg, dq1l, strict=True)]
+            if not any(m and p <= 0.0 for m, p in zip(moving, phi1, strict=True)):
+                # a just-released joint moving against its release direction is stopped
+                dq1l = [
+                    0.0 if not (s or m) and p <= 0.0 else v
+                    for s, m, p, v in zip(st, moving, phi1, dq1l, strict=True)
+                ]
+                return np.array(q1l), np.array(dq1l), False
             # A moving joint stops inside the interval: locate the first stop.
-            theta, q, dq = self._locate_stop(q, dq, tau, remaining, stuck, kin, sgn, moving, phi1)
+            stuck, sgn = np.array(st), np.array(sg)
+            kin = self._fc * sgn
+            theta, q, dq = self._locate_stop(
+                q, dq, tau, remaining, stuck, kin, sgn, np.array(moving), np.array(phi1)
+            )
             remaining *= 1.0 - theta
             if remaining <= 0.0:
                 return q, dq, False

@@ -133,6 +133,8 @@ from controller_fmu.laws.base import (
 from vargain.errors import ParameterError
 from vargain.validation import check_int, check_less, check_positive
 
+copysign, floor = math.copysign, math.floor
+
 #: Table 1 of the SOF-PD paper: performance index for P gains (rows e_QI, cols de_QI).
 TABLE1_P: tuple[tuple[float, ...], ...] = (
     (0.0, 0.0, 0.0, 0.0),
@@ -340,7 +342,7 @@ class SofTuner:
         """Return to the initial gain and buffers."""
         self.k = self.k0
         kq0 = quantize_f(self.scale_k * self.k0)
-        self.past = [kq0] * self.depth
+        self.past: tuple[float, ...] = (kq0,) * self.depth  # replaced, never mutated
         r0 = kq0 if self.rule_init == "gain" else 0.0
         self.rules: tuple[float, ...] = (r0,) * N_RULES
         self._last: tuple[Any, ...] | None = None
@@ -381,8 +383,9 @@ class SofTuner:
             x = -SF_MAX
         k_q = math.copysign(math.floor(2.0 * abs(x) + 0.5) / 2.0, x) + 0.0
         p_index = self.table[e_qi - 1][de_qi - 1]  # Table 1 / Table 2
-        past = self.past.pop(0)  # past-states buffer output k_Q(t - D T)
-        self.past.append(k_q)
+        buffer = self.past
+        past = buffer[0]  # past-states buffer output k_Q(t - D T)
+        self.past = (*buffer[1:], k_q)
         rule = p_index + past
         r1, r2, r3, _ = self.rules
         self.rules = (rule, r1, r2, r3)  # rule buffer R1..R4, R1 newest
@@ -418,11 +421,17 @@ class SofTuner:
             u, gu = 2, g2
         if g3 > gu:
             u, gu = 3, g3
-        u1 = -1
-        gu1 = 0.0
-        for j, g in enumerate(grades):
-            if j != u and (u1 < 0 or g > gu1):
-                u1, gu1 = j, g
+        # second largest: the first maximum over the grades other than G_u
+        if u == 0:
+            u1, gu1 = 1, g1
+        else:
+            u1, gu1 = 0, g0
+            if u != 1 and g1 > gu1:
+                u1, gu1 = 1, g1
+        if u != 2 and g2 > gu1:
+            u1, gu1 = 2, g2
+        if u != 3 and g3 > gu1:
+            u1, gu1 = 3, g3
         rules = self.rules
         dk = (gu * rules[u] + gu1 * rules[u1]) / 2.0
         k_new = self.k + dk * self.d_k  # eq. (1)
@@ -449,7 +458,7 @@ class SofTuner:
                 f"got {len(past)} and {len(rules)}"
             )
         self.k = float(state["k"])
-        self.past = past
+        self.past = tuple(past)
         self.rules = tuple(rules)
 
 
@@ -529,7 +538,19 @@ class SofpdLaw(ControlLaw):
         vd = abs(xd) if magnitude else xd
         e_qi = 1 if ve < qi_z else 2 if ve < qi_s else 3 if ve < qi_m else 4
         de_qi = 1 if vd < qi_z else 2 if vd < qi_s else 3 if vd < qi_m else 4
-        return e_qi, de_qi, quantize_f(xe), quantize_f(self._scale_de_f[i] * de)
+        # Q_F written out, operation for operation quantize_f (clip, round half away)
+        x = xe
+        if x > SF_MAX:
+            x = SF_MAX
+        elif x < -SF_MAX:
+            x = -SF_MAX
+        e_qf = copysign(floor(2.0 * abs(x) + 0.5) / 2.0, x) + 0.0
+        x = self._scale_de_f[i] * de
+        if x > SF_MAX:
+            x = SF_MAX
+        elif x < -SF_MAX:
+            x = -SF_MAX
+        return e_qi, de_qi, e_qf, copysign(floor(2.0 * abs(x) + 0.5) / 2.0, x) + 0.0
 
     def _compute(
         self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float
@@ -564,16 +585,13 @@ class SofpdLaw(ControlLaw):
         }
 
     def _snapshot_extra(self) -> Any:
-        # e_prev and the rule tuples are replaced, never mutated; past is mutated
-        return (
-            self._e_prev,
-            tuple((t.k, tuple(t.past), t.rules) for t in self._tuners),
-        )
+        # e_prev and the past/rule tuples are replaced, never mutated
+        return (self._e_prev, tuple([(t.k, t.past, t.rules) for t in self._tuners]))
 
     def _restore_extra(self, extra: Any) -> None:
         self._e_prev, tuners = extra
         for t, (k, past, rules) in zip(self._tuners, tuners, strict=True):
-            t.k, t.past, t.rules = k, list(past), rules
+            t.k, t.past, t.rules = k, past, rules
 
     def _set_extra(self, extra: dict[str, Any]) -> None:
         ep = extra["e_prev"]
