@@ -31,7 +31,7 @@ def main() -> int:
                 [
                     sys.executable,
                     "-m",
-                    "vargain.cli",
+                    "orchestrator.cli",
                     "run",
                     args.experiment,
                     "--fmus",

@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from orchestrator.bench import _spec, make_cores
+from orchestrator.engine.master import System
 from orchestrator.experiments import load_experiment
-from orchestrator.master import System
+from orchestrator.fmu_build import build_all
 from plant_fmu.plant import PlantCore
-from vargain.build import build_all
 
 EXPERIMENTS = ("sofpd-vs-pd", "regulation", "circle", "sofpd-table7")
 

@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     fmu = Path(args.fmu)
     if not fmu.is_file():
-        from vargain.build import build_all
+        from orchestrator.fmu_build import build_all
 
         build_all(fmu.parent, [fmu.stem])
     inputs = load_inputs(Path(args.csv))

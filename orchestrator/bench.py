@@ -4,7 +4,7 @@ Figures (each a median over ``--repeats`` runs in one process):
 
 * ``rtf`` — real-time factor (simulated s per wall s) of sofpd-vs-pd run
   "sofpd" (cicese2, 20 s) and regulation run "sinhv" (rotradi3, 10 s), through
-  :class:`orchestrator.master.System` in ``sampled`` and ``jacobi`` mode;
+  :class:`orchestrator.engine.master.System` in ``sampled`` and ``jacobi`` mode;
 * ``breakdown`` — µs per communication step spent in each FMI call of each
   component (``perf_counter`` around the ctypes calls of an instrumented copy
   of the sampled loop) plus the recording;
@@ -64,7 +64,7 @@ def _peak_rss_mb() -> float:
 def bench_rtf(
     exp_name: str, run: str, mode: str, fmu_dir: Path, repeats: int, stop: float | None = None
 ) -> dict[str, Any]:
-    from orchestrator.master import System
+    from orchestrator.engine.master import System
 
     exp, spec = _spec(exp_name, run, fmu_dir, mode)
     stop = exp.stop_time if stop is None else stop
@@ -92,13 +92,13 @@ def bench_rtf(
 # ---------------------------------------------------------------------- breakdown
 def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict[str, Any]:
     """Instrumented copy of the sampled loop of :meth:`System.run`."""
-    from orchestrator.master import System
+    from orchestrator.engine.master import System
 
     exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
     pc = time.perf_counter
     import ctypes
 
-    from orchestrator.master import _MEMMOVE
+    from orchestrator.engine.master import _MEMMOVE
 
     with System(spec) as system:
         system.initialize(0.0, stop)
@@ -183,12 +183,12 @@ def make_cores(exp_name: str, run: str, fmu_dir: Path) -> tuple[Any, Any, Any]:
 
     from controller_fmu.laws import LAWS, make_law
     from controller_fmu.slave import fmi_name as ctrl_fmi_name
-    from plant_fmu.model import load_robot
+    from orchestrator.fmu_build import spec_by_name
     from plant_fmu.plant import PlantCore, PlantParams
     from reference_fmu.references import make_reference
     from reference_fmu.slave import _fmi_name as ref_fmi_name
     from reference_fmu.slave import default_reference_params
-    from vargain.build import spec_by_name
+    from robot_models.model import load_robot
     from vargain.records import flat_to_record, record_to_flat
 
     _, spec = _spec(exp_name, run, fmu_dir)
@@ -250,7 +250,7 @@ def plain_loop(plant: Any, law: Any, ref: Any, h: float, n_steps: int) -> tuple[
 def bench_boundary(
     exp_name: str, run: str, fmu_dir: Path, repeats: int, stop: float | None = None
 ) -> dict[str, Any]:
-    from orchestrator.master import System
+    from orchestrator.engine.master import System
 
     exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
     stop = exp.stop_time if stop is None else stop
@@ -289,7 +289,7 @@ def bench_fmpy_loop(
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from orchestrator.master import LoadedFmu, System
+    from orchestrator.engine.master import LoadedFmu, System
 
     exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
     stop = exp.stop_time if stop is None else stop
@@ -464,7 +464,7 @@ def bench_libcosim(
 
 # ---------------------------------------------------------------------- memory
 def bench_memory(fmu_dir: Path, runs: int = 100, stop: float = 1.0) -> dict[str, Any]:
-    from orchestrator.master import System
+    from orchestrator.engine.master import System
 
     _, spec = _spec("sofpd-vs-pd", "sofpd", fmu_dir)
     with System(spec) as system:
@@ -491,7 +491,7 @@ def bench_long_run(fmu_dir: Path, stop: float = 3600.0, record_every: int = 400)
     Records every ``record_every``-th point (1 s by default) and samples the
     RSS at every 1 % of progress: memory must stay flat.
     """
-    from orchestrator.master import System
+    from orchestrator.engine.master import System
 
     _, spec = _spec("sofpd-vs-pd", "sofpd", fmu_dir)
     samples: list[tuple[float, float]] = []
@@ -580,7 +580,7 @@ def _bridge_floor_child(calls: int) -> dict[str, Any]:
         # the same FMU with vargain's front library as its Linux binary (what vargain
         # ships): one more indirect call per fmi2 call
         try:
-            from vargain import native
+            from orchestrator.fmu_build import native
 
             front = Path(tmp) / "front" / fmu.name
             front.parent.mkdir()
@@ -603,7 +603,7 @@ def _floor_of(fmu: Path, unzipdir: Path, calls: int) -> dict[str, Any]:
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from orchestrator.master import fast_library
+    from orchestrator.engine.master import fast_library
 
     md = read_model_description(str(fmu))
     unzip = extract(str(fmu), unzipdir=str(unzipdir))
@@ -692,7 +692,7 @@ def machine_info() -> dict[str, Any]:
 
 # ---------------------------------------------------------------------- CLI
 def run_all(fmu_dir: Path, repeats: int = 5, quick: bool = False) -> dict[str, Any]:
-    from vargain.build import build_all
+    from orchestrator.fmu_build import build_all
 
     build_all(Path(fmu_dir))
     short = 2.0 if quick else None
@@ -794,7 +794,7 @@ def format_table(res: dict[str, Any]) -> str:
 def bench_cli(args: Any) -> int:
     """``vargain bench [--json] [--repeats N] [--quick] [--fmus DIR] [--long S]``."""
     if getattr(args, "long", None):
-        from vargain.build import build_all
+        from orchestrator.fmu_build import build_all
 
         build_all(Path(args.fmus))
         res = bench_long_run(Path(args.fmus), stop=float(args.long))

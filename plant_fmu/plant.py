@@ -82,8 +82,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from plant_fmu.model import ROBOTS, RobotModel, load_robot, robot_dof
 from plant_fmu.rk4_kernel import mode_kernel, moving_kernel
+from robot_models.model import ROBOTS, RobotModel, load_robot, robot_dof
 from vargain.errors import ParameterError
 from vargain.validation import as_vector, check_int, check_positive
 
@@ -239,7 +239,7 @@ class PlantCore:
     Attributes
     ----------
     params : PlantParams
-    robot : plant_fmu.model.RobotModel
+    robot : robot_models.model.RobotModel
         The rigid-body model (payload and friction scale applied).
     n : int
         Number of joints.

@@ -22,7 +22,7 @@ Kernel signature::
 ``q``, ``dq``, ``tau``, ``fv``, ``fc`` are sequences of ``n`` floats (``fv``,
 ``fc`` the viscous and Coulomb coefficients), ``aba(bq, bv, bt)`` returns the
 joint accelerations (``pinocchio.aba`` through
-:meth:`plant_fmu.model.RobotModel.forward_dynamics`) and ``bq``, ``bv``, ``bt``
+:meth:`robot_models.model.RobotModel.forward_dynamics`) and ``bq``, ``bv``, ``bt``
 are its reused argument arrays.  The kernel runs up to ``count`` substeps of
 length ``dt`` with ``tau`` held and stops early, *before* a substep, when
 some ``|q'_i| <= v_stick`` (a joint is at rest: mode selection is needed), or

@@ -47,8 +47,8 @@ class PlantSlave(VargainSlave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.require_modules("pinocchio", why="for the rigid-body dynamics")
-        from plant_fmu.model import load_robot
         from plant_fmu.plant import PlantParams
+        from robot_models.model import load_robot
 
         n = load_robot(self.robot).n
         self.n = n

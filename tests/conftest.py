@@ -1,6 +1,6 @@
 """Session fixtures shared by the FMU integration tests.
 
-``fmu_dir`` builds every FMU once per session (``vargain.build.build_all`` with
+``fmu_dir`` builds every FMU once per session (``orchestrator.fmu_build.build_all`` with
 ``force=True``) into a temporary folder; ``open_slave`` instantiates one with a
 capturing logger and frees it at teardown.  The helpers themselves live in
 ``tests/fmu_helpers.py`` (importable from any test folder: this file puts
@@ -32,7 +32,7 @@ import fmu_helpers  # noqa: E402
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Folder holding every freshly built FMU (``<name>.fmu``)."""
-    from vargain.build import build_all
+    from orchestrator.fmu_build import build_all
 
     out = tmp_path_factory.mktemp("fmus")
     build_all(out, force=True)

@@ -1,7 +1,7 @@
 """Helpers for tests that drive built vargain FMUs through fmpy's ``FMU2Slave``.
 
 :func:`open_slave` instantiates an FMU with a *capturing* fmi2 logger (the way
-``orchestrator.master.LoadedFmu.instantiate`` does it), so a test can assert on
+``orchestrator.engine.master.LoadedFmu.instantiate`` does it), so a test can assert on
 the messages an FMU logs.  The returned object is an ordinary
 ``fmpy.fmi2.FMU2Slave`` with a few attributes added:
 
@@ -202,17 +202,17 @@ def init_must_fail(open_slave: Any, path: str | Path, params: dict, instance: st
 
 
 # ---------------------------------------------------------------------- a C host
-C_HOST_SOURCE = Path(__file__).resolve().parent / "vargain" / "data" / "fmi2_host.c"
+C_HOST_SOURCE = Path(__file__).resolve().parent / "data" / "fmi2_host.c"
 
 
 def compile_c_host(where: Path) -> Path:
-    """Compile ``tests/vargain/data/fmi2_host.c`` (skips the test without gcc)."""
+    """Compile ``tests/data/fmi2_host.c`` (skips the test without gcc)."""
     import shutil
     import subprocess
 
     import pytest
 
-    from vargain import native
+    from orchestrator.fmu_build import native
 
     if shutil.which("gcc") is None or not sys.platform.startswith("linux"):
         pytest.skip("needs gcc on Linux")

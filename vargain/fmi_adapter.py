@@ -18,7 +18,7 @@ law, a reference).  The mapping machinery lives here, once:
   ``fmi2ExitInitializationMode``, a step size the component cannot honour at
   ``fmi2DoStep``, a missing Python package at ``fmi2Instantiate`` (which then
   returns NULL).  pythonfmu reports these as ``fmi2Fatal``; vargain's front
-  library (``vargain/native``, the FMU's Linux binary) reports them as what
+  library (``orchestrator/fmu_build/native.py``, the FMU's Linux binary) reports them as what
   they are, ``fmi2Error``, and every master stops (fmpy raises
   ``FMICallException``).  pythonfmu releases the Python objects when it
   reports the exception and again in ``fmi2FreeInstance``

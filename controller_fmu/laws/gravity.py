@@ -44,7 +44,7 @@ def make_gravity(params: Any) -> GravityFn:
         If the robot model cannot be loaded or its joint count differs from
         ``params.n``.
     """
-    from plant_fmu.model import load_robot  # lazy: written by the plant engineer
+    from robot_models.model import load_robot  # lazy: written by the plant engineer
 
     try:
         model = load_robot(params.robot, payload=float(params.gravity_payload))

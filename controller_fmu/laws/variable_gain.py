@@ -131,7 +131,7 @@ class VariableGainParams(GravityFields):
             Initial position, rad.
         tau_max : sequence of float, optional
             Actuator limits, N m; default the Rotradi limits for ``robot="rotradi3"``,
-            otherwise ``plant_fmu.model.load_robot(robot).tau_max``.
+            otherwise ``robot_models.model.load_robot(robot).tau_max``.
         robot : str, optional
             Robot name stored in the record (gravity term).
         k_pu : sequence of float or float, optional
@@ -151,7 +151,7 @@ class VariableGainParams(GravityFields):
             if robot == "rotradi3":
                 tau_max = ROTRADI_TAU_MAX
             else:
-                from plant_fmu.model import load_robot
+                from robot_models.model import load_robot
 
                 tau_max = tuple(float(t) for t in load_robot(robot).tau_max)
         a, b = design_exponential_gain(setpoint, q0, tau_max, k_pu, fraction, cls.SHAPE)

@@ -13,7 +13,7 @@
 * :mod:`~orchestrator.analysis.bounds_cli` -- ``vargain bound-sofpd`` /
   ``bound-sinh``.
 
-May import: the robot and law cores only (``plant_fmu.model``,
+May import: the robot and law cores only (``robot_models.model``,
 ``controller_fmu.gain_design``, ``reference_fmu.references``, ``vargain``);
 never ``orchestrator.studies``, ``orchestrator.batch`` or the engine.
 """

@@ -7,7 +7,7 @@ certificate (Limon-Diaz et al. 2016, eqs. 11, 23-24) needs ``k_c1``,
 ``lambda_min{M}``, ``lambda_max{M}`` and the viscous-friction matrix ``B``.
 
 :func:`compute_robot_constants` computes them for any model with the
-``plant_fmu.model.RobotModel`` API (``mass_matrix(q)``, ``coriolis_matrix(q, dq)``,
+``robot_models.model.RobotModel`` API (``mass_matrix(q)``, ``coriolis_matrix(q, dq)``,
 ``gravity(q)``, ``n``) by dense sampling of the joint space followed by local
 refinement (Nelder-Mead):
 
@@ -329,9 +329,7 @@ def compute_robot_constants(
     g_sum = 0.0
     for j in range(n):
         i = int(np.argmax(np.abs(grav[:, j])))
-        _, gj = _refine_max(
-            lambda q, j=j: abs(float(model.gravity(q)[j])), Qg[i], abs(grav[i, j])
-        )
+        _, gj = _refine_max(lambda q, j=j: abs(float(model.gravity(q)[j])), Qg[i], abs(grav[i, j]))
         g_sum += gj
     m_min_diag = float(np.min(diag))
 
@@ -353,9 +351,7 @@ def compute_robot_constants(
         if v > best_kc:
             best_kc, q_kc = v, q
     q_kc, kc = _refine_max(lambda q: coriolis_bound_at(model, q), q_kc, best_kc)
-    _, max_c = _refine_max(
-        lambda q: float(np.max(np.abs(_coriolis_tensor(model, q)))), q_kc, max_c
-    )
+    _, max_c = _refine_max(lambda q: float(np.max(np.abs(_coriolis_tensor(model, q)))), q_kc, max_c)
 
     viscous = tuple(float(v) for v in getattr(model, "viscous", ()))
     return RobotConstants(
@@ -383,7 +379,7 @@ _CACHE: dict[str, RobotConstants] = {}
 
 
 def robot_constants(name: str = "cicese2") -> RobotConstants:
-    """Constants of a project robot, from its URDF via ``plant_fmu.model.load_robot``.
+    """Constants of a project robot, from its URDF via ``robot_models.model.load_robot``.
 
     Results are cached per process.
 
@@ -397,7 +393,7 @@ def robot_constants(name: str = "cicese2") -> RobotConstants:
     RobotConstants
     """
     if name not in _CACHE:
-        from plant_fmu.model import ROBOTS, load_robot
+        from robot_models.model import ROBOTS, load_robot
 
         if name not in ROBOTS:
             raise ParameterError(f"robot must be one of {', '.join(ROBOTS)}; got robot={name!r}")
@@ -405,9 +401,7 @@ def robot_constants(name: str = "cicese2") -> RobotConstants:
     return _CACHE[name]
 
 
-def trajectory_constants(
-    horizon: float = 30.0, definition: str = "sup"
-) -> dict[str, float | str]:
+def trajectory_constants(horizon: float = 30.0, definition: str = "sup") -> dict[str, float | str]:
     """``||q̇d||_M`` and ``||q̈d||_M`` of the SOF-PD paper's Table 3 trajectory.
 
     Parameters

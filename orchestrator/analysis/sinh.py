@@ -23,7 +23,6 @@ lambda_max{B})``, which :func:`sinh_certificate` reports as ``Q_from_20``.
 reports whether the resulting gain bounds satisfy (11) and (23).
 """
 
-
 from __future__ import annotations
 
 import math
@@ -95,7 +94,9 @@ class SinhBoundInputs:
             raise ParameterError(
                 f"b_min must be <= b_max; got b_min={self.b_min:g}, b_max={self.b_max:g}"
             )
-        check_less("lambda_min_M", self.lambda_min_M, "lambda_max_M", self.lambda_max_M * (1 + 1e-15))
+        check_less(
+            "lambda_min_M", self.lambda_min_M, "lambda_max_M", self.lambda_max_M * (1 + 1e-15)
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """Return a JSON-ready dictionary."""
@@ -302,7 +303,7 @@ def sinh_designed_gains_check(
     """
     from controller_fmu import gain_design
     from orchestrator.analysis.robot_constants import robot_constants
-    from plant_fmu.model import load_robot
+    from robot_models.model import load_robot
 
     if shape not in ("pd", "sinh"):
         raise ParameterError(f"shape must be one of 'pd', 'sinh'; got shape={shape!r}")

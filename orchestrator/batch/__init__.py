@@ -11,7 +11,7 @@
 * :mod:`~orchestrator.batch.cli` -- ``sweep_cli``.
 
 May import: ``orchestrator.studies`` (an experiment, its runs and metrics), the
-engine (``orchestrator.master``, ``.progress``), ``orchestrator.tomlcheck`` and
+engine (``orchestrator.engine.master``, ``.progress``), ``orchestrator.tomlcheck`` and
 ``vargain``.  Must not import ``orchestrator.analysis``; nothing in studies or
 the engine imports batch.
 """

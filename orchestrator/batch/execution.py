@@ -3,7 +3,7 @@
 Execution: every run is a task on a Dask cluster of worker *processes* with
 one thread each (pythonfmu FMUs run Python inside the host process and hold
 state, so two tasks must never share an FMU instance).  Each worker keeps its
-loaded :class:`~orchestrator.master.System` per (experiment, run, stop time)
+loaded :class:`~orchestrator.engine.master.System` per (experiment, run, stop time)
 in a module-global cache and reuses it through ``System.run`` (which resets
 the FMUs), so FMUs are extracted and instantiated once per worker.
 """
@@ -76,7 +76,7 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
         The result row; with ``traces`` a ``_trace`` entry holding the
         recorded arrays.
     """
-    from orchestrator.master import System
+    from orchestrator.engine.master import System
     from orchestrator.studies.metrics import run_metrics
     from orchestrator.studies.runs import system_spec
 
@@ -402,7 +402,7 @@ def _execute(
         futures[fut] = r
     bar = None
     if progress:
-        from orchestrator.progress import Progress
+        from orchestrator.engine.progress import Progress
 
         bar = Progress(f"sweep {spec.name}", len(todo), "run", line_per_update=True)
         if rows:

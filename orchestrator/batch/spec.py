@@ -637,7 +637,7 @@ def expand(spec: SweepSpec) -> list[dict[str, Any]]:
         ``run_id`` (``"r00042-sofpd"``), ``point`` (index), ``run`` (controller
         run name), ``values`` (``{target: value}``) and ``overrides``
         (``{"plant": {...}, "controller": {...}, "reference": {...}}``, the
-        form :meth:`System.run <orchestrator.master.System.run>` takes).
+        form :meth:`System.run <orchestrator.engine.master.System.run>` takes).
     """
     width = max(5, len(str(max(len(points(spec)) - 1, 0))))
     out = []

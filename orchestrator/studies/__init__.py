@@ -7,13 +7,13 @@
 * :mod:`~orchestrator.studies.metrics` -- L2 norms, tracking errors and the
   ``summary.json`` entry of a run (``run_metrics``);
 * :mod:`~orchestrator.studies.robots` -- robot names, joint counts and torque
-  limits, read from the robot models (``plant_fmu.model``);
+  limits, read from the robot models (``robot_models.model``);
 * :mod:`~orchestrator.studies.runs` -- ``system_spec``, ``run_experiment``,
   ``run_ssp`` and the ``vargain run`` command;
 * :mod:`~orchestrator.studies.report` -- figures and ``report.md``.
 
-May import: the engine (``orchestrator.master``, ``.ssp``, ``.progress``),
+May import: the engine (``orchestrator.engine.master``, ``.ssp``, ``.progress``),
 ``orchestrator.tomlcheck``, ``vargain`` and the robot/reference cores
-(``plant_fmu.model``, ``reference_fmu.references``).  Must not import
+(``robot_models.model``, ``reference_fmu.references``).  Must not import
 ``orchestrator.batch`` or ``orchestrator.analysis``.
 """

@@ -277,7 +277,7 @@ def experiment_from_dict(data: dict[str, Any], source: str = "") -> Experiment:
         record=tuple(record),
         source=source,
     )
-    from orchestrator.master import Connection
+    from orchestrator.engine.master import Connection
 
     for text in exp.expanded_connections():
         c = Connection.parse(text)

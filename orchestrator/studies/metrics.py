@@ -22,7 +22,7 @@ import numpy as np
 from orchestrator.studies.robots import torque_limits
 
 if TYPE_CHECKING:
-    from orchestrator.master import SimulationResult
+    from orchestrator.engine.master import SimulationResult
     from orchestrator.studies.experiments import Experiment
 
 

@@ -1,6 +1,6 @@
 """The robot facts a study needs, read from the robot models (one source).
 
-Robot names, joint counts and torque limits come from ``plant_fmu.model`` (the
+Robot names, joint counts and torque limits come from ``robot_models.model`` (the
 URDF files the plant FMUs ship), never from a table kept here.  The robot
 module (which imports pinocchio) is loaded on first use, so loading an
 experiment list stays cheap.
@@ -12,8 +12,8 @@ import functools
 
 
 def robot_names() -> tuple[str, ...]:
-    """The robots an experiment may name (``plant_fmu.model.ROBOTS``)."""
-    from plant_fmu.model import ROBOTS
+    """The robots an experiment may name (``robot_models.model.ROBOTS``)."""
+    from robot_models.model import ROBOTS
 
     return ROBOTS
 
@@ -21,7 +21,7 @@ def robot_names() -> tuple[str, ...]:
 @functools.cache
 def joint_count(robot: str) -> int:
     """Number of actuated joints of ``robot``, from its URDF."""
-    from plant_fmu.model import robot_dof
+    from robot_models.model import robot_dof
 
     return robot_dof(robot)
 
@@ -29,6 +29,6 @@ def joint_count(robot: str) -> int:
 @functools.cache
 def torque_limits(robot: str) -> tuple[float, ...]:
     """Actuator torque limits ``tau_max`` of ``robot`` (N m), from its URDF."""
-    from plant_fmu.model import load_robot
+    from robot_models.model import load_robot
 
     return tuple(float(x) for x in load_robot(robot).tau_max)

@@ -28,7 +28,13 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.master import Component, SimulationResult, System, SystemSpec, connections_from
+from orchestrator.engine.master import (
+    Component,
+    SimulationResult,
+    System,
+    SystemSpec,
+    connections_from,
+)
 from orchestrator.studies.claims import check_claims
 from orchestrator.studies.experiments import Experiment, load_experiment
 from orchestrator.studies.metrics import l2_norm, l2_per_joint, run_metrics, tracking_error
@@ -52,7 +58,7 @@ def resolve_fmu(name: str, fmu_dir: Path) -> Path:
         if not path.is_file():
             raise ConfigurationError(f"FMU file {path} does not exist")
         return path
-    from vargain.build import build_all, spec_by_name
+    from orchestrator.fmu_build import build_all, spec_by_name
 
     try:
         spec_by_name(name)
@@ -110,7 +116,7 @@ def write_csv(path: Path, exp: Experiment, result: SimulationResult) -> None:
 
 class _Progress:
     def __init__(self, label: str, total: float, quiet: bool) -> None:
-        from orchestrator.progress import Progress
+        from orchestrator.engine.progress import Progress
 
         self.bar = None
         if not quiet:
@@ -256,7 +262,7 @@ def run_ssp(
     (``completed``, ``error`` and, when the package has the vargain component
     names ``reference``/``plant``/``controller``, the tracking-error L2 norm).
     """
-    from orchestrator.ssp import load_ssp_as_spec
+    from orchestrator.engine.ssp import load_ssp_as_spec
 
     loaded = load_ssp_as_spec(path, mode=mode)
     stop = loaded.stop_time if stop_time is None else float(stop_time)

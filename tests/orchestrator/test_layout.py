@@ -1,6 +1,7 @@
 """Package layout (docs/architecture.md): the import graph of ``orchestrator.*``
 is acyclic and its dependencies point one way (batch -> studies -> engine;
-analysis -> robot/law cores only); the FMU packages never import host tooling.
+engine and build import no other orchestrator package; analysis -> robot/law
+cores only); the FMU packages never import host tooling.
 
 The graph is built with :mod:`ast` from the source files, counting every import
 (module level and inside functions) except those under ``if TYPE_CHECKING:``.
@@ -15,15 +16,16 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
-#: Engine modules (they move to ``orchestrator/engine/`` in phase 2).
+#: The co-simulation engine and the FMU build: they import no other orchestrator package.
 ENGINE = {
-    "orchestrator.master",
-    "orchestrator.ssp",
-    "orchestrator.interop",
-    "orchestrator.extraction",
-    "orchestrator.progress",
-    "orchestrator.bench",
+    "orchestrator.engine",
+    "orchestrator.engine.master",
+    "orchestrator.engine.ssp",
+    "orchestrator.engine.interop",
+    "orchestrator.engine.extraction",
+    "orchestrator.engine.progress",
 }
+BUILD = {"orchestrator.fmu_build", "orchestrator.fmu_build.fmus", "orchestrator.fmu_build.native"}
 #: Re-export modules kept at the old paths; the new packages must not use them.
 SHIMS = {
     "orchestrator.experiments",
@@ -34,18 +36,13 @@ SHIMS = {
     "orchestrator.bounds",
     "orchestrator.robot_constants",
     "orchestrator.bounds_cli",
+    "orchestrator.master",
+    "orchestrator.ssp",
+    "orchestrator.interop",
 }
-#: Engine -> studies imports that phase 2 removes (lazy imports inside functions
-#: of files other engineers own during phase 1).  No others may appear.
-PHASE2_BACK_EDGES = {
-    ("orchestrator.ssp", "orchestrator.runner"),  # export_ssp: system_spec
-    ("orchestrator.ssp", "orchestrator.experiments"),  # export_ssp: load_experiment
-    ("orchestrator.bench", "orchestrator.runner"),  # _spec: system_spec
-    ("orchestrator.bench", "orchestrator.experiments"),  # _spec: load_experiment
-}
-FMU_PACKAGES = ("vargain", "plant_fmu", "controller_fmu", "reference_fmu")
-#: Host tooling that still lives in ``vargain/`` until phase 2.
-FMU_PACKAGE_HOST_TOOLING = {"vargain.cli"}
+PHASE2_BACK_EDGES: set[tuple[str, str]] = set()  # none left
+FMU_PACKAGES = ("vargain", "robot_models", "plant_fmu", "controller_fmu", "reference_fmu")
+FMU_PACKAGE_HOST_TOOLING: set[str] = set()
 
 
 def _module_name(path: Path) -> str:
@@ -89,8 +86,7 @@ def import_graph(package: str = "orchestrator") -> dict[str, set[str]]:
     """``module -> modules of the same package it imports``."""
     files = {_module_name(p): p for p in (ROOT / package).rglob("*.py")}
     return {
-        mod: {m for m in imports_of(path) if m in files and m != mod}
-        for mod, path in files.items()
+        mod: {m for m in imports_of(path) if m in files and m != mod} for mod, path in files.items()
     }
 
 
@@ -129,21 +125,26 @@ def graph() -> dict[str, set[str]]:
 def test_the_graph_sees_the_packages(graph: dict[str, set[str]]) -> None:
     assert "orchestrator.studies.runs" in graph and "orchestrator.batch.execution" in graph
     assert "orchestrator.studies.metrics" in graph["orchestrator.studies.report"]
-    assert "orchestrator.master" in graph["orchestrator.studies.runs"]
+    assert "orchestrator.engine.master" in graph["orchestrator.studies.runs"]
 
 
 def test_no_import_cycles(graph: dict[str, set[str]]) -> None:
     assert find_cycle(_without(graph, PHASE2_BACK_EDGES)) is None
 
 
-def test_only_the_known_engine_back_edges_remain(graph: dict[str, set[str]]) -> None:
-    back = {
-        (a, b)
-        for a in ENGINE
+@pytest.mark.parametrize("layer", ["engine", "build"])
+def test_engine_and_build_import_no_other_orchestrator_package(
+    graph: dict[str, set[str]], layer: str
+) -> None:
+    own = ENGINE if layer == "engine" else BUILD
+    assert own <= set(graph)
+    out = {
+        f"{a} -> {b}"
+        for a in own
         for b in graph.get(a, ())
-        if b not in ENGINE and b.startswith("orchestrator.")
+        if b not in own and b.startswith("orchestrator.")
     }
-    assert back <= PHASE2_BACK_EDGES
+    assert out == set()
 
 
 def test_the_cycle_check_catches_runner_and_report_importing_each_other(

@@ -1,4 +1,4 @@
-"""Tests of plant_fmu.model against the closed form of robots.md (tests/plant_fmu/plant_oracle.py)."""
+"""Tests of robot_models.model against the closed form of robots.md (tests/plant_fmu/plant_oracle.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pinocchio as pin
 import plant_oracle as o
 import pytest
 
-from plant_fmu.model import ROBOTS, load_robot, robot_dof, urdf_path
+from robot_models.model import ROBOTS, load_robot, robot_dof, urdf_path
 from vargain.errors import ParameterError
 
 N_RANDOM = 1000
@@ -100,9 +100,7 @@ def test_rotradi3_structure(rotradi3):
         np.testing.assert_array_equal(M, M.T)
         assert np.linalg.eigvalsh(M).min() > 0.0
         eps = 1e-6
-        Mdot = (rotradi3.mass_matrix(q + eps * dq) - rotradi3.mass_matrix(q - eps * dq)) / (
-            2 * eps
-        )
+        Mdot = (rotradi3.mass_matrix(q + eps * dq) - rotradi3.mass_matrix(q - eps * dq)) / (2 * eps)
         S = Mdot - 2.0 * rotradi3.coriolis_matrix(q, dq)
         np.testing.assert_allclose(S, -S.T, atol=1e-7)
         g = rotradi3.gravity(q)

@@ -74,7 +74,7 @@ def test_exported_ssp_runs_in_fmpy_simulate_ssp_with_defaults(fmu_dir, tmp_path)
     from fmpy.ssp.simulation import simulate_ssp
 
     from orchestrator.experiments import load_experiment
-    from orchestrator.ssp import export_ssp
+    from orchestrator.studies.ssp_export import export_ssp
 
     ssp = export_ssp(load_experiment("sofpd-vs-pd"), "sofpd", tmp_path / "s.ssp", fmu_dir)
     res = simulate_ssp(str(ssp))
@@ -145,7 +145,7 @@ def test_each_fmu_needs_exactly_what_its_requirements_list(fmu_dir) -> None:
     An FMU that lists pin must fail ``fmi2Instantiate`` naming the package and
     the install command (fmpy: "Failed to instantiate model").
     """
-    from vargain.build import fmu_specs
+    from orchestrator.fmu_build import fmu_specs
 
     paths = [str(fmu_dir / f"{s.name}.fmu") for s in fmu_specs()]
     got = _run_without_pinocchio([(p, {}) for p in paths])

@@ -113,7 +113,7 @@ def test_cicese2_values_and_paper_comparison(urdf_constants) -> None:
 
 
 def test_urdf_model_agrees_with_closed_form(urdf_constants) -> None:
-    from plant_fmu.model import load_robot
+    from robot_models.model import load_robot
 
     robot = load_robot("cicese2")
     cf = ClosedFormCicese2()
@@ -121,7 +121,9 @@ def test_urdf_model_agrees_with_closed_form(urdf_constants) -> None:
     for _ in range(10):
         q, dq = rng.uniform(-3, 3, 2), rng.uniform(-2, 2, 2)
         np.testing.assert_allclose(robot.mass_matrix(q), cf.mass_matrix(q), atol=1e-9)
-        np.testing.assert_allclose(robot.coriolis_matrix(q, dq), cf.coriolis_matrix(q, dq), atol=1e-9)
+        np.testing.assert_allclose(
+            robot.coriolis_matrix(q, dq), cf.coriolis_matrix(q, dq), atol=1e-9
+        )
         np.testing.assert_allclose(robot.gravity(q), cf.gravity(q), atol=1e-9)
 
 

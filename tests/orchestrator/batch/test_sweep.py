@@ -319,7 +319,7 @@ def test_sweep_end_to_end_on_dask_with_a_failing_run(
 ) -> None:
     """6 runs on 2 worker processes; the k_pu < k_pl points fail, the others succeed;
     a run inside the sweep equals the same run done alone, bit for bit."""
-    from orchestrator.master import System
+    from orchestrator.engine.master import System
     from orchestrator.studies.metrics import run_metrics
     from orchestrator.studies.runs import run_experiment, system_spec
 
@@ -448,7 +448,7 @@ def test_killed_cli_sweep_resumes_without_redoing_recorded_runs(
     cmd = [
         sys.executable,
         "-m",
-        "vargain.cli",
+        "orchestrator.cli",
         "sweep",
         str(spec_path),
         "--out",
@@ -517,7 +517,7 @@ def test_ctrl_c_keeps_the_rows_written_so_far(fmu_dir: Path, tmp_path: Path) -> 
         ),
     )
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "vargain.cli", "sweep", str(spec_path), "--out", str(out)]
+    cmd = [sys.executable, "-m", "orchestrator.cli", "sweep", str(spec_path), "--out", str(out)]
     cmd += ["--fmus", str(fmu_dir), "--workers", "2", "--quiet"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rows_path = out / "rows.jsonl"

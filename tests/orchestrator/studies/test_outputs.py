@@ -10,9 +10,9 @@ import sys
 import numpy as np
 import pytest
 
+from orchestrator.cli import main
 from orchestrator.studies import runs as runner
 from orchestrator.studies.experiments import load_experiment
-from vargain.cli import main
 from vargain.errors import OutputError
 
 pytestmark = pytest.mark.fmu
@@ -72,7 +72,7 @@ def test_runs_are_bit_identical_across_processes(tmp_path, fmu_dir):
             [
                 sys.executable,
                 "-m",
-                "vargain.cli",
+                "orchestrator.cli",
                 "run",
                 "regulation",
                 "--out",

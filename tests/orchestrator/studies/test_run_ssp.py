@@ -11,7 +11,7 @@ pytestmark = pytest.mark.fmu
 
 
 def test_exported_ssp_reproduces_the_experiment_run(tmp_path, fmu_dir):
-    from orchestrator.ssp import export_ssp
+    from orchestrator.studies.ssp_export import export_ssp
 
     exp = load_experiment("sofpd-vs-pd")
     ssp = tmp_path / "sofpd.ssp"

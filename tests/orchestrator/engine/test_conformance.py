@@ -34,7 +34,7 @@ def with_initial_transfer(spec):
     embedded FMU's outputs after initialization and feeds them to the linked
     inputs); our ``jacobi`` mode and libcosim step from the inputs' start values.
     """
-    from orchestrator.master import System
+    from orchestrator.engine.master import System
 
     starts: dict[str, dict[str, float]] = {c.name: dict(c.parameters) for c in spec.components}
     with System(replace(spec, mode="jacobi")) as system:
@@ -56,8 +56,8 @@ def with_initial_transfer(spec):
 def test_fmu_container_in_fmpy_is_jacobi_after_one_initial_transfer(
     fmu_dir: Path, tmp_path: Path, experiment: str, run: str
 ) -> None:
-    from orchestrator.interop import build_container, run_container_fmpy
-    from orchestrator.master import simulate
+    from orchestrator.engine.interop import build_container, run_container_fmpy
+    from orchestrator.engine.master import simulate
 
     spec = _spec(fmu_dir, experiment, run)
     fmu = build_container(spec, tmp_path / "container.fmu")
@@ -80,7 +80,7 @@ def test_fmu_container_in_fmpy_is_jacobi_after_one_initial_transfer(
 @pytest.mark.slow
 def test_fmu_container_with_fmpy_defaults_runs_full_length(fmu_dir: Path, tmp_path: Path) -> None:
     """fmpy's default output interval (5 ms for 5 s): the container steps 2.5 ms inside."""
-    from orchestrator.interop import build_container, run_container_fmpy
+    from orchestrator.engine.interop import build_container, run_container_fmpy
 
     spec = _spec(fmu_dir)
     fmu = build_container(spec, tmp_path / "container.fmu")

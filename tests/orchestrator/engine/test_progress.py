@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.progress import Progress
+from orchestrator.engine.progress import Progress
 
 
 class _Tty(io.StringIO):
@@ -62,7 +62,7 @@ def test_vargain_run_into_a_log_file_writes_one_line_per_run(fmu_dir: Path, tmp_
             [
                 sys.executable,
                 "-m",
-                "vargain.cli",
+                "orchestrator.cli",
                 "run",
                 "regulation",
                 "--fmus",

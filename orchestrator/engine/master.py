@@ -57,7 +57,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from orchestrator import extraction
+from orchestrator.engine import extraction
 from vargain.errors import ConfigurationError, SimulationError
 
 _CONNECTION_RE = re.compile(

@@ -37,7 +37,10 @@ def stock_library() -> Path:
 
     return (
         Path(pythonfmu.__file__).resolve().parent
-        / "resources" / "binaries" / PLATFORM / STOCK_LIBRARY
+        / "resources"
+        / "binaries"
+        / PLATFORM
+        / STOCK_LIBRARY
     )
 
 

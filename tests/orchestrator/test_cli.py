@@ -8,12 +8,12 @@ import sys
 
 import pytest
 
-from vargain.cli import main
+from orchestrator.cli import main
 
 
 def _run(*args: str, cwd=None) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "vargain.cli", *args],
+        [sys.executable, "-m", "orchestrator.cli", *args],
         capture_output=True,
         text=True,
         cwd=cwd,

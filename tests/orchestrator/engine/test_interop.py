@@ -1,7 +1,7 @@
 """vargain FMUs on other masters: libcosim (libcosimpy) and fmpy's SSP master.
 
 Every libcosim or fmpy-SSP run happens in a child process
-(:func:`orchestrator.interop.run_isolated`): pythonfmu FMUs share the host's
+(:func:`orchestrator.engine.interop.run_isolated`): pythonfmu FMUs share the host's
 interpreter, and a master that deletes an FMU's unzip folder (libcosim and
 fmpy's SSP master both do) would break later FMUs of this test process that
 import the same module names.  See ``docs/interop.md`` for the relationships
@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 
 from orchestrator import interop
-from orchestrator.master import simulate
-from orchestrator.ssp import export_ssp
+from orchestrator.engine.master import simulate
 from orchestrator.studies.experiments import ComponentSpec, load_experiment
 from orchestrator.studies.runs import system_spec
+from orchestrator.studies.ssp_export import export_ssp
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 RUNS = [("sofpd-vs-pd", r) for r in ("sofpd", "pd")] + [
     ("regulation", r) for r in ("pd", "pid", "tanh", "pdv", "sinhv")
 ]
@@ -320,7 +320,7 @@ def test_c_host_needs_ld_preload(fmu_dir: Path, tmp_path: Path) -> None:
     """A pure C host cannot instantiate the FMU without libpython preloaded; with it, it works.
 
     Without it, fmi2Instantiate returns NULL and says why through the host's
-    logger (tests/vargain/test_native.py checks the message and the clean exit).
+    logger (tests/orchestrator/fmu_build/test_native.py checks the message and the clean exit).
     """
     import os
     import sysconfig

@@ -1,6 +1,6 @@
 """Extracted FMU folders, shared within a process and removed when unused.
 
-A :class:`~orchestrator.master.System` needs each FMU unzipped while its
+A :class:`~orchestrator.engine.master.System` needs each FMU unzipped while its
 instances live.  :func:`acquire` extracts an FMU into
 ``<tempdir>/vargain-<pid>-<sha256 prefix>`` (or reuses that folder when another
 system of the process holds it), :func:`release` removes the folder when its

@@ -2,7 +2,7 @@
 
 The robots and every number used here are specified in
 ``/work/shared/reference/robots.md``; the physical parameters live in ONE file per
-robot, ``plant_fmu/robots/<name>.urdf``:
+robot, ``robot_models/robots/<name>.urdf``:
 
 * link masses, centres of mass and inertias are read by pinocchio;
 * joint friction (``<dynamics damping="fv" friction="fc">``) and actuator limits
@@ -64,7 +64,7 @@ def urdf_path(name: str) -> Path:
     Returns
     -------
     pathlib.Path
-        ``plant_fmu/robots/<name>.urdf``.
+        ``robot_models/robots/<name>.urdf``.
 
     Raises
     ------
@@ -306,7 +306,9 @@ class RobotModel:
         """
         return pin.aba(self.pin_model, self._data, q, dq, tau)
 
-    def forward_dynamics_function(self) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    def forward_dynamics_function(
+        self,
+    ) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
         """:meth:`forward_dynamics` as ``pinocchio.aba`` bound to this model and its data.
 
         The same call without the Python frame of the method, for hot loops (the

@@ -59,7 +59,7 @@ def test_random_valid_experiment_files_round_trip(tmp_path_factory, data):
 def test_500_instantiate_free_cycles_leak_nothing_measurable(fmu_dir, name):
     import psutil
 
-    from orchestrator.master import Component, LoadedFmu
+    from orchestrator.engine.master import Component, LoadedFmu
 
     proc = psutil.Process()
     fmu = LoadedFmu(Component("x", fmu_dir / f"{name}.fmu"))

@@ -1,6 +1,6 @@
 """Run vargain systems on other co-simulation masters: libcosim and fmpy's SSP master.
 
-Everything here returns an :class:`~orchestrator.master.SimulationResult`
+Everything here returns an :class:`~orchestrator.engine.master.SimulationResult`
 with the signal names of our own master (``component.variable``), so results
 compare column by column.  See ``docs/interop.md`` for how these masters step
 and how their traces relate to ours (summary: libcosim's fixed-step algorithm
@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.master import SimulationResult, SystemSpec
+from orchestrator.engine.master import SimulationResult, SystemSpec
 from vargain.errors import ConfigurationError, SimulationError
 
 NS_PER_S = 1_000_000_000
@@ -82,7 +82,7 @@ _CHILD = (
 def run_isolated(
     name: str, *args: Any, log_level: str = "warning", timeout: float = 600.0, **kwargs: Any
 ) -> Isolated:
-    """Call ``orchestrator.interop.<name>(*args, **kwargs)`` in a fresh Python process.
+    """Call ``orchestrator.engine.interop.<name>(*args, **kwargs)`` in a fresh Python process.
 
     Why: pythonfmu FMUs run in the host's interpreter, and every vargain FMU
     ships modules of the same names (``vargain``, ``plant_fmu`` ...): the
@@ -276,7 +276,7 @@ def run_libcosim_ssp(
         Default: the DefaultExperiment's stop time.
     signals : list of str, optional
         ``component.variable`` to record (default: the columns our master
-        records for the same package, see :func:`orchestrator.ssp.load_ssp_as_spec`).
+        records for the same package, see :func:`orchestrator.engine.ssp.load_ssp_as_spec`).
     step_size : float, optional
         Only used to check libcosim's step: by default the step read from the
         OSP ``FixedStepAlgorithm`` annotation must be the one libcosim applies.
@@ -287,7 +287,7 @@ def run_libcosim_ssp(
         Row k holds the outputs after k steps, at t_k = k h (row 0: after
         initialization), like our master.
     """
-    from orchestrator.ssp import load_ssp_as_spec
+    from orchestrator.engine.ssp import load_ssp_as_spec
 
     execution_mod = _libcosimpy()
     loaded = load_ssp_as_spec(ssp)
@@ -327,7 +327,7 @@ def run_libcosim_spec(
     Returns
     -------
     SimulationResult
-        Same columns and row convention as :func:`orchestrator.master.simulate`.
+        Same columns and row convention as :func:`orchestrator.engine.master.simulate`.
     """
     from fmpy import read_model_description
 
@@ -416,7 +416,7 @@ def run_fmpy_ssp(
 
     fmpy's master ignores the package's parameter bindings, its
     DefaultExperiment and the step annotation, so they are read here
-    (:func:`orchestrator.ssp.load_ssp_as_spec`) and passed explicitly.
+    (:func:`orchestrator.engine.ssp.load_ssp_as_spec`) and passed explicitly.
 
     Parameters
     ----------
@@ -437,7 +437,7 @@ def run_fmpy_ssp(
     import fmpy.ssp.simulation as fsim
     from fmpy.ssp.ssd import Parameter, ParameterSet
 
-    from orchestrator.ssp import load_ssp_as_spec
+    from orchestrator.engine.ssp import load_ssp_as_spec
 
     loaded = load_ssp_as_spec(ssp)
     h = float(step_size or loaded.step_size)

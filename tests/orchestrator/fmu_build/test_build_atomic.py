@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from vargain import build
+from orchestrator.fmu_build import fmus as build
 
 NAME = "reference_setpoint2"
 
@@ -127,7 +127,7 @@ def test_two_runs_sharing_an_empty_fmu_folder_both_succeed(tmp_path: Path) -> No
     cmd = [
         sys.executable,
         "-m",
-        "vargain.cli",
+        "orchestrator.cli",
         "run",
         "regulation",
         "--fmus",

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import extraction
+from orchestrator.engine import extraction
 from vargain.errors import ConfigurationError
 
 
@@ -26,7 +26,7 @@ def _leftovers() -> set[str]:
 
 @pytest.mark.fmu
 def test_a_run_leaves_no_extracted_folder(fmu_dir: Path) -> None:
-    from orchestrator.master import simulate
+    from orchestrator.engine.master import simulate
     from orchestrator.studies.experiments import load_experiment
     from orchestrator.studies.runs import system_spec
 
@@ -40,7 +40,7 @@ def test_a_run_leaves_no_extracted_folder(fmu_dir: Path) -> None:
 
 @pytest.mark.fmu
 def test_systems_alive_together_share_one_folder(fmu_dir: Path) -> None:
-    from orchestrator.master import System
+    from orchestrator.engine.master import System
     from orchestrator.studies.experiments import load_experiment
     from orchestrator.studies.runs import system_spec
 
@@ -59,7 +59,7 @@ def test_systems_alive_together_share_one_folder(fmu_dir: Path) -> None:
 def test_a_system_that_cannot_run_leaves_no_folder(fmu_dir: Path) -> None:
     from dataclasses import replace
 
-    from orchestrator.master import Connection, System
+    from orchestrator.engine.master import Connection, System
     from orchestrator.studies.experiments import load_experiment
     from orchestrator.studies.runs import system_spec
 
@@ -76,7 +76,7 @@ def test_a_system_that_cannot_run_leaves_no_folder(fmu_dir: Path) -> None:
 @pytest.mark.fmu
 def test_reextracting_reuses_the_loaded_binary(fmu_dir: Path) -> None:
     """Runs one after another load no new copy of the native libraries."""
-    from orchestrator.master import simulate
+    from orchestrator.engine.master import simulate
     from orchestrator.studies.experiments import load_experiment
     from orchestrator.studies.runs import system_spec
 

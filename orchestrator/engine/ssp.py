@@ -1,7 +1,7 @@
-"""System Structure Packages (SSP 1.0): export an experiment, run an ``.ssp``.
+"""System Structure Packages (SSP 1.0): write a system as an ``.ssp``, read one back.
 
-:func:`export_ssp` writes one controller run of an experiment as an SSP 1.0
-archive::
+:func:`write_ssp` writes a system as an SSP 1.0 archive (for one controller run
+of an experiment: :func:`orchestrator.studies.ssp_export.export_ssp`)::
 
     SystemStructure.ssd            the system (validates against SSP 1.0 XSD)
     resources/reference.fmu        the three FMUs, as built
@@ -40,7 +40,7 @@ The ``.ssd`` has
 
 :func:`load_ssp_as_spec` reads any such package (validating the ``.ssd``
 against the SSP 1.0 schema shipped with fmpy), extracts the FMUs and returns
-a :class:`~orchestrator.master.SystemSpec` for our own master.
+a :class:`~orchestrator.engine.master.SystemSpec` for our own master.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from orchestrator.master import Component, Connection, SystemSpec
+from orchestrator.engine.master import Component, Connection, SystemSpec
 from vargain.errors import ConfigurationError
 
 NS = {
@@ -267,32 +267,30 @@ def build_ssd(
     return root, parameter_sets
 
 
-def export_ssp(
-    exp: Any,
-    run_name: str,
+def write_ssp(
+    spec: SystemSpec,
     out_file: Path | str,
-    fmu_dir: Path | str,
     *,
-    stop_time: float | None = None,
-    mode: str | None = None,
+    name: str,
+    stop_time: float,
+    metadata: dict[str, str] | None = None,
 ) -> Path:
-    """Write one controller run of an experiment as an SSP 1.0 archive.
+    """Write a system as an SSP 1.0 archive (validated against the SSP XSDs).
 
     Parameters
     ----------
-    exp : Experiment
-        A loaded experiment (:func:`orchestrator.experiments.load_experiment`).
-    run_name : str
-        Which controller run (``exp.run_names()``).
+    spec : SystemSpec
+        The system: its FMUs go into ``resources/``, its parameters into one
+        ``.ssv`` per component.
     out_file : path
-        The ``.ssp`` file to write (parent folders are created).
-    fmu_dir : path
-        FMU folder; missing or stale FMUs are built there.
-    stop_time : float, optional
-        DefaultExperiment stop time, s (default: the experiment's).
-    mode : str, optional
-        Stepping mode recorded in the vargain annotation (default: the
-        experiment's); other tools ignore it.
+        The ``.ssp`` file to write (parent folders are created; written to a
+        ``.part`` file and renamed into place).
+    name : str
+        System name.
+    stop_time : float
+        DefaultExperiment stop time, s.
+    metadata : dict, optional
+        ``vargain`` annotation entries (experiment, run, robot).
 
     Returns
     -------
@@ -302,19 +300,12 @@ def export_ssp(
     Raises
     ------
     ConfigurationError
-        Unknown run, unknown parameter, or an ``.ssd`` that would not validate.
+        An ``.ssd`` or ``.ssv`` that would not validate.
     """
     from lxml import etree
 
-    from orchestrator.runner import system_spec
-
-    spec = system_spec(exp, run_name, Path(fmu_dir), mode=mode)
-    stop = float(exp.stop_time if stop_time is None else stop_time)
     root, parameter_sets = build_ssd(
-        spec,
-        name=f"{exp.name}-{run_name}",
-        stop_time=stop,
-        metadata={"experiment": exp.name, "run": run_name, "robot": exp.robot},
+        spec, name=name, stop_time=float(stop_time), metadata=metadata or {}
     )
     validate_xml(root, "SystemStructureDescription.xsd", what=SSD_NAME)
     for path, ps in parameter_sets.items():
@@ -335,29 +326,6 @@ def export_ssp(
             )
     tmp.replace(out)
     return out
-
-
-def export_ssp_cli(args: Any) -> int:
-    """``vargain export-ssp EXPERIMENT --out FILE [--controller RUN] [--fmus DIR]``."""
-    from orchestrator.experiments import load_experiment
-
-    exp = load_experiment(args.experiment)
-    if exp.include:
-        raise ConfigurationError(
-            f"experiment {exp.name} only includes others ({', '.join(exp.include)}); "
-            "export one of them"
-        )
-    run = args.controller
-    if run is None:
-        if len(exp.controllers) != 1:
-            raise ConfigurationError(
-                f"experiment {exp.name} has {len(exp.controllers)} controller runs; choose one "
-                f"with --controller ({', '.join(exp.run_names())})"
-            )
-        run = exp.controllers[0].name
-    path = export_ssp(exp, run, Path(args.out), Path(args.fmus))
-    print(path)
-    return 0
 
 
 # ---------------------------------------------------------------------- load

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.master import Component, Connection, System, SystemSpec, is_python_fmu
+from orchestrator.engine.master import Component, Connection, System, SystemSpec, is_python_fmu
 
 _C_SOURCE = r"""
 #include <stdlib.h>

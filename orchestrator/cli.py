@@ -26,7 +26,7 @@ DEFAULT_FMU_DIR = Path("fmus")
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    from vargain.build import build_all
+    from orchestrator.fmu_build import build_all
 
     paths = build_all(Path(args.out), args.fmu or None, force=args.force, progress=True)
     for p in paths:
@@ -64,7 +64,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_export_ssp(args: argparse.Namespace) -> int:
-    from orchestrator.ssp import export_ssp_cli
+    from orchestrator.studies.ssp_export import export_ssp_cli
 
     return export_ssp_cli(args)
 

@@ -1,4 +1,4 @@
-"""vargain's front library for pythonfmu's Linux binary (``vargain.native``).
+"""vargain's front library for pythonfmu's Linux binary (``orchestrator.fmu_build.native``).
 
 The stock pythonfmu 0.7 library corrupts the heap at process exit (a use-after-
 free in its teardown, docs/fmus.md "Native teardown").  These tests run the
@@ -18,7 +18,8 @@ from pathlib import Path
 import fmu_helpers
 import pytest
 
-from vargain import build, native
+from orchestrator.fmu_build import fmus as build
+from orchestrator.fmu_build import native
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux binaries")
 
@@ -194,7 +195,7 @@ import sys
 from pathlib import Path
 from orchestrator.experiments import load_experiment
 from orchestrator.runner import system_spec
-from orchestrator.master import simulate
+from orchestrator.engine.master import simulate
 spec = system_spec(load_experiment("sofpd-vs-pd"), "sofpd", Path(sys.argv[1]))
 r = simulate(spec, stop_time=0.05)
 print("rows", len(r.time), flush=True)

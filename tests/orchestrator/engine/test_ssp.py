@@ -1,4 +1,4 @@
-"""SSP 1.0 export and loading (orchestrator.ssp).
+"""SSP 1.0 export and loading (orchestrator.engine.ssp).
 
 The schemas in ``tests/data/ssp/`` are the normative SSP 1.0 XSD files of the
 Modelica Association Project SSP, as shipped by fmpy (``fmpy/ssp/schema``).
@@ -12,15 +12,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.master import simulate
-from orchestrator.ssp import NS, export_ssp, load_ssp_as_spec
+from orchestrator.engine.master import simulate
+from orchestrator.engine.ssp import NS, load_ssp_as_spec
 from orchestrator.studies.experiments import load_experiment
 from orchestrator.studies.runs import system_spec
+from orchestrator.studies.ssp_export import export_ssp
 from vargain.errors import ConfigurationError
 
 pytestmark = pytest.mark.fmu
 
-SCHEMAS = Path(__file__).resolve().parents[1] / "data" / "ssp"
+SCHEMAS = Path(__file__).resolve().parents[2] / "data" / "ssp"
 
 
 @pytest.fixture(scope="module")
@@ -236,7 +237,7 @@ def test_schema_violation_and_not_a_zip(sofpd_ssp: Path, tmp_path: Path) -> None
 
 # ---------------------------------------------------------------------- CLI
 def test_cli_export(fmu_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from vargain.cli import main
+    from orchestrator.cli import main
 
     out = tmp_path / "pd.ssp"
     rc = main(

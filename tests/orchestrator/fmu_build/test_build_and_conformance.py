@@ -1,7 +1,7 @@
 """Conformance of every built FMU (FMI 2.0 model description) and self-containment.
 
 Every claim is checked on the FMUs built by the session fixture ``fmu_dir``
-(``vargain.build.build_all(..., force=True)``), reading the archives directly
+(``orchestrator.fmu_build.build_all(..., force=True)``), reading the archives directly
 (zipfile + ElementTree) so that the oracle does not share code with the
 adapter that wrote them.
 """
@@ -20,10 +20,10 @@ from pathlib import Path
 
 import pytest
 
-from vargain.build import fmu_specs
+from orchestrator.fmu_build import fmu_specs
 
 ALL_FMUS = [s.name for s in fmu_specs()]
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 CONTROLLER_INPUTS = ("q", "dq", "qd", "dqd")
 STRUCTURED = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[\d+(,\d+)*\])?$")
 
@@ -52,9 +52,20 @@ def _kind(name: str) -> str:
 def test_all_fmus_built(fmu_dir: Path) -> None:
     assert sorted(p.stem for p in fmu_dir.glob("*.fmu")) == sorted(ALL_FMUS)
     assert set(ALL_FMUS) >= {
-        "plant_cicese2", "plant_rotradi3", "sofpd2", "pd2", "sofpd3", "pd3", "pdv3",
-        "sinhv3", "pid3", "tanh3", "reference_table3", "reference_setpoint2",
-        "reference_setpoint3", "reference_circle",
+        "plant_cicese2",
+        "plant_rotradi3",
+        "sofpd2",
+        "pd2",
+        "sofpd3",
+        "pd3",
+        "pdv3",
+        "sinhv3",
+        "pid3",
+        "tanh3",
+        "reference_table3",
+        "reference_setpoint2",
+        "reference_setpoint3",
+        "reference_circle",
     }
 
 
@@ -102,12 +113,19 @@ def test_units_on_every_real_input_output(
             assert real.get("unit") in declared
     # the physical signal units
     kind = _kind(name)
-    expected = {"plant": {"rad", "rad/s", "N.m"}, "controller": {"rad", "rad/s", "N.m"},
-                "reference": {"rad", "rad/s", "rad/s2"}}[kind]
+    expected = {
+        "plant": {"rad", "rad/s", "N.m"},
+        "controller": {"rad", "rad/s", "N.m"},
+        "reference": {"rad", "rad/s", "rad/s2"},
+    }[kind]
     assert expected <= used
     # SI decomposition of a few units (independent oracle)
-    si = {"rad": {"rad": "1"}, "rad/s": {"rad": "1", "s": "-1"},
-          "N.m": {"kg": "1", "m": "2", "s": "-2"}, "rad/s2": {"rad": "1", "s": "-2"}}
+    si = {
+        "rad": {"rad": "1"},
+        "rad/s": {"rad": "1", "s": "-1"},
+        "N.m": {"kg": "1", "m": "2", "s": "-2"},
+        "rad/s2": {"rad": "1", "s": "-2"},
+    }
     for unit in expected:
         assert dict(declared[unit].find("BaseUnit").attrib) == si[unit]
 
@@ -122,8 +140,9 @@ def test_default_experiment_naming_and_capabilities(fmu_dir: Path, name: str) ->
     assert len(names) == len(set(names))
     for n in names:
         assert STRUCTURED.match(n), n
-    signals = [sv.get("name") for sv in _variables(root)
-               if sv.get("causality") in ("input", "output")]
+    signals = [
+        sv.get("name") for sv in _variables(root) if sv.get("causality") in ("input", "output")
+    ]
     assert signals and all(re.fullmatch(r"[a-z_]+\[\d+\]", s) for s in signals)
     first = {"plant": "q[1]", "controller": "q[1]", "reference": "qd[1]"}[_kind(name)]
     assert first in names
@@ -162,9 +181,7 @@ def test_model_structure_dependencies(fmu_dir: Path, name: str) -> None:
     assert init is not None
     assert {int(u.get("index")) for u in init.findall("Unknown")} == outputs
     if kind == "plant":
-        assert not inputs or all(
-            by_index[i].get("name").startswith("tau[") for i in inputs
-        )
+        assert not inputs or all(by_index[i].get("name").startswith("tau[") for i in inputs)
     if kind == "reference":
         assert inputs == set()
 
@@ -174,8 +191,11 @@ def test_requirements_shipped(fmu_dir: Path, name: str) -> None:
     with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as zf:
         req = zf.read("resources/requirements.txt").decode()
         files = zf.namelist()
-    pkgs = {re.split(r"[<>=!~ ;\[]", line.strip())[0].lower()
-            for line in req.splitlines() if line.strip() and not line.startswith("#")}
+    pkgs = {
+        re.split(r"[<>=!~ ;\[]", line.strip())[0].lower()
+        for line in req.splitlines()
+        if line.strip() and not line.startswith("#")
+    }
     # exactly what the FMU imports with its default parameters: pinocchio for the
     # robot models (plants, and controllers whose default torque has g(q)); SOF-PD,
     # PD without gravity compensation (pd2) and the references need numpy only
@@ -286,8 +306,9 @@ _SUBPROCESS = textwrap.dedent(
         ("sofpd2", "controller_fmu", ["qd[1]", "qd[2]"]),
     ],
 )
-def test_fmu_is_self_contained(fmu_dir: Path, tmp_path: Path, name: str, package: str,
-                               inputs: list[str]) -> None:
+def test_fmu_is_self_contained(
+    fmu_dir: Path, tmp_path: Path, name: str, package: str, inputs: list[str]
+) -> None:
     import shutil
 
     dest = tmp_path / "isolated" / f"{name}.fmu"
@@ -298,7 +319,11 @@ def test_fmu_is_self_contained(fmu_dir: Path, tmp_path: Path, name: str, package
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     proc = subprocess.run(
         [sys.executable, str(script), str(REPO), str(dest), package, json.dumps(inputs)],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120,
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])

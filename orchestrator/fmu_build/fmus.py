@@ -24,7 +24,8 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from vargain import __version__, native
+import orchestrator.fmu_build.native as native
+from vargain import __version__
 
 #: (law, joint count) of every controller FMU.
 CONTROLLER_FMUS = (
@@ -83,7 +84,7 @@ def _controller(law: str, n: int) -> FmuSpec:
         base_module="controller_fmu.slave",
         base_class="ControllerSlave",
         attributes={"law_name": law, "n_joints": n},
-        packages=("vargain", "plant_fmu", "controller_fmu"),
+        packages=("vargain", "robot_models", "controller_fmu"),
         requirements=controller_requirements(law, n),
         description=f"{law} controller, {n} joints",
         options={"canHandleVariableCommunicationStepSize": False},
@@ -98,7 +99,7 @@ def fmu_specs() -> list[FmuSpec]:
             base_module="plant_fmu.slave",
             base_class="PlantSlave",
             attributes={"robot": robot},
-            packages=("vargain", "plant_fmu"),
+            packages=("vargain", "robot_models", "plant_fmu"),
             requirements=("numpy>=1.26", "pin>=3.0"),
             description=f"{robot} plant",
         )
@@ -200,7 +201,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path, *, shim: Path | None = None) -> Path
     The FMU is built in a temporary folder, checked (:func:`fmu_problem`) and
     renamed into place, so a reader never sees a half-written file and two
     processes building the same FMU both end with a complete one.  With ``shim``
-    (the compiled :mod:`vargain.native` front library) the Linux binary is the
+    (the compiled :mod:`orchestrator.fmu_build.native` front library) the Linux binary is the
     front library and the stock pythonfmu library sits beside it.
     """
     from pythonfmu.builder import FmuBuilder
@@ -302,7 +303,7 @@ def fmu_is_current(path: Path, spec: FmuSpec) -> bool:
 
 
 def front_library(tmpdir: Path) -> Path | None:
-    """Compile the :mod:`vargain.native` front library into ``tmpdir`` (None if impossible).
+    """Compile the :mod:`orchestrator.fmu_build.native` front library into ``tmpdir`` (None if impossible).
 
     Where it cannot be compiled (no C compiler, not Linux) a warning says so and
     the FMUs carry pythonfmu's stock binary, whose teardown can abort the host

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.master import (
+from orchestrator.engine.master import (
     Component,
     Connection,
     System,
@@ -159,7 +159,7 @@ def test_algebraic_loop_is_detected():
     between (no feedthrough) breaks it."""
     from types import SimpleNamespace
 
-    from orchestrator.master import find_algebraic_loop
+    from orchestrator.engine.master import find_algebraic_loop
 
     ft = {"y": {"u"}}
     fmus = {
