@@ -71,7 +71,7 @@ class Isolated:
 
 _CHILD = (
     "import pickle, sys\n"
-    "from orchestrator import interop\n"
+    "from orchestrator.engine import interop\n"
     "name, args, kwargs, level = pickle.load(open(sys.argv[1], 'rb'))\n"
     "interop.set_libcosim_log_level(level)\n"
     "value = getattr(interop, name)(*args, **kwargs)\n"

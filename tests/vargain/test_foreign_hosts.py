@@ -94,7 +94,7 @@ from fmpy import simulate_fmu
 
 assert "pinocchio" not in sys.modules
 ALLOWED = (set(sys.stdlib_module_names) | {m.split(".")[0] for m in sys.modules}
-           | {"vargain", "plant_fmu", "controller_fmu", "reference_fmu", "pythonfmu"})
+           | {"vargain", "robot_models", "plant_fmu", "controller_fmu", "reference_fmu", "pythonfmu"})
 refused = []
 
 class Blocker(importlib.abc.MetaPathFinder):

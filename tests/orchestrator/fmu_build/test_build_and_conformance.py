@@ -204,9 +204,10 @@ def test_requirements_shipped(fmu_dir: Path, name: str) -> None:
     assert pkgs == ({"numpy"} if numpy_only else {"numpy", "pin"})
     if name == "pd2":  # the optional requirement is named, as a comment
         assert "# pin>=3.0  -- only with gravity_compensation = true" in req
-    # whole packages (a partial copy first on sys.path would shadow the host's),
-    # and never the host-only orchestrator
-    assert "resources/vargain/fmi_adapter.py" in files and "resources/vargain/cli.py" in files
+    # whole packages (a partial copy first on sys.path would shadow the host's) that
+    # hold only what FMUs run (test_fmu_contents.py checks the closure), never the
+    # host-only orchestrator (CLI, build, front library)
+    assert "resources/vargain/fmi_adapter.py" in files and "resources/vargain/cli.py" not in files
     assert not any(f.startswith("resources/orchestrator/") for f in files)
 
 
