@@ -5,6 +5,7 @@
 ``vargain run EXP``    run an experiment and write its results (the main job)
 ``vargain bound ...``  stability certificates and gain-bound tuning
 ``vargain sweep SPEC`` parameter sweeps on Dask
+``vargain tune SPEC``  tune FMU parameters of one run with Optuna on Dask
 ``vargain export-ssp`` write an experiment as an SSP 1.0 package
 ``vargain bench``      benchmarks (not tests)
 
@@ -61,6 +62,12 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     from orchestrator.sweep import sweep_cli
 
     return sweep_cli(args)
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from orchestrator.tuning import tune_cli
+
+    return tune_cli(args)
 
 
 def _cmd_export_ssp(args: argparse.Namespace) -> int:
@@ -130,6 +137,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--traces", action="store_true", help="also write per-run traces")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser(
+        "tune", help="tune FMU parameters of one experiment run (Optuna on Dask)"
+    )
+    p.add_argument("spec", help="tuning TOML file or shipped spec name")
+    p.add_argument("--out", default=None, help="output folder (default: results/tunes/NAME/)")
+    p.add_argument(
+        "--trials", type=int, default=None, help="total finished trials (default: the spec's)"
+    )
+    p.add_argument("--fmus", default=str(DEFAULT_FMU_DIR))
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers", type=int, default=None, help="local worker processes (default: cores)"
+    )
+    where.add_argument(
+        "--scheduler", default=None, help="tcp://HOST:PORT of an existing Dask scheduler"
+    )
+    p.add_argument(
+        "--storage",
+        default=None,
+        help="Optuna storage URL (default: sqlite:///OUT/study.db)",
+    )
+    p.add_argument(
+        "--no-simulate",
+        action="store_true",
+        help="skip re-running the best point and the defaults for the figure",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("export-ssp", help="write an experiment as an SSP 1.0 package")
     p.add_argument("experiment")
