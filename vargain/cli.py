@@ -138,9 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_sweep)
 
-    p = sub.add_parser(
-        "tune", help="tune FMU parameters of one experiment run (Optuna on Dask)"
-    )
+    p = sub.add_parser("tune", help="tune FMU parameters of one experiment run (Optuna on Dask)")
     p.add_argument("spec", help="tuning TOML file or shipped spec name")
     p.add_argument("--out", default=None, help="output folder (default: results/tunes/NAME/)")
     p.add_argument(
