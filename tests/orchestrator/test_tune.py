@@ -218,13 +218,13 @@ def test_fmu_level_errors_come_before_any_trial(fmu_dir: Path, tmp_path: Path) -
     from orchestrator.tuning.study import run_tune, validate_against_fmus
 
     bad = tune_from_dict(
-        _spec(parameters=[{"target": "controller.Kq[1]", "low": 1.0, "high": 2.0}])
+        _spec(parameters=[{"target": "controller.Kp[9]", "low": 1.0, "high": 2.0}])
     )
     with pytest.raises(ConfigurationError) as info:
         run_tune(bad, tmp_path / "out", fmu_dir=fmu_dir, progress=False)
     msg = str(info.value)
-    assert msg.startswith("tune t: unknown parameter target 'controller.Kq[1]'")
-    assert "run 'pd' (pd3.fmu) has no variable 'Kq[1]'; did you mean Kp[1]" in msg
+    assert msg.startswith("tune t: unknown parameter target 'controller.Kp[9]'")
+    assert "run 'pd' (pd3.fmu) has no variable 'Kp[9]'; did you mean Kp[1]" in msg
     out = tune_from_dict(
         _spec(parameters=[{"target": "controller.kp[1]", "low": 1.0, "high": 2.0}])
     )
