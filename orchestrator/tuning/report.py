@@ -181,15 +181,27 @@ def plot_best_vs_default(
 
     plt = _plt()
     n = exp.n
-    fig, axes = plt.subplots(2, n, figsize=(4.2 * n, 6.2), sharex=True, squeeze=False)
-    for label, res, style in (("default", default, "--"), ("best", best, "-")):
-        if res is None or len(res.time) < 2:
-            continue
+    runs = [
+        (lab, r, st)
+        for lab, r, st in (("default", default, "--"), ("best", best, "-"))
+        if r is not None and len(r.time) >= 2
+    ]
+    gains = bool(runs) and all("controller.kp[1]" in r.names for _, r, _ in runs)
+    gains = gains and all("controller.kv[1]" in r.names for _, r, _ in runs)
+    rows = 4 if gains else 2
+    fig, axes = plt.subplots(rows, n, figsize=(4.2 * n, 3.1 * rows), sharex=True, squeeze=False)
+    for label, res, style in runs:
         e = tracking_error(exp, res)
         tau = res.signal("controller", "tau", n)
         for j in range(n):
             axes[0][j].plot(res.time, e[:, j], style, label=label)
             axes[1][j].plot(res.time, tau[:, j], style, label=label)
+        if gains:
+            kp = res.signal("controller", "kp", n)
+            kv = res.signal("controller", "kv", n)
+            for j in range(n):
+                axes[2][j].plot(res.time, kp[:, j], style, label=label)
+                axes[3][j].plot(res.time, kv[:, j], style, label=label)
     for j in range(n):
         lim = TAU_MAX[exp.robot][j]
         for s in (1, -1):
@@ -197,9 +209,12 @@ def plot_best_vs_default(
         axes[0][j].set_title(f"joint {j + 1}")
         axes[0][j].set_ylabel("tracking error q̃ [rad]")
         axes[1][j].set_ylabel("commanded τ [N m]")
-        axes[1][j].set_xlabel("time [s]")
-        for a in (axes[0][j], axes[1][j]):
-            a.grid(True, alpha=0.3)
+        if gains:
+            axes[2][j].set_ylabel("k_p")
+            axes[3][j].set_ylabel("k_v")
+        axes[rows - 1][j].set_xlabel("time [s]")
+        for i in range(rows):
+            axes[i][j].grid(True, alpha=0.3)
         axes[0][j].legend(fontsize=8)
     fig.suptitle(f"tune {spec.name}: best trial vs current defaults (τ limits dotted)")
     fig.tight_layout()
@@ -350,8 +365,9 @@ def _write_report(
             if k in m and f"`{k}`" != f"`{spec.objective}`":
                 lines.append(f"| `{k}` | {_fmt(dm.get(k))} | {_fmt(m.get(k))} |")
         for k in sorted(m):
-            if k.startswith("max_abs_tau_"):
-                lines.append(f"| `{k}` [N m] | {_fmt(dm.get(k))} | {_fmt(m.get(k))} |")
+            if k.startswith(("max_abs_tau_", "kp_final_", "kv_final_")):
+                unit = " [N m]" if k.startswith("max_abs_tau_") else ""
+                lines.append(f"| `{k}`{unit} | {_fmt(dm.get(k))} | {_fmt(m.get(k))} |")
         if default and default.get("feasible") is False:
             lines += ["", "The current defaults violate the constraints."]
         lines += [
