@@ -74,6 +74,7 @@ _TOP_KEYS = {
     "objective",
     "parameters",
     "constraints",
+    "start",
 }
 _PARAM_KEYS = {"target", "low", "high", "log", "integer", "step"}
 _OBJ_KEYS = {"metric", "direction"}
@@ -168,6 +169,7 @@ class TuneSpec:
     sampler: str = "tpe"
     trials: int = 50
     n_startup_trials: int | None = None
+    start: tuple[dict[str, Any], ...] = ()
     description: str = ""
     source: str = ""
 
@@ -184,6 +186,7 @@ class TuneSpec:
             "objective": {"metric": self.objective, "direction": self.direction},
             "parameters": [p.to_dict() for p in self.parameters],
             "constraints": [c.expr for c in self.constraints],
+            "start": [dict(p) for p in self.start],
         }
 
     @property
@@ -584,6 +587,7 @@ def tune_from_dict(data: dict[str, Any], source: str = "") -> TuneSpec:
             f"{_where(source, 'sampler')}: {sampler!r} does not take constraints in Optuna; "
             f"use one of {', '.join(CONSTRAINED_SAMPLERS)} or drop the [[constraints]]"
         )
+    start = _start_points(data.get("start", []), params, source)
     return TuneSpec(
         name=name,
         experiment=exp,
@@ -597,9 +601,40 @@ def tune_from_dict(data: dict[str, Any], source: str = "") -> TuneSpec:
         sampler=sampler,
         trials=trials,
         n_startup_trials=n_startup,
+        start=start,
         description=str(data.get("description", "")),
         source=source,
     )
+
+
+def _start_points(
+    data: Any, params: tuple[SearchParameter, ...], source: str
+) -> tuple[dict[str, Any], ...]:
+    """``start = [{target = value, ...}, ...]``: points enqueued as the first trials."""
+    where = _where(source, "start")
+    if not isinstance(data, list) or not all(isinstance(p, dict) for p in data):
+        raise ConfigurationError(
+            f"{where} must be a list of tables {{target = value}}; got {data!r}"
+        )
+    by_target = {p.target: p for p in params}
+    out = []
+    for i, point in enumerate(data):
+        clean: dict[str, Any] = {}
+        for target, value in point.items():
+            p = by_target.get(target)
+            if p is None:
+                raise ConfigurationError(
+                    f"{where}[{i}]: {target!r} is not a searched parameter; searched: "
+                    f"{', '.join(by_target)}"
+                )
+            v = _num(value, f"{where}[{i}].{target}", integer=p.integer)
+            if not p.low <= v <= p.high:
+                raise ConfigurationError(
+                    f"{where}[{i}]: {target} = {v:g} is outside its range [{p.low:g}, {p.high:g}]"
+                )
+            clean[target] = int(v) if p.integer else v
+        out.append(clean)
+    return tuple(out)
 
 
 def load_tune(path: str | Path) -> TuneSpec:

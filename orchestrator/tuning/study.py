@@ -244,6 +244,8 @@ def open_study(spec: TuneSpec, out_dir: Path, storage: str | None = None) -> Any
     if have is None:
         study.set_user_attr("spec_hash", spec.spec_hash)
         study.set_user_attr("constraint_labels", constraint_labels(spec))
+        for point in spec.start:  # the spec's start points are the first trials asked
+            study.enqueue_trial(point, skip_if_exists=True)
     elif have != spec.spec_hash:
         raise ConfigurationError(
             f"storage {url} holds a study {spec.name!r} of a different spec "
@@ -264,11 +266,14 @@ def finished_trials(study: Any) -> list[Any]:
 
 
 def _close_stale(study: Any) -> int:
-    """Trials left RUNNING/WAITING by a killed driver: FAIL with ``interrupted``."""
+    """Trials left RUNNING by a killed driver: FAIL with ``interrupted``.
+
+    (WAITING trials are the spec's enqueued start points: ``ask`` takes them.)
+    """
     optuna = _optuna()
     n = 0
     for t in study.get_trials(deepcopy=False):
-        if t.state in (optuna.trial.TrialState.RUNNING, optuna.trial.TrialState.WAITING):
+        if t.state == optuna.trial.TrialState.RUNNING:
             study._storage.set_trial_user_attr(t._trial_id, "interrupted", True)
             study.tell(t.number, state=optuna.trial.TrialState.FAIL)
             n += 1

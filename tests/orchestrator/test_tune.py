@@ -104,6 +104,11 @@ def _param(**kw: Any) -> list[dict[str, Any]]:
         ({"sampler": "cmaes"}, "'cmaes' does not take constraints in Optuna"),
         ({"sampler": "grid"}, "sampler must be one of tpe, random, cmaes, nsga2; got 'grid'"),
         ({"trials": 0}, "trials must be >= 1; got 0"),
+        (
+            {"start": [{"controller.Kp[1]": 50.0}]},
+            "start[0]: controller.Kp[1] = 50 is outside its range [5, 40]",
+        ),
+        ({"start": [{"controller.Ki[1]": 1.0}]}, "'controller.Ki[1]' is not a searched parameter"),
     ],
 )
 def test_bad_specs_are_rejected_naming_key_value_and_what_is_allowed(
@@ -335,6 +340,7 @@ def test_short_real_study_through_the_cli(fmu_dir: Path, tmp_path: Path) -> None
     data = _spec(
         name="cli",
         trials=6,
+        start=[{"controller.Kp[1]": 18.0, "controller.Kv[1]": 6.0}],
         constraints=[
             {"expr": "max_abs_tau[1] <= 40", "text": "a limit that Kp[1] > 25.5 breaks at t = 0"}
         ],
@@ -348,6 +354,7 @@ def test_short_real_study_through_the_cli(fmu_dir: Path, tmp_path: Path) -> None
     assert "best trial #" in proc.stdout
     rows = read_trials(out)
     assert len(rows) == 6 and [r["trial"] for r in rows] == list(range(6))
+    assert (rows[0]["controller.Kp[1]"], rows[0]["controller.Kv[1]"]) == (18.0, 6.0)  # start
     for r in rows:
         assert r["status"] in ("feasible", "infeasible")
         over = r["max_abs_tau_1"] > 40 + 1e-9
