@@ -295,10 +295,10 @@ def write_outputs(
             "paste into the experiment in place of its [[controllers]] entry (or rename it)"
         )
         (out_dir / "best.toml").write_text(fragment(spec, dict(best.params), header))
-    (out_dir / "best.json").write_text(json.dumps(summary, indent=2, allow_nan=True, default=str))
-    plot_history(spec, table, out_dir / "history.png")
     imp = importances(study)
     summary["importances"] = imp
+    (out_dir / "best.json").write_text(json.dumps(summary, indent=2, allow_nan=True, default=str))
+    plot_history(spec, table, out_dir / "history.png")
     plot_importances(imp, out_dir / "importances.png", spec.name)
     if simulate:
         plot_best_vs_default(spec, exp, best_res, def_res, out_dir / "best_vs_default.png")
