@@ -175,7 +175,7 @@ class TuneSpec:
 
     def to_dict(self) -> dict[str, Any]:
         """Canonical JSON-able form (what the spec hash covers; not ``trials`` or text)."""
-        return {
+        out = {
             "name": self.name,
             "experiment": experiment_to_dict(self.experiment),
             "run": self.run,
@@ -186,8 +186,10 @@ class TuneSpec:
             "objective": {"metric": self.objective, "direction": self.direction},
             "parameters": [p.to_dict() for p in self.parameters],
             "constraints": [c.expr for c in self.constraints],
-            "start": [dict(p) for p in self.start],
         }
+        if self.start:  # only when given: specs without start points keep their hash
+            out["start"] = [dict(p) for p in self.start]
+        return out
 
     @property
     def spec_hash(self) -> str:
