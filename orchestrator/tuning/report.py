@@ -23,6 +23,7 @@ from orchestrator.tuning.study import (
     _optuna,
     best_feasible,
     replace_run_params,
+    result_of,
     trial_table,
     write_trial_table,
 )
@@ -285,8 +286,10 @@ def write_outputs(
             "trial": best.number,
             "params": dict(best.params),
             "value": best.value,
-            "constraints": dict(zip(labels, best.user_attrs.get("constraints", []), strict=False)),
-            "metrics": best.user_attrs.get("metrics", {}),
+            "constraints": dict(
+                zip(labels, result_of(best).get("constraints") or [], strict=False)
+            ),
+            "metrics": result_of(best).get("metrics") or {},
         }
         header = (
             f"vargain tune {spec.name}: best feasible trial #{best.number} of {len(table)}\n"

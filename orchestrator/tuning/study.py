@@ -58,6 +58,8 @@ from orchestrator.tuning.spec import TuneSpec
 from vargain.errors import ConfigurationError
 
 STUDY_FILE = "study.db"
+#: Trials kept in flight per worker (constant liar covers the pending ones).
+IN_FLIGHT_PER_WORKER = 2
 
 
 # ---------------------------------------------------------------------- FMU checks
@@ -153,8 +155,24 @@ def _optuna() -> Any:
     return optuna
 
 
+_RESULT_KEYS = ("metrics", "worker_pid", "constraints", "feasible", "error")
+
+
+def result_of(trial: Any) -> dict[str, Any]:
+    """What a finished trial recorded: ``metrics``, ``worker_pid``, ``constraints``
+    (values, ``<= 0`` satisfied), ``feasible``, ``error``.
+
+    Stored as one user attribute ``result`` (one storage row per trial); studies
+    written before that keep the keys as separate user attributes.
+    """
+    res = trial.user_attrs.get("result")
+    if isinstance(res, dict):
+        return res
+    return {k: trial.user_attrs[k] for k in _RESULT_KEYS if k in trial.user_attrs}
+
+
 def _constraints_func(trial: Any) -> tuple[float, ...]:
-    return tuple(trial.user_attrs.get("constraints", ()))
+    return tuple(result_of(trial).get("constraints") or ())
 
 
 def _has_set_constraint() -> bool:
@@ -228,6 +246,32 @@ def _prepare_dir(spec: TuneSpec, out_dir: Path, storage: str) -> None:
     tmp.replace(meta_path)
 
 
+def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
+    cur = dbapi_conn.cursor()
+    cur.execute("PRAGMA journal_mode=WAL")
+    cur.execute("PRAGMA synchronous=NORMAL")
+    cur.close()
+
+
+def make_storage(url: str) -> Any:
+    """The Optuna storage for ``url``.
+
+    SQLite files get write-ahead logging with ``synchronous = NORMAL``: every
+    committed trial survives a killed or interrupted process (what resuming
+    needs), only an OS crash or power loss can take the last commits; it cuts
+    the driver's time per trial about threefold (no fsync per attribute).
+    """
+    optuna = _optuna()
+    if not url.startswith("sqlite:"):
+        return url
+    from sqlalchemy import event
+
+    storage = optuna.storages.RDBStorage(url)
+    event.listen(storage.engine, "connect", _sqlite_pragmas)
+    storage.engine.dispose()  # reconnect with the pragmas
+    return storage
+
+
 def open_study(spec: TuneSpec, out_dir: Path, storage: str | None = None) -> Any:
     """Create or load the study of ``spec`` in ``out_dir`` (checks the spec hash)."""
     optuna = _optuna()
@@ -235,7 +279,7 @@ def open_study(spec: TuneSpec, out_dir: Path, storage: str | None = None) -> Any
     _prepare_dir(spec, Path(out_dir), url)
     study = optuna.create_study(
         study_name=spec.name,
-        storage=url,
+        storage=make_storage(url),
         sampler=make_sampler(spec),
         direction=spec.direction,
         load_if_exists=True,
@@ -244,8 +288,6 @@ def open_study(spec: TuneSpec, out_dir: Path, storage: str | None = None) -> Any
     if have is None:
         study.set_user_attr("spec_hash", spec.spec_hash)
         study.set_user_attr("constraint_labels", constraint_labels(spec))
-        for point in spec.start:  # the spec's start points are the first trials asked
-            study.enqueue_trial(point, skip_if_exists=True)
     elif have != spec.spec_hash:
         raise ConfigurationError(
             f"storage {url} holds a study {spec.name!r} of a different spec "
@@ -287,7 +329,7 @@ def best_feasible(study: Any, spec: TuneSpec) -> Any | None:
         t
         for t in study.get_trials(deepcopy=False)
         if t.state == optuna.trial.TrialState.COMPLETE
-        and t.user_attrs.get("feasible", True)
+        and result_of(t).get("feasible", True)
         and t.value is not None
         and math.isfinite(t.value)
     ]
@@ -403,6 +445,8 @@ def _execute(
     from distributed import as_completed
 
     optuna = _optuna()
+    stored = study  # the persistent study: every finished trial is added to it at once
+    study = _working_copy(stored, spec)
     dists = distributions(spec)
     [exp_future] = client.scatter([exp], broadcast=True, hash=False)
     slots = _n_slots(client)
@@ -439,15 +483,19 @@ def _execute(
         return fut
 
     bar = None
+    best_value: float | None = None
     if progress:
         from orchestrator.progress import Progress
 
         bar = Progress(f"tune {spec.name}", todo, "trial", line_per_update=True)
         best = best_feasible(study, spec)
-        bar.set_postfix(best=f"{best.value:.5g}" if best else "-", done_before=done)
+        best_value = best.value if best else None
+        bar.set_postfix(best=f"{best_value:.5g}" if best else "-", done_before=done)
     n_inf = n_fail = 0
     try:
-        ac = as_completed([submit() for _ in range(min(slots, todo))])
+        # two trials per worker: the next task already waits on the scheduler, so
+        # a worker never idles while the driver tells, stores and asks
+        ac = as_completed([submit() for _ in range(min(IN_FLIGHT_PER_WORKER * slots, todo))])
         for fut in ac:
             trial = in_flight.pop(fut)
             try:
@@ -455,16 +503,19 @@ def _execute(
             except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after retries
                 row = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
             frozen = _tell(study, spec, trial, row)
+            stored.add_trial(frozen)  # committed before anything else happens
             if frozen.state == optuna.trial.TrialState.FAIL:
                 n_fail += 1
-            elif not frozen.user_attrs.get("feasible", True):
+            elif not result_of(frozen).get("feasible", True):
                 n_inf += 1
             if on_trial is not None:
                 on_trial(frozen)
             if bar is not None:
-                best = best_feasible(study, spec)
+                best_value = _better(spec, best_value, frozen)
                 bar.set_postfix(
-                    best=f"{best.value:.5g}" if best else "-", infeasible=n_inf, failed=n_fail
+                    best=f"{best_value:.5g}" if best_value is not None else "-",
+                    infeasible=n_inf,
+                    failed=n_fail,
                 )
                 bar.update(1)
             if asked < todo:
@@ -476,6 +527,40 @@ def _execute(
             fut.cancel()
             trial.set_user_attr("interrupted", True)
             study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            stored.add_trial(study._storage.get_trial(trial._trial_id))
+
+
+def _working_copy(stored: Any, spec: TuneSpec) -> Any:
+    """An in-memory copy of ``stored`` that the driver asks and tells.
+
+    Optuna's RDB storage answers every sampler read with SQL round trips
+    (about 170 ms of driver time per trial on SQLite, which capped a study at
+    ~4 trials/s whatever the number of workers); in memory the ask/tell cycle
+    takes milliseconds.  Durability stays with ``stored``: each finished trial
+    is copied there with ``Study.add_trial`` as soon as it is told.  The
+    spec's start points not tried yet are enqueued here.
+    """
+    optuna = _optuna()
+    mem = optuna.create_study(
+        storage=optuna.storages.InMemoryStorage(),
+        sampler=make_sampler(spec),
+        direction=spec.direction,
+    )
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.FAIL)
+    mem.add_trials([t for t in stored.get_trials(deepcopy=False) if t.state in states])
+    for point in spec.start:
+        mem.enqueue_trial(point, skip_if_exists=True)
+    return mem
+
+
+def _better(spec: TuneSpec, best: float | None, trial: Any) -> float | None:
+    """The best feasible value so far after ``trial``."""
+    ok = trial.state.name == "COMPLETE" and result_of(trial).get("feasible", True)
+    if not ok or trial.value is None or not math.isfinite(trial.value):
+        return best
+    if best is None:
+        return trial.value
+    return min(best, trial.value) if spec.direction == "minimize" else max(best, trial.value)
 
 
 #: Row keys stored as trial user attributes besides the metrics.
@@ -493,23 +578,40 @@ def _tell(study: Any, spec: TuneSpec, trial: Any, row: dict[str, Any]) -> Any:
         and not k.startswith("_")
         and (v is None or isinstance(v, (bool, int, float, str)))
     }
-    trial.set_user_attr("metrics", _json_safe(metrics))
-    trial.set_user_attr("worker_pid", row.get("worker_pid"))
+    result: dict[str, Any] = {"metrics": _json_safe(metrics), "worker_pid": row.get("worker_pid")}
     ok = row.get("status") == "ok"
     value = objective_value(spec, row) if ok else math.nan
     if not ok or not math.isfinite(value):
         err = row.get("error") or f"objective {spec.objective} is not finite ({value})"
-        trial.set_user_attr("error", str(err))
+        result["error"] = str(err)
+        trial.set_user_attr("result", result)
         study.tell(trial, state=optuna.trial.TrialState.FAIL)
     else:
         cons = constraint_values(spec, row)
-        trial.set_user_attr("constraints", cons)
-        if _has_set_constraint():
-            for label, c in zip(constraint_labels(spec), cons, strict=True):
-                trial.set_constraint(label, c)
-        trial.set_user_attr("feasible", feasible(cons))
+        result["constraints"] = cons
+        result["feasible"] = feasible(cons)
+        trial.set_user_attr("result", result)
+        if spec.constraints and _has_set_constraint():
+            _set_constraints(study, trial, spec, cons)
         study.tell(trial, value)
     return study._storage.get_trial(trial._trial_id)
+
+
+def _set_constraints(study: Any, trial: Any, spec: TuneSpec, cons: list[float]) -> None:
+    """The trial's constraint values where Optuna's samplers read them.
+
+    One storage write of the tuple under Optuna's ``constraints`` system
+    attribute (the form its samplers' ``constraints_func`` path writes and
+    ``FrozenTrial.constraints`` reads); ``Trial.set_constraint`` per value if
+    that key is not available.
+    """
+    try:
+        from optuna.study._constrained_optimization import _CONSTRAINTS_KEY
+    except ImportError:  # pragma: no cover - other Optuna layouts
+        for label, c in zip(constraint_labels(spec), cons, strict=True):
+            trial.set_constraint(label, c)
+        return
+    study._storage.set_trial_system_attr(trial._trial_id, _CONSTRAINTS_KEY, tuple(cons))
 
 
 def _json_safe(d: dict[str, Any]) -> dict[str, Any]:
@@ -528,12 +630,13 @@ def trial_table(study: Any, spec: TuneSpec) -> list[dict[str, Any]]:
     labels = constraint_labels(spec)
     rows = []
     for t in study.get_trials(deepcopy=False):
+        res = result_of(t)
         if t.user_attrs.get("interrupted"):
             status = "interrupted"
         elif t.state == optuna.trial.TrialState.FAIL:
             status = "failed"
         elif t.state == optuna.trial.TrialState.COMPLETE:
-            status = "feasible" if t.user_attrs.get("feasible", True) else "infeasible"
+            status = "feasible" if res.get("feasible", True) else "infeasible"
         else:
             status = t.state.name.lower()
         row: dict[str, Any] = {
@@ -541,16 +644,16 @@ def trial_table(study: Any, spec: TuneSpec) -> list[dict[str, Any]]:
             "state": t.state.name,
             "status": status,
             "value": t.value,
-            "error": t.user_attrs.get("error"),
+            "error": res.get("error"),
         }
         for target in spec.targets:
             row[target] = t.params.get(target)
-        cons = t.user_attrs.get("constraints") or [None] * len(labels)
+        cons = res.get("constraints") or [None] * len(labels)
         for label, c in zip(labels, cons, strict=False):
             row[f"constraint: {label}"] = c
         row["duration_s"] = t.duration.total_seconds() if t.duration else None
-        row["worker_pid"] = t.user_attrs.get("worker_pid")
-        for k, v in (t.user_attrs.get("metrics") or {}).items():
+        row["worker_pid"] = res.get("worker_pid")
+        for k, v in (res.get("metrics") or {}).items():
             row.setdefault(k, v)
         rows.append(row)
     return rows
