@@ -2,7 +2,8 @@
 
 The same study — seeded random sampling (default: the same trial sequence for
 any worker count) or TPE (``--sampler tpe``, with the torque constraint) over
-Kp[1], Kv[1] of the manual PD of ``regulation``, 2 s simulated per trial —
+Kp[1], Kv[1] of the manual PD of ``regulation``, 10 s simulated per trial (as
+in the shipped rotradi3 studies; ``--stop-time``) —
 runs on a fresh ``LocalCluster`` of N single-threaded worker processes, twice:
 
 ``cold``
@@ -12,10 +13,15 @@ runs on a fresh ``LocalCluster`` of N single-threaded worker processes, twice:
     a second study (fresh folder and SQLite storage) on the same cluster:
     every worker reuses its cached system, i.e. the throughput of a long study.
 
+The measurement is repeated ``--repeats`` times, alternating between the
+worker counts, and the speed-up is the median over the rounds, so that load
+from other processes on a shared machine hits both sides alike.
+
 The driver's ask/tell and SQLite writes are inside the timing; cluster start-up
 is not.  The load average of the machine is printed with the numbers.  Usage::
 
-    python benchmarks/bench_tune.py [--fmus DIR] [--stop-time 2] [--trials 24] [--json]
+    python benchmarks/bench_tune.py [--fmus DIR] [--stop-time 10] [--trials 24] [--repeats 3]
+                                    [--sampler random|tpe] [--json]
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import sys
 import tempfile
 import time
@@ -55,11 +62,8 @@ def _spec(stop_time: float, trials: int, sampler: str = "random") -> Any:
     )
 
 
-def measure(n_workers: int, spec: Any, fmu_dir: Path, trials: int) -> dict[str, float]:
-    """Trials/s of a cold and a warm study on a new cluster of ``n_workers`` processes."""
+def _cluster(n_workers: int) -> tuple[Any, Any]:
     from distributed import Client, LocalCluster
-
-    from orchestrator.tuning.study import finished_trials, result_of, run_tune
 
     cluster = LocalCluster(
         n_workers=n_workers,
@@ -68,49 +72,72 @@ def measure(n_workers: int, spec: Any, fmu_dir: Path, trials: int) -> dict[str, 
         dashboard_address=None,
         silence_logs=40,
     )
-    client = Client(cluster)
-    out: dict[str, float] = {"workers": n_workers, "trials": trials}
-    try:
-        with tempfile.TemporaryDirectory(prefix="vargain_bench_tune_") as tmp:
-            for phase in ("cold", "warm"):
-                load0 = os.getloadavg()[0]
-                c0 = time.process_time()
-                t0 = time.perf_counter()
-                study = run_tune(
-                    spec,
-                    Path(tmp) / phase,
-                    fmu_dir=fmu_dir,
-                    trials=trials,
-                    client=client,
-                    progress=False,
-                )
-                dt = time.perf_counter() - t0
-                driver_cpu = time.process_time() - c0
-                done = finished_trials(study)
-                failed = [t.number for t in done if t.state.name != "COMPLETE"]
-                if failed or len(done) != trials:
-                    raise RuntimeError(f"benchmark trials failed: {failed}")
-                cpu = sum(
-                    (result_of(t).get("metrics") or {}).get("cpu_time_s") or 0.0 for t in done
-                )
-                out[f"{phase}_s"] = dt
-                out[f"{phase}_trials_per_s"] = trials / dt
-                out[f"{phase}_cpu_share"] = cpu / (n_workers * dt)
-                out[f"{phase}_load"] = (load0 + os.getloadavg()[0]) / 2
-                out[f"{phase}_driver_ms_per_trial"] = 1000 * driver_cpu / trials
-                out[f"{phase}_worker_cpu_per_trial_s"] = cpu / trials
-    finally:
-        client.close()
-        cluster.close()
-    return out
+    return Client(cluster), cluster
+
+
+def _study(client: Any, spec: Any, fmu_dir: Path, out: Path, trials: int) -> dict[str, float]:
+    """One study into a fresh folder: trials/s, worker CPU share, CPU per trial."""
+    from orchestrator.tuning.study import finished_trials, result_of, run_tune
+
+    n_workers = len(client.scheduler_info()["workers"])
+    load0 = os.getloadavg()[0]
+    c0 = time.process_time()
+    t0 = time.perf_counter()
+    study = run_tune(spec, out, fmu_dir=fmu_dir, trials=trials, client=client, progress=False)
+    dt = time.perf_counter() - t0
+    driver_cpu = time.process_time() - c0
+    done = finished_trials(study)
+    failed = [t.number for t in done if t.state.name != "COMPLETE"]
+    if failed or len(done) != trials:
+        raise RuntimeError(f"benchmark trials failed: {failed}")
+    cpu = sum((result_of(t).get("metrics") or {}).get("cpu_time_s") or 0.0 for t in done)
+    return {
+        "trials_per_s": trials / dt,
+        "cpu_share": cpu / (n_workers * dt),
+        "load": (load0 + os.getloadavg()[0]) / 2,
+        "driver_ms_per_trial": 1000 * driver_cpu / trials,
+        "worker_cpu_per_trial_s": cpu / trials,
+    }
+
+
+def measure(
+    worker_counts: list[int], spec: Any, fmu_dir: Path, trials: int, repeats: int
+) -> list[dict[str, Any]]:
+    """``repeats`` rounds; each round, per worker count, a new cluster runs a cold and a warm study.
+
+    The rounds alternate between the worker counts (one cluster up at a time,
+    so no idle scheduler shares the driver process), so that each pair of
+    measurements sees about the same load from other processes.
+    """
+    out: dict[int, dict[str, Any]] = {
+        n: {"workers": n, "trials": trials, "cold": [], "warm": []} for n in worker_counts
+    }
+    with tempfile.TemporaryDirectory(prefix="vargain_bench_tune_") as tmp:
+        for rep in range(repeats):
+            for n in worker_counts:
+                client, cluster = _cluster(n)
+                try:
+                    for phase in ("cold", "warm"):
+                        folder = Path(tmp) / f"{phase}{n}-{rep}"
+                        out[n][phase].append(_study(client, spec, fmu_dir, folder, trials))
+                finally:
+                    client.close()
+                    cluster.close()
+    return [out[n] for n in worker_counts]
 
 
 def main(argv: list[str] | None = None) -> int:
     """Measure with 1 and 2 workers and print the throughput and speed-up."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fmus", default="fmus", help="FMU folder (built if missing)")
-    parser.add_argument("--stop-time", type=float, default=2.0)
+    parser.add_argument(
+        "--stop-time",
+        type=float,
+        default=10.0,
+        help="s simulated per trial (10: the shipped studies)",
+    )
     parser.add_argument("--trials", type=int, default=24)
+    parser.add_argument("--repeats", type=int, default=3, help="warm studies per worker count")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument(
         "--sampler",
@@ -128,31 +155,39 @@ def main(argv: list[str] | None = None) -> int:
     spec = _spec(args.stop_time, args.trials, args.sampler)
     fmu_dir = Path(args.fmus)
     validate_against_fmus(spec, fmu_dir)  # build the FMUs once, before any worker starts
-    results = [measure(n, spec, fmu_dir, args.trials) for n in args.workers]
+    results = measure(args.workers, spec, fmu_dir, args.trials, args.repeats)
     base = results[0]
     for r in results:
         for phase in ("cold", "warm"):
-            r[f"{phase}_speedup"] = r[f"{phase}_trials_per_s"] / base[f"{phase}_trials_per_s"]
+            pairs = [
+                a["trials_per_s"] / b["trials_per_s"]
+                for a, b in zip(r[phase], base[phase], strict=True)
+            ]
+            r[f"{phase}_speedups"] = pairs
+            r[f"{phase}_speedup"] = statistics.median(pairs)
+            r[f"{phase}_trials_per_s"] = statistics.median(x["trials_per_s"] for x in r[phase])
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
     print(
         f"tuning throughput: {args.trials} {args.sampler} trials (regulation/pd, Kp[1], Kv[1]), "
-        f"{args.stop_time:g} s simulated each"
+        f"{args.stop_time:g} s simulated each; medians over {args.repeats} alternating rounds"
     )
     print(
         f"{'workers':>7}  {'cold trials/s':>13}  {'speed-up':>8}  {'warm trials/s':>13}  "
-        f"{'speed-up':>8}  worker CPU share (cold / warm)  load avg (cold / warm)  "
-        "driver CPU ms/trial (warm)  worker CPU s/trial (warm)"
+        f"{'speed-up':>8}  warm speed-up per round  worker CPU share  load avg  "
+        "driver CPU ms/trial  worker CPU s/trial"
     )
     for r in results:
+        w = r["warm"]
         print(
             f"{r['workers']:7.0f}  {r['cold_trials_per_s']:13.2f}  {r['cold_speedup']:7.2f}x  "
             f"{r['warm_trials_per_s']:13.2f}  {r['warm_speedup']:7.2f}x  "
-            f"{r['cold_cpu_share']:.2f} / {r['warm_cpu_share']:.2f}"
-            f"                      {r['cold_load']:.1f} / {r['warm_load']:.1f}"
-            f"              {r['warm_driver_ms_per_trial']:.0f}"
-            f"                         {r['warm_worker_cpu_per_trial_s']:.3f}"
+            f"{' '.join(f'{x:.2f}' for x in r['warm_speedups']):23s}  "
+            f"{statistics.median(x['cpu_share'] for x in w):16.2f}  "
+            f"{statistics.median(x['load'] for x in w):8.1f}  "
+            f"{statistics.median(x['driver_ms_per_trial'] for x in w):19.0f}  "
+            f"{statistics.median(x['worker_cpu_per_trial_s'] for x in w):18.3f}"
         )
     print(f"{os.cpu_count()} CPUs (other processes on the machine lower the speed-up)")
     return 0
