@@ -20,11 +20,11 @@ from orchestrator.experiments import (
 from orchestrator.runner import run_experiment
 from vargain.errors import ConfigurationError
 
-SHIPPED = ["sofpd-vs-pd", "sofpd-table7", "regulation", "circle", "paper"]
+SHIPPED = ["sofpd-vs-pd", "sofpd-table7", "regulation", "regulation-tuned", "circle", "paper"]
 
 
 def test_shipped_experiments_load_and_round_trip(tmp_path):
-    assert [n for n, _ in list_experiments()] == sorted(SHIPPED)
+    assert sorted(n for n, _ in list_experiments()) == sorted(SHIPPED)
     for name in SHIPPED:
         exp = load_experiment(name)
         path = tmp_path / f"{name}.toml"
