@@ -1,28 +1,33 @@
 """Run a tuning study: Optuna ask/tell on the driver, trials on Dask workers.
 
 The driver process owns the Optuna study and its storage (SQLite file
-``DIR/study.db`` by default, any SQLAlchemy URL with ``storage=``): it asks
-the sampler for a parameter point, submits the run to a Dask worker, and tells
-the study the result when the run comes back (``distributed.as_completed``).
-Workers only simulate; they never touch the database, so there is no locking
-across processes.  Each worker keeps its loaded
-:class:`~orchestrator.master.System` in the sweep engine's per-worker cache
-(:func:`orchestrator.sweep.run_task`): FMUs are instantiated once per worker.
+``DIR/study.db`` by default, any SQLAlchemy URL with ``storage=``).  It asks
+an in-memory copy of the study for a parameter point, submits the run to a
+Dask worker, tells the copy the result when the run comes back
+(``distributed.as_completed``) and adds the finished trial to the stored study
+at once (``Study.add_trial``): the RDB storage is written once per trial and
+never read by the sampler, whose reads would cost SQL round trips.  Workers
+only simulate; they never touch the database, so there is no locking across
+processes.  Each worker keeps its loaded :class:`~orchestrator.master.System`
+in the sweep engine's per-worker cache (:func:`orchestrator.sweep.run_task`):
+FMUs are instantiated once per worker.
 
-As many trials are in flight as there are workers; TPE runs with
-``constant_liar=True`` so that parallel asks do not pile onto one point.
+Two trials per worker are in flight; TPE runs with ``constant_liar=True`` so
+that pending asks do not pile onto one point.
 
-Trial states: a run that completed is ``COMPLETE`` with its objective value
-and its constraint values in the user attribute ``constraints`` (Optuna's
-``constraints_func`` reads them, so the sampler knows which points were
-infeasible); a run that failed (FMU error, divergence, a value the FMU
+Trial states: a run that completed is ``COMPLETE`` with its objective value,
+and its constraint values where Optuna's samplers read them
+(``FrozenTrial.constraints``), so the sampler knows which points were
+infeasible; a run that failed (FMU error, divergence, a value the FMU
 rejected) is ``FAIL`` with its ``error``; a run cut short by Ctrl-C is
 ``FAIL`` with ``interrupted = true`` and does not count towards ``--trials``.
+What a trial recorded is in the user attribute ``result``
+(:func:`result_of`).
 
-Resuming: the study lives in the database, so rerunning on the same folder
+Resuming: the study lives in the storage, so rerunning on the same folder
 continues it until ``trials`` finished trials exist (finished = complete or
-failed, not interrupted).  ``DIR/tune.json`` records the spec hash; another
-spec in the same folder is an error.
+failed, not interrupted).  ``DIR/tune.json`` and a study user attribute
+record the spec hash; another spec in the same folder is an error.
 """
 
 from __future__ import annotations
