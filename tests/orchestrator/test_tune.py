@@ -376,3 +376,31 @@ def test_short_real_study_through_the_cli(fmu_dir: Path, tmp_path: Path) -> None
         frag = tomllib.loads((out / "best.toml").read_text())["controllers"][0]
         assert frag["parameters"]["Kp[1]"] == best["controller.Kp[1]"]
         assert "Best feasible trial: #" in (out / "report.md").read_text()
+
+
+def test_samplers_and_distributions_follow_the_spec() -> None:
+    import optuna
+
+    from orchestrator.tuning.study import distributions, make_sampler
+
+    spec = tune_from_dict(
+        _spec(
+            parameters=[
+                {"target": "controller.Kp[1]", "low": 5.0, "high": 40.0, "step": 0.5},
+                {"target": "controller.Kv[1]", "low": 0.5, "high": 20.0, "log": True},
+                {"target": "plant.payload", "low": 1, "high": 4, "integer": True},
+            ]
+        )
+    )
+    d = distributions(spec)
+    assert d["controller.Kp[1]"] == optuna.distributions.FloatDistribution(5.0, 40.0, step=0.5)
+    assert d["controller.Kv[1]"] == optuna.distributions.FloatDistribution(0.5, 20.0, log=True)
+    assert d["plant.payload"] == optuna.distributions.IntDistribution(1, 4)
+    assert isinstance(make_sampler(spec), optuna.samplers.TPESampler)
+    for name, cls in [
+        ("nsga2", optuna.samplers.NSGAIISampler),
+        ("random", optuna.samplers.RandomSampler),
+        ("cmaes", optuna.samplers.CmaEsSampler),
+    ]:
+        over = {"sampler": name} if name == "nsga2" else {"sampler": name, "constraints": []}
+        assert isinstance(make_sampler(tune_from_dict(_spec(**over))), cls)
