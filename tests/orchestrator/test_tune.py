@@ -123,6 +123,7 @@ def test_bad_specs_are_rejected_naming_key_value_and_what_is_allowed(
 def test_shipped_specs_load() -> None:
     for name, run, n in [
         ("pd-rotradi3", "pd", 6),
+        ("pd-rotradi3-steady", "pd", 6),
         ("pid-rotradi3", "pid", 9),
         ("tanh-rotradi3", "tanh", 6),
         ("sofpd-constants", "sofpd", 9),
