@@ -355,7 +355,8 @@ def test_short_real_study_through_the_cli(fmu_dir: Path, tmp_path: Path) -> None
     assert "best trial #" in proc.stdout
     rows = read_trials(out)
     assert len(rows) == 6 and [r["trial"] for r in rows] == list(range(6))
-    assert (rows[0]["controller.Kp[1]"], rows[0]["controller.Kv[1]"]) == (18.0, 6.0)  # start
+    # the start point was run (stored trial numbers follow the completion order)
+    assert (18.0, 6.0) in {(r["controller.Kp[1]"], r["controller.Kv[1]"]) for r in rows}
     for r in rows:
         assert r["status"] in ("feasible", "infeasible")
         over = r["max_abs_tau_1"] > 40 + 1e-9
