@@ -395,7 +395,7 @@ def run_tune(
         After the trials in flight are marked interrupted; finished trials are
         in the storage.
     """
-    optuna = _optuna()
+    _optuna()  # quiet logging
     out_dir = Path(out_dir)
     total = spec.trials if trials is None else int(trials)
     if total < 1:
@@ -419,7 +419,6 @@ def run_tune(
     finally:
         if own:
             close(client, cluster)
-        del optuna
 
 
 def _n_slots(client: Any) -> int:
