@@ -288,6 +288,15 @@ def test_resume_continues_the_study_and_ctrl_c_keeps_finished_trials(
     s2 = run_tune(spec, out, fmu_dir=fmu_dir, trials=5, client=cluster_client, progress=False)
     again = _numbers(s2)
     assert len(finished_trials(s2)) == 5 and again[:3] == first
+
+    # the FMUs were loaded once per worker: one cached system each, reused by every trial
+    def cached() -> int:
+        from orchestrator import sweep
+
+        return len(sweep._WORKER_SYSTEMS)
+
+    assert set(cluster_client.run(cached).values()) <= {0, 1}
+    assert sum(cluster_client.run(cached).values()) >= 1
     # a third call with the same target runs nothing
     s3 = run_tune(spec, out, fmu_dir=fmu_dir, trials=5, client=cluster_client, progress=False)
     assert _numbers(s3) == again
