@@ -179,6 +179,13 @@ def test_batch_does_not_import_analysis(graph: dict[str, set[str]]) -> None:
     assert _imports_into(graph, "orchestrator.batch", banned) == set()
 
 
+def test_tuning_builds_on_batch_and_imports_no_old_path_or_analysis(
+    graph: dict[str, set[str]],
+) -> None:
+    banned = ("orchestrator.analysis", *SHIMS)
+    assert _imports_into(graph, "orchestrator.tuning", banned) == set()
+
+
 def test_analysis_imports_only_itself(graph: dict[str, set[str]]) -> None:
     others = tuple(m for m in graph if not m.startswith("orchestrator.analysis"))
     others = tuple(m for m in others if m != "orchestrator")
