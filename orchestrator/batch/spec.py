@@ -310,6 +310,38 @@ def _parameter(data: Any, source: str, i: int) -> ParameterSpec:
     return ParameterSpec(target, "distribution", distribution=dist, mean=a, std=b)
 
 
+def named_experiment(data: dict[str, Any], source: str, *, verb: str) -> tuple[str, Experiment]:
+    """The ``name`` and the loaded ``experiment`` of a batch spec (sweep or tuning).
+
+    ``experiment`` names a shipped experiment or a TOML path (relative paths
+    are tried next to the spec file first); an experiment that only includes
+    others cannot be batch-run (``verb`` says what the spec would do with it).
+    """
+    name = data.get("name")
+    if not isinstance(name, str) or not name or "/" in name:
+        raise ConfigurationError(
+            f"{_where(source, 'name')} must be a non-empty string without '/'; got {name!r}"
+        )
+    exp_ref = data.get("experiment")
+    if not isinstance(exp_ref, str) or not exp_ref:
+        raise ConfigurationError(
+            f"{_where(source, 'experiment')} must name a shipped experiment or a TOML path; "
+            f"got {exp_ref!r}"
+        )
+    exp_path = Path(exp_ref)
+    if exp_path.suffix and not exp_path.is_absolute() and source:
+        candidate = Path(source).parent / exp_path
+        if candidate.is_file():
+            exp_path = candidate
+    exp = load_experiment(exp_path if exp_path.suffix else exp_ref)
+    if exp.include:
+        raise ConfigurationError(
+            f"{_where(source, 'experiment')}: {exp.name} only includes other experiments "
+            f"({', '.join(exp.include)}); {verb} one of those"
+        )
+    return name, exp
+
+
 def sweep_from_dict(data: dict[str, Any], source: str = "") -> SweepSpec:
     """Validate a parsed sweep table (errors name the key and ``source``).
 
@@ -335,28 +367,7 @@ def sweep_from_dict(data: dict[str, Any], source: str = "") -> SweepSpec:
     if not isinstance(data, dict):
         raise ConfigurationError(f"{source or 'sweep'} must be a table")
     check_keys(data, _TOP_KEYS, _where(source, "top level"))
-    name = data.get("name")
-    if not isinstance(name, str) or not name or "/" in name:
-        raise ConfigurationError(
-            f"{_where(source, 'name')} must be a non-empty string without '/'; got {name!r}"
-        )
-    exp_ref = data.get("experiment")
-    if not isinstance(exp_ref, str) or not exp_ref:
-        raise ConfigurationError(
-            f"{_where(source, 'experiment')} must name a shipped experiment or a TOML path; "
-            f"got {exp_ref!r}"
-        )
-    exp_path = Path(exp_ref)
-    if exp_path.suffix and not exp_path.is_absolute() and source:
-        candidate = Path(source).parent / exp_path
-        if candidate.is_file():
-            exp_path = candidate
-    exp = load_experiment(exp_path if exp_path.suffix else exp_ref)
-    if exp.include:
-        raise ConfigurationError(
-            f"{_where(source, 'experiment')}: {exp.name} only includes other experiments "
-            f"({', '.join(exp.include)}); sweep one of those"
-        )
+    name, exp = named_experiment(data, source, verb="sweep")
     runs = data.get("runs", exp.run_names())
     if not isinstance(runs, list) or not runs or not all(isinstance(r, str) for r in runs):
         raise ConfigurationError(

@@ -38,15 +38,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from orchestrator.batch.spec import COMPONENTS
-from orchestrator.studies.experiments import Experiment, experiment_to_dict, load_experiment
+from orchestrator.batch.spec import COMPONENTS, named_experiment
+from orchestrator.studies.experiments import Experiment, experiment_to_dict
+from orchestrator.tomlcheck import check_keys, number, where
 from vargain.errors import ConfigurationError
 
 if sys.version_info >= (3, 11):
@@ -269,27 +269,12 @@ def column_of(exp: Experiment, name: str, index: int | None, *, gains: bool = Tr
 
 
 # ---------------------------------------------------------------------- parsing
-def _where(source: str, key: str) -> str:
-    return f"{source}: {key}" if source else key
-
-
-def _check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise ConfigurationError(
-            f"{where}: unknown key(s) {', '.join(map(repr, unknown))}; "
-            f"allowed: {', '.join(sorted(allowed))}"
-        )
+_where = where
+_check_keys = check_keys
 
 
 def _num(value: Any, where: str, *, integer: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigurationError(f"{where} must be a number; got {value!r}")
-    if integer and not isinstance(value, int):
-        raise ConfigurationError(f"{where} must be an integer; got {value!r}")
-    if not math.isfinite(float(value)):
-        raise ConfigurationError(f"{where} must be finite; got {value!r}")
-    return float(value)
+    return number(value, where, integer=integer)
 
 
 def _bool(value: Any, where: str) -> bool:
@@ -453,28 +438,7 @@ def tune_from_dict(data: dict[str, Any], source: str = "") -> TuneSpec:
     if not isinstance(data, dict):
         raise ConfigurationError(f"{source or 'tune spec'} must be a table")
     _check_keys(data, _TOP_KEYS, _where(source, "top level"))
-    name = data.get("name")
-    if not isinstance(name, str) or not name or "/" in name:
-        raise ConfigurationError(
-            f"{_where(source, 'name')} must be a non-empty string without '/'; got {name!r}"
-        )
-    exp_ref = data.get("experiment")
-    if not isinstance(exp_ref, str) or not exp_ref:
-        raise ConfigurationError(
-            f"{_where(source, 'experiment')} must name a shipped experiment or a TOML path; "
-            f"got {exp_ref!r}"
-        )
-    exp_path = Path(exp_ref)
-    if exp_path.suffix and not exp_path.is_absolute() and source:
-        candidate = Path(source).parent / exp_path
-        if candidate.is_file():
-            exp_path = candidate
-    exp = load_experiment(exp_path if exp_path.suffix else exp_ref)
-    if exp.include:
-        raise ConfigurationError(
-            f"{_where(source, 'experiment')}: {exp.name} only includes other experiments "
-            f"({', '.join(exp.include)}); tune one of those"
-        )
+    name, exp = named_experiment(data, source, verb="tune")
     run = data.get("run")
     if not isinstance(run, str) or run not in exp.run_names():
         raise ConfigurationError(
