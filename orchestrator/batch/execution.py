@@ -125,36 +125,55 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def _prepare_dir(spec: SweepSpec, out_dir: Path, n_runs: int) -> None:
+def resumes(out_dir: Path, meta_name: str, spec_hash: str, holds: str) -> bool:
+    """True if ``out_dir`` holds an earlier run of the same spec (``meta_name`` matches).
+
+    Creates ``out_dir``.  A metadata file of another spec raises
+    :class:`ConfigurationError` naming both hashes (``holds`` says what the
+    folder holds, e.g. ``"results of a different sweep"``).
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
-    meta_path = out_dir / "sweep.json"
-    if meta_path.is_file():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ConfigurationError(f"{meta_path} is not valid JSON: {exc}") from None
-        if meta.get("spec_hash") != spec.spec_hash:
-            raise ConfigurationError(
-                f"{out_dir} holds results of a different sweep (sweep.json spec_hash "
-                f"{str(meta.get('spec_hash'))[:12]}, this spec {spec.spec_hash[:12]}); "
-                "use another --out folder or delete that one to start over"
-            )
+    meta_path = out_dir / meta_name
+    if not meta_path.is_file():
+        return False
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ConfigurationError(f"{meta_path} is not valid JSON: {exc}") from None
+    if meta.get("spec_hash") != spec_hash:
+        raise ConfigurationError(
+            f"{out_dir} holds {holds} ({meta_name} spec_hash "
+            f"{str(meta.get('spec_hash'))[:12]}, this spec {spec_hash[:12]}); "
+            "use another --out folder or delete that one to start over"
+        )
+    return True
+
+
+def write_meta(meta_path: Path, meta: dict[str, Any]) -> None:
+    """Write a folder's metadata file atomically (``created`` time added)."""
+    meta = {**meta, "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    tmp = meta_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(meta, indent=2, allow_nan=True))
+    tmp.replace(meta_path)
+
+
+def _prepare_dir(spec: SweepSpec, out_dir: Path, n_runs: int) -> None:
+    if resumes(out_dir, "sweep.json", spec.spec_hash, "results of a different sweep"):
         return
     if (out_dir / "rows.jsonl").exists():
         raise ConfigurationError(
             f"{out_dir} has rows.jsonl but no sweep.json; cannot tell which sweep made it"
         )
-    meta = {
-        "name": spec.name,
-        "source": spec.source,
-        "spec_hash": spec.spec_hash,
-        "n_runs": n_runs,
-        "spec": spec.to_dict(),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-    }
-    tmp = meta_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(meta, indent=2, allow_nan=True))
-    tmp.replace(meta_path)
+    write_meta(
+        out_dir / "sweep.json",
+        {
+            "name": spec.name,
+            "source": spec.source,
+            "spec_hash": spec.spec_hash,
+            "n_runs": n_runs,
+            "spec": spec.to_dict(),
+        },
+    )
 
 
 # ---------------------------------------------------------------------- Dask

@@ -224,22 +224,34 @@ class SweepSpec:
         return [p.target for p in self.parameters]
 
 
-def _parameter(data: Any, source: str, i: int) -> ParameterSpec:
+def parameter_table(
+    data: Any, source: str, i: int, allowed: set[str], example: str
+) -> tuple[str, str]:
+    """Check the ``[[parameters]]`` table number ``i`` of a batch spec and its ``target``.
+
+    Returns the target (``component.variable``, ``component`` one of
+    :data:`COMPONENTS`) and the ``where`` prefix for the table's other keys;
+    ``example`` is the target shown in the error message.
+    """
     where = _where(source, f"parameters[{i}]")
     if not isinstance(data, dict):
         raise ConfigurationError(f"{where} must be a table; got {data!r}")
-    check_keys(data, _PARAM_KEYS, where)
+    check_keys(data, allowed, where)
     target = data.get("target")
     if not isinstance(target, str) or "." not in target:
         raise ConfigurationError(
-            f"{where}.target must read 'component.variable' (e.g. 'plant.payload'); got {target!r}"
+            f"{where}.target must read 'component.variable' (e.g. '{example}'); got {target!r}"
         )
     comp, _, var = target.partition(".")
     if comp not in COMPONENTS or not var:
         raise ConfigurationError(
             f"{where}.target {target!r}: component must be one of {', '.join(COMPONENTS)}"
         )
-    where = f"{where} ({target})"
+    return target, f"{where} ({target})"
+
+
+def _parameter(data: Any, source: str, i: int) -> ParameterSpec:
+    target, where = parameter_table(data, source, i, _PARAM_KEYS, "plant.payload")
     given = [k for k in ("values", "range", "distribution") if k in data]
     if len(given) != 1:
         raise ConfigurationError(

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from orchestrator.engine.master import SimulationResult, SystemSpec
+from orchestrator.engine.master import SimulationResult, SystemSpec, needed_outputs
 from vargain.errors import ConfigurationError, SimulationError
 
 NS_PER_S = 1_000_000_000
@@ -205,14 +205,7 @@ class _Recorder:
 
 def _signals_like_master(spec: SystemSpec) -> list[str]:
     """The signal columns our master records, in the same order."""
-    needed: dict[str, list[str]] = {c.name: [] for c in spec.components}
-    for c in spec.connections:
-        if c.src_var not in needed[c.src]:
-            needed[c.src].append(c.src_var)
-    for rec in spec.record:
-        comp, _, var = rec.partition(".")
-        if var not in needed[comp]:
-            needed[comp].append(var)
+    needed = needed_outputs(spec)
     return [f"{n}.{v}" for n in needed for v in needed[n]]
 
 

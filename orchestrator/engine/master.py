@@ -471,6 +471,23 @@ def _component_order(spec: SystemSpec, fmus: dict[str, LoadedFmu]) -> list[str]:
     return order
 
 
+def needed_outputs(spec: SystemSpec) -> dict[str, list[str]]:
+    """Per component, every output a connection or the recording needs.
+
+    Connected outputs first (in connection order), then record-only ones; the
+    recorded signal columns of a run are ``component.variable`` in this order.
+    """
+    needed: dict[str, list[str]] = {c.name: [] for c in spec.components}
+    for c in spec.connections:
+        if c.src in needed and c.src_var not in needed[c.src]:
+            needed[c.src].append(c.src_var)
+    for rec in spec.record:
+        comp, _, var = rec.partition(".")
+        if comp in needed and var not in needed[comp]:
+            needed[comp].append(var)
+    return needed
+
+
 # ---------------------------------------------------------------------- the system
 class System:
     """A loaded, checked system of FMUs that can be run (and reset and rerun)."""
@@ -535,15 +552,7 @@ class System:
     def _prepare_transfers(self) -> None:
         spec = self.spec
         fmus = self.fmus
-        # Per component: every output that is needed (by a connection or recording).
-        needed: dict[str, list[str]] = {n: [] for n in fmus}
-        for c in spec.connections:
-            if c.src_var not in needed[c.src]:
-                needed[c.src].append(c.src_var)
-        for rec in spec.record:
-            comp, _, var = rec.partition(".")
-            if var not in needed[comp]:
-                needed[comp].append(var)
+        needed = needed_outputs(spec)
         self.out_names = needed
         # Outputs connected to an input come first in each component's list (the
         # order above); ``n_connected`` of them are read at every step, the

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from orchestrator.batch.spec import COMPONENTS, named_experiment
+from orchestrator.batch.spec import COMPONENTS, named_experiment, parameter_table
 from orchestrator.studies.experiments import Experiment, experiment_to_dict
 from orchestrator.tomlcheck import check_keys, number, where
 from vargain.errors import ConfigurationError
@@ -284,22 +284,8 @@ def _bool(value: Any, where: str) -> bool:
 
 
 def _parameter(data: Any, source: str, i: int) -> SearchParameter:
-    where = _where(source, f"parameters[{i}]")
-    if not isinstance(data, dict):
-        raise ConfigurationError(f"{where} must be a table; got {data!r}")
-    _check_keys(data, _PARAM_KEYS, where)
-    target = data.get("target")
-    if not isinstance(target, str) or "." not in target:
-        raise ConfigurationError(
-            f"{where}.target must read 'component.variable' (e.g. 'controller.Kp[1]'); "
-            f"got {target!r}"
-        )
-    comp, _, var = target.partition(".")
-    if comp not in COMPONENTS or not var:
-        raise ConfigurationError(
-            f"{where}.target {target!r}: component must be one of {', '.join(COMPONENTS)}"
-        )
-    where = f"{where} ({target})"
+    target, where = parameter_table(data, source, i, _PARAM_KEYS, "controller.Kp[1]")
+    var = target.partition(".")[2]
     for k in ("low", "high"):
         if k not in data:
             raise ConfigurationError(f"{where}: missing key {k!r} (the range is low..high)")

@@ -43,7 +43,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from orchestrator.batch.execution import close, connect, run_task
+from orchestrator.batch.execution import close, connect, resumes, run_task, write_meta
 from orchestrator.batch.spec import (
     ParameterSpec,
     SweepSpec,
@@ -222,31 +222,18 @@ def storage_url(out_dir: Path, storage: str | None = None) -> str:
 
 
 def _prepare_dir(spec: TuneSpec, out_dir: Path, storage: str) -> None:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    meta_path = out_dir / "tune.json"
-    if meta_path.is_file():
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ConfigurationError(f"{meta_path} is not valid JSON: {exc}") from None
-        if meta.get("spec_hash") != spec.spec_hash:
-            raise ConfigurationError(
-                f"{out_dir} holds a study of a different spec (tune.json spec_hash "
-                f"{str(meta.get('spec_hash'))[:12]}, this spec {spec.spec_hash[:12]}); "
-                "use another --out folder or delete that one to start over"
-            )
+    if resumes(out_dir, "tune.json", spec.spec_hash, "a study of a different spec"):
         return
-    meta = {
-        "name": spec.name,
-        "source": spec.source,
-        "spec_hash": spec.spec_hash,
-        "storage": storage,
-        "spec": spec.to_dict(),
-        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-    }
-    tmp = meta_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(meta, indent=2, allow_nan=True))
-    tmp.replace(meta_path)
+    write_meta(
+        out_dir / "tune.json",
+        {
+            "name": spec.name,
+            "source": spec.source,
+            "spec_hash": spec.spec_hash,
+            "storage": storage,
+            "spec": spec.to_dict(),
+        },
+    )
 
 
 def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:

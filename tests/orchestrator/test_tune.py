@@ -306,10 +306,12 @@ def test_resume_continues_the_study_and_ctrl_c_keeps_finished_trials(
 
     # Ctrl-C after k = 2 finished trials
     out2 = tmp_path / "interrupted"
-    seen: list[int] = []
+    seen: list[tuple] = []
 
     def interrupt(trial: Any) -> None:
-        seen.append(trial.number)
+        # the driver's trial numbers are the order of asking, the stored ones the
+        # order of finishing: identify the trials by their parameter points
+        seen.append(tuple(sorted(trial.params.items())))
         if len(seen) == 2:
             raise KeyboardInterrupt
 
@@ -325,7 +327,8 @@ def test_resume_continues_the_study_and_ctrl_c_keeps_finished_trials(
         )
     study = open_study(spec, out2)
     kept = finished_trials(study)
-    assert sorted(t.number for t in kept) == sorted(seen)
+    assert sorted(tuple(sorted(t.params.items())) for t in kept) == sorted(seen)
+    assert sorted(t.number for t in kept) == [0, 1]
     assert all(t.state.name in ("COMPLETE", "FAIL") for t in study.trials)  # nothing left RUNNING
     cut = [t for t in study.trials if t.user_attrs.get("interrupted")]
     assert all(t.state.name == "FAIL" for t in cut)
