@@ -18,7 +18,7 @@ law, a reference).  The mapping machinery lives here, once:
   ``fmi2ExitInitializationMode``, a step size the component cannot honour at
   ``fmi2DoStep``, a missing Python package at ``fmi2Instantiate`` (which then
   returns NULL).  pythonfmu reports these as ``fmi2Fatal``; vargain's front
-  library (``orchestrator/fmu_build/native.py``, the FMU's Linux binary) reports them as what
+  library (``orchestrator/fmu_build/fmi2_teardown_shim.c``, the FMU's Linux binary) reports them as what
   they are, ``fmi2Error``, and every master stops (fmpy raises
   ``FMICallException``).  pythonfmu releases the Python objects when it
   reports the exception and again in ``fmi2FreeInstance``
@@ -491,7 +491,11 @@ class VargainSlave(Fmi2Slave):
         self._emit(Fmi2Status.ok, "logInfo", message)
 
     def _fail(self, exc: BaseException) -> None:
-        """Raise ``exc`` into pythonfmu so that the current FMI call fails (fmi2Fatal).
+        """Raise ``exc`` into pythonfmu so that the current FMI call fails.
+
+        The host sees ``fmi2Error`` for ``fmi2ExitInitializationMode`` and
+        ``fmi2DoStep`` (the front library's mapping of pythonfmu's ``fmi2Fatal``)
+        and NULL from ``fmi2Instantiate``.
 
         pythonfmu releases the instance's Python objects once when it reports
         the exception and once more in ``fmi2FreeInstance``; one extra
@@ -524,7 +528,7 @@ class VargainSlave(Fmi2Slave):
         A data fault (a non-finite input, a law error) is logged and the step
         returns ``False`` (``fmi2Discard``).  A step size the component cannot
         work with (:class:`StepSizeError`) and a doStep after a failed
-        initialization are logged and fail the call (``fmi2Fatal``, see
+        initialization are logged and fail the call (``fmi2Error``, see
         :meth:`_fail`), so that masters that stop quietly on ``fmi2Discard``
         (fmpy's ``simulate_fmu``) raise instead.
         """
@@ -555,7 +559,7 @@ class VargainSlave(Fmi2Slave):
         parameter, the value and the allowed range, and reaches the host's
         logger without debug logging) and re-raised, so
         ``fmi2ExitInitializationMode`` fails (pythonfmu 0.7.0 reports
-        ``fmi2Fatal``: it cannot return ``fmi2Error``).  The instance stays
+        ``fmi2Fatal``, which the front library reports as ``fmi2Error``).  The instance stays
         safe to free (:meth:`_fail`); a non-conforming host that steps it
         anyway gets ``fmi2Discard`` with the same message.  A missing package
         (pinocchio for gravity compensation) is reported with its install
