@@ -48,20 +48,11 @@ def _spec(stop_time: float, n_points: int) -> Any:
 
 def measure(n_workers: int, spec: Any, fmu_dir: Path) -> dict[str, float]:
     """Runs/s of a cold and a warm sweep on a new cluster of ``n_workers`` processes."""
-    from distributed import Client, LocalCluster
-
-    from orchestrator.batch.execution import run_sweep
+    from orchestrator.batch.execution import local_cluster, run_sweep
     from orchestrator.batch.spec import expand
 
     n_runs = len(expand(spec))
-    cluster = LocalCluster(
-        n_workers=n_workers,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=None,
-        silence_logs=40,
-    )
-    client = Client(cluster)
+    client, cluster = local_cluster(n_workers)  # what `vargain sweep --workers N` starts
     out: dict[str, float] = {"workers": n_workers, "runs": n_runs}
     try:
         with tempfile.TemporaryDirectory(prefix="vargain_bench_sweep_") as tmp:

@@ -63,16 +63,10 @@ def _spec(stop_time: float, trials: int, sampler: str = "random") -> Any:
 
 
 def _cluster(n_workers: int) -> tuple[Any, Any]:
-    from distributed import Client, LocalCluster
+    """The cluster ``vargain tune --workers N`` starts (same Dask settings)."""
+    from orchestrator.batch.execution import local_cluster
 
-    cluster = LocalCluster(
-        n_workers=n_workers,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=None,
-        silence_logs=40,
-    )
-    return Client(cluster), cluster
+    return local_cluster(n_workers)
 
 
 def _study(client: Any, spec: Any, fmu_dir: Path, out: Path, trials: int) -> dict[str, float]:
@@ -100,6 +94,51 @@ def _study(client: Any, spec: Any, fmu_dir: Path, out: Path, trials: int) -> dic
     }
 
 
+_SPIN = "n = 0\nfor i in range({n}):\n    n += i * i % 7\n"
+
+
+def machine_speedup(iterations: int = 12_000_000) -> float:
+    """The machine's own 2-process speed-up: a fixed pure-Python loop, alone vs two at once.
+
+    The ceiling the tuner's speed-up is measured against: on a VM whose two
+    vCPUs do not deliver twice the work of one (a busy host, shared physical
+    cores), no scheduler can reach 2x.
+    """
+    import subprocess
+
+    code = _SPIN.format(n=iterations)
+
+    def wall(k: int) -> float:
+        t0 = time.perf_counter()
+        procs = [subprocess.Popen([sys.executable, "-c", code]) for _ in range(k)]
+        for p in procs:
+            p.wait()
+        return time.perf_counter() - t0
+
+    return 2.0 * wall(1) / wall(2)
+
+
+def background_ms_per_s(seconds: float = 2.0) -> float:
+    """CPU per second of this process and its children while the cluster is idle."""
+    import psutil
+
+    def cpu() -> float:
+        me = psutil.Process()
+        total = 0.0
+        for p in [me, *me.children(recursive=True)]:
+            try:
+                t = p.cpu_times()
+            except psutil.Error:
+                continue
+            total += t.user + t.system
+        return total
+
+    time.sleep(0.5)  # let the workers settle
+    c0 = cpu()
+    time.sleep(seconds)
+    return 1000.0 * (cpu() - c0) / seconds
+
+
 def measure(
     worker_counts: list[int], spec: Any, fmu_dir: Path, trials: int, repeats: int
 ) -> list[dict[str, Any]]:
@@ -110,19 +149,25 @@ def measure(
     measurements sees about the same load from other processes.
     """
     out: dict[int, dict[str, Any]] = {
-        n: {"workers": n, "trials": trials, "cold": [], "warm": []} for n in worker_counts
+        n: {"workers": n, "trials": trials, "cold": [], "warm": [], "background": []}
+        for n in worker_counts
     }
+    machine = []
     with tempfile.TemporaryDirectory(prefix="vargain_bench_tune_") as tmp:
         for rep in range(repeats):
+            machine.append(machine_speedup())
             for n in worker_counts:
                 client, cluster = _cluster(n)
                 try:
+                    out[n]["background"].append(background_ms_per_s())
                     for phase in ("cold", "warm"):
                         folder = Path(tmp) / f"{phase}{n}-{rep}"
                         out[n][phase].append(_study(client, spec, fmu_dir, folder, trials))
                 finally:
                     client.close()
                     cluster.close()
+    for n in worker_counts:
+        out[n]["machine_speedups"] = machine
     return [out[n] for n in worker_counts]
 
 
@@ -176,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"{'workers':>7}  {'cold trials/s':>13}  {'speed-up':>8}  {'warm trials/s':>13}  "
         f"{'speed-up':>8}  warm speed-up per round  worker CPU share  load avg  "
-        "driver CPU ms/trial  worker CPU s/trial"
+        "driver CPU ms/trial  worker CPU s/trial  idle cluster CPU ms/s"
     )
     for r in results:
         w = r["warm"]
@@ -187,8 +232,14 @@ def main(argv: list[str] | None = None) -> int:
             f"{statistics.median(x['cpu_share'] for x in w):16.2f}  "
             f"{statistics.median(x['load'] for x in w):8.1f}  "
             f"{statistics.median(x['driver_ms_per_trial'] for x in w):19.0f}  "
-            f"{statistics.median(x['worker_cpu_per_trial_s'] for x in w):18.3f}"
+            f"{statistics.median(x['worker_cpu_per_trial_s'] for x in w):18.3f}  "
+            f"{statistics.median(r['background']):21.0f}"
         )
+    m = results[0]["machine_speedups"]
+    print(
+        f"machine ceiling (a pure-Python loop, 1 vs 2 processes): median "
+        f"{statistics.median(m):.2f}x (per round: {' '.join(f'{x:.2f}' for x in m)})"
+    )
     print(f"{os.cpu_count()} CPUs (other processes on the machine lower the speed-up)")
     return 0
 

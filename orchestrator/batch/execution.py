@@ -25,6 +25,22 @@ from orchestrator.batch.spec import SweepSpec, expand, resolved_experiment, vali
 from orchestrator.studies.experiments import Experiment, experiment_to_dict
 from vargain.errors import ConfigurationError, SimulationError
 
+#: Dask settings for the embedded ``LocalCluster`` (only the cluster vargain starts
+#: itself; a cluster behind ``--scheduler`` keeps its own configuration).  Its
+#: processes share the cores with the runs, and Dask's defaults spend ~100 ms of
+#: CPU per second across the driver and two idle workers on things this cluster
+#: does not use (it has no dashboard): the event-loop watchdog every 20 ms
+#: (``admin.tick``), the workers' statistical profiler every 10 ms, psutil
+#: system monitors every 0.5 s and the nanny's memory check every 0.1 s.  With
+#: these values the background is ~20 ms/s (``benchmarks/bench_tune.py`` prints
+#: it).  Work stealing stays on: it balances tasks of unequal length.
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
 #: Environment variable: if set, every worker appends ``run_id pid`` to that file
 #: each time it starts a run (used by the tests to prove that no run is done twice).
 EXEC_LOG_ENV = "VARGAIN_SWEEP_EXEC_LOG"
@@ -177,6 +193,42 @@ def _prepare_dir(spec: SweepSpec, out_dir: Path, n_runs: int) -> None:
 
 
 # ---------------------------------------------------------------------- Dask
+def local_cluster(n_workers: int | None = None) -> tuple[Any, Any]:
+    """A client on a new ``LocalCluster`` of single-threaded worker processes.
+
+    Parameters
+    ----------
+    n_workers : int, optional
+        Worker processes (default: the CPU count).
+
+    Returns
+    -------
+    (Client, LocalCluster)
+        Started with :data:`LOCAL_CLUSTER_CONFIG`; the nannies hand that
+        configuration to their worker processes.
+
+    Raises
+    ------
+    ConfigurationError
+        ``n_workers < 1``.
+    """
+    import dask
+    from distributed import Client, LocalCluster
+
+    n = int(n_workers or os.cpu_count() or 1)
+    if n < 1:
+        raise ConfigurationError(f"--workers must be >= 1; got {n_workers}")
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=40,
+        )
+        return Client(cluster), cluster
+
+
 def connect(
     scheduler: str | None, n_workers: int | None, *, timeout: float = 5.0
 ) -> tuple[Any, Any]:
@@ -203,22 +255,12 @@ def connect(
         The scheduler does not answer, has no workers, or a worker has more
         than one thread or shares its process with another worker.
     """
-    from distributed import Client, LocalCluster
-
     cluster = None
     if scheduler is None:
-        n = int(n_workers or os.cpu_count() or 1)
-        if n < 1:
-            raise ConfigurationError(f"--workers must be >= 1; got {n_workers}")
-        cluster = LocalCluster(
-            n_workers=n,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=None,
-            silence_logs=40,
-        )
-        client = Client(cluster)
+        client, cluster = local_cluster(n_workers)
     else:
+        from distributed import Client
+
         try:
             client = Client(scheduler, timeout=timeout)
         except (OSError, TimeoutError) as exc:

@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from orchestrator.batch.execution import run_sweep
+from orchestrator.batch.execution import LOCAL_CLUSTER_CONFIG, close, connect, run_sweep
 from orchestrator.batch.results import flatten_metrics, read_results, read_rows, write_report
 from orchestrator.batch.spec import expand, load_sweep, sweep_from_dict, validate_targets
 from orchestrator.studies.experiments import load_experiment
@@ -566,3 +566,45 @@ def test_interrupt_right_after_a_row_is_fsynced_keeps_it_in_the_results(
     on_disk = sorted(r["run_id"] for r in read_rows(out / "rows.jsonl"))
     assert on_disk == sorted(appended) and len(on_disk) == 2
     assert sorted(r["run_id"] for r in read_results(out)) == on_disk
+
+
+def _worker_settings() -> dict[str, Any]:
+    import dask
+
+    return {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
+
+
+def _background_cpu_s() -> float:
+    import psutil
+
+    me = psutil.Process()
+    total = 0.0
+    for p in [me, *me.children(recursive=True)]:
+        try:
+            t = p.cpu_times()
+        except psutil.Error:
+            continue
+        total += t.user + t.system
+    return total
+
+
+@pytest.mark.slow
+def test_embedded_cluster_runs_with_the_lean_dask_settings_in_every_worker() -> None:
+    """The workers (other processes) get LOCAL_CLUSTER_CONFIG, and the idle cluster's
+    background CPU stays far below Dask's defaults (~100 ms/s measured for 2 workers)."""
+    import dask
+
+    client, cluster = connect(None, 2)
+    try:
+        settings = client.run(_worker_settings)
+        assert len(settings) == 2
+        for got in settings.values():
+            assert got == LOCAL_CLUSTER_CONFIG
+        assert dask.config.get("distributed.admin.tick.interval") != "1s"  # caller untouched
+        time.sleep(0.5)
+        c0 = _background_cpu_s()
+        time.sleep(3.0)
+        ms_per_s = 1000.0 * (_background_cpu_s() - c0) / 3.0
+        assert ms_per_s < 60.0, f"idle cluster used {ms_per_s:.0f} ms CPU per second"
+    finally:
+        close(client, cluster)
