@@ -82,6 +82,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from plant_fmu.native_core import NativePlantCore
 from plant_fmu.rk4_kernel import mode_kernel, moving_kernel
 from robot_models.model import ROBOTS, RobotModel, load_robot, robot_dof
 from vargain.errors import ParameterError
@@ -281,6 +282,13 @@ class PlantCore:
         self._refine = -(-_STICK_SUBSTEPS // p.substeps)
         self._kernel = moving_kernel(n, _V_STICK)
         self._smooth_kernel = moving_kernel(n, _V_STICK, coulomb=False, viscous=self._viscous)
+        # The compiled twin of step (plant_fmu.native_core), None where unavailable or
+        # disabled (VARGAIN_NATIVE=0): then the Python path below runs.
+        self._native: NativePlantCore | None = NativePlantCore.create(
+            self.robot, fv=self._fv, fc=self._fc, tau_max=self._tau_max,
+            substeps=p.substeps, refine=self._refine, saturation=p.saturation,
+            coulomb=self._coulomb, viscous=self._viscous,
+        )  # fmt: skip
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -292,6 +300,8 @@ class PlantCore:
         self.t = 0.0
         self.tau_applied = np.zeros(self.n)
         self._held_at: tuple[list[float], list[float]] | None = None
+        if self._native is not None:
+            self._native.reset()
 
     def set_state(self, q: Sequence[float] | np.ndarray, dq: Sequence[float] | np.ndarray) -> None:
         """Overwrite the joint state (time is kept).
@@ -363,7 +373,30 @@ class PlantCore:
         ------
         ParameterError
             If ``tau`` has the wrong size or is not finite, or ``h`` is not finite > 0.
+
+        Notes
+        -----
+        With the compiled core (:mod:`plant_fmu.native_core`) the whole step is one
+        native call doing exactly what the Python path below does (bit-identical,
+        ``tests/plant_fmu/test_native_core.py``).
         """
+        native = self._native
+        if native is not None:
+            if not (
+                type(tau) is np.ndarray
+                and tau.dtype == _FLOAT
+                and tau.shape == (self.n,)
+                and type(h) is float
+                and 0.0 < h < math.inf
+            ):
+                tau = self._check_vector("tau", tau)
+                h = check_positive("h", h)
+            state = native.step(self.q, self.dq, tau, h)
+            if state is not None:
+                self.q, self.dq, self.tau_applied = state
+                self.t += h
+                return
+            # a torque entry is not finite: the checks below report it
         if (
             self._coulomb
             and type(tau) is np.ndarray
