@@ -26,6 +26,7 @@ from pathlib import Path
 
 import orchestrator.fmu_build.native as native
 from vargain import __version__
+from vargain import native as runtime_native
 
 #: (law, joint count) of every controller FMU.
 CONTROLLER_FMUS = (
@@ -143,12 +144,56 @@ def _package_files(package: str) -> list[Path]:
     # the host's sys.path, so a partial copy of a package would shadow the
     # host's own (a complete copy of the same build is harmless).  The host-only
     # ``orchestrator`` package is never shipped.
+    # The compiled cores' sources and build declarations are shipped too (the
+    # run-time loader finds a library by its source's digest, vargain.native).
     root = _package_root(package)
     files = []
     for path in sorted(root.rglob("*")):
-        if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".urdf"):
+        if not path.is_file() or "__pycache__" in path.parts:
+            continue
+        if path.suffix in _SHIPPED_SUFFIXES or _is_native_file(path):
             files.append(path)
     return files
+
+
+_SHIPPED_SUFFIXES = (".py", ".urdf")
+
+
+def _is_native_file(path: Path) -> bool:
+    """A compiled core's source, header or build declaration (in a ``native/`` folder)."""
+    return path.parent.name == "native" and (
+        path.suffix in (*native.CORE_SUFFIXES, ".h", ".hpp")
+        or path.name.endswith(runtime_native.DECLARATION_SUFFIX)
+    )
+
+
+def native_cores(
+    spec: FmuSpec, compiled: dict[Path, Path | str] | None = None
+) -> dict[str, Path | str]:
+    """The compiled cores of the FMU's packages (compiled or taken from the cache).
+
+    Parameters
+    ----------
+    spec : FmuSpec
+    compiled : dict, optional
+        A :func:`orchestrator.fmu_build.native.compile_tree` result covering these
+        packages (``build_all`` compiles once for all FMUs); default: compile now.
+
+    Returns
+    -------
+    dict
+        Source path relative to ``resources/`` -> its library, or the reason it is
+        unavailable here (the FMU then runs the Python path).
+    """
+    roots = [_package_root(package) for package in spec.packages]
+    if compiled is None:
+        compiled = native.compile_tree(roots)
+    cores: dict[str, Path | str] = {}
+    for root in roots:
+        for source in native.core_sources(root):
+            lib = compiled.get(source, "not compiled")
+            cores[source.relative_to(root.parent).as_posix()] = lib
+    return cores
 
 
 def source_hash(spec: FmuSpec) -> str:
@@ -195,14 +240,24 @@ def _entry_script(spec: FmuSpec) -> str:
     )
 
 
-def build_fmu(spec: FmuSpec, out_dir: Path, *, shim: Path | None = None) -> Path:
+def build_fmu(
+    spec: FmuSpec,
+    out_dir: Path,
+    *,
+    shim: Path | None = None,
+    cores: dict[Path, Path | str] | None = None,
+) -> Path:
     """Build one FMU into ``out_dir`` and return its path.
 
     The FMU is built in a temporary folder, checked (:func:`fmu_problem`) and
     renamed into place, so a reader never sees a half-written file and two
     processes building the same FMU both end with a complete one.  With ``shim``
     (the compiled :mod:`orchestrator.fmu_build.native` front library) the Linux binary is the
-    front library and the stock pythonfmu library sits beside it.
+    front library and the stock pythonfmu library sits beside it.  Each compiled core
+    of the FMU's packages (:func:`native_cores`; ``cores`` is a
+    :func:`~orchestrator.fmu_build.native.compile_tree` result to reuse) is put
+    beside its source in ``resources/``; one that cannot be compiled here is left
+    out with a warning (the FMU then runs its Python path).
     """
     from pythonfmu.builder import FmuBuilder
 
@@ -223,6 +278,21 @@ def build_fmu(spec: FmuSpec, out_dir: Path, *, shim: Path | None = None) -> Path
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(path, target)
             project.append(dest)
+        # compiled cores, each beside its source (where vargain.native looks first)
+        shipped_cores = native_cores(spec, cores)
+        shipped: dict[str, str | None] = {}
+        for rel, lib in sorted(shipped_cores.items()):
+            if isinstance(lib, Path):
+                shutil.copy2(lib, stage / Path(rel).parent / lib.name)
+                shipped[rel] = lib.name
+            else:
+                shipped[rel] = None
+                warnings.warn(
+                    f"{spec.name}: shipping {rel} without its compiled library ({lib}); "
+                    "the FMU runs the Python path (slower, same results)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
         extra = stage / "extra"
         extra.mkdir()
         (extra / "requirements.txt").write_text("\n".join(spec.requirements) + "\n")
@@ -233,6 +303,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path, *, shim: Path | None = None) -> Path
                     "vargain_version": __version__,
                     "source_hash": source_hash(spec),
                     "linux64_binary": "vargain-front" if shim is not None else "pythonfmu-stock",
+                    "native_cores": shipped,
                 },
                 indent=2,
             )
@@ -289,6 +360,9 @@ def fmu_problem(path: Path, spec: FmuSpec) -> str | None:
     needed = ["modelDescription.xml", binary]
     if info.get("linux64_binary") == "vargain-front":
         needed.append(f"binaries/{native.PLATFORM}/{native.STOCK_LIBRARY}")
+    for rel, lib in (info.get("native_cores") or {}).items():
+        if lib is not None:
+            needed.append(f"resources/{Path(rel).parent.as_posix()}/{lib}")
     for name in needed:
         if name not in names:
             return f"lacks {name}"
@@ -331,6 +405,12 @@ def build_all(
 ) -> list[Path]:
     """Build the named FMUs (default: all) into ``out_dir``; skip current ones unless ``force``."""
     specs = fmu_specs() if not names else [spec_by_name(n) for n in names]
+    # The compiled cores, once for all FMUs, into the cache where the source tree's
+    # unit tests and plain-loop runs find them too (vargain.native.cache_dir).
+    cores = native.compile_tree(sorted({_package_root(p) for s in specs for p in s.packages}))
+    if progress:
+        for source, lib in cores.items():
+            print(f"compiled core {source.name}: {lib}", file=sys.stderr, flush=True)
     todo = [s for s in specs if force or not fmu_is_current(out_dir / f"{s.name}.fmu", s)]
     if todo:
         with tempfile.TemporaryDirectory(prefix="vargain_native_") as tmp:
@@ -338,5 +418,5 @@ def build_all(
             for spec in todo:
                 if progress:
                     print(f"building {out_dir / (spec.name + '.fmu')}", file=sys.stderr, flush=True)
-                build_fmu(spec, out_dir, shim=shim)
+                build_fmu(spec, out_dir, shim=shim, cores=cores)
     return [out_dir / f"{s.name}.fmu" for s in specs]

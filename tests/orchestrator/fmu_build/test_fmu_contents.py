@@ -4,18 +4,21 @@ The import closure of an FMU's slave module is computed from the sources with
 :mod:`ast` (every import, module level or inside a function, since a lazy
 import such as pinocchio's gravity model still runs inside the FMU); the FMU's
 ``resources/`` must hold exactly those modules (``unzip -l``), plus the data
-files they read.
+files they read and the compiled cores (sources, build declarations, libraries).
 """
 
 from __future__ import annotations
 
 import ast
+import json
 import zipfile
 from pathlib import Path
 
 import pytest
 
 from orchestrator.fmu_build import fmus as build
+from orchestrator.fmu_build import native
+from vargain import native as runtime_native
 
 ROOT = Path(__file__).resolve().parents[3]
 PROJECT = ("vargain", "robot_models", "plant_fmu", "controller_fmu", "reference_fmu")
@@ -85,14 +88,56 @@ def _shipped(fmu: Path) -> tuple[set[str], set[str]]:
 def test_each_fmu_ships_exactly_the_modules_it_imports(fmu_dir: Path, spec) -> None:
     closure = import_closure(spec.base_module)
     modules, data = _shipped(fmu_dir / f"{spec.name}.fmu")
-    assert modules == closure, (
-        f"shipped but never imported: {sorted(modules - closure)}; "
-        f"imported but not shipped: {sorted(closure - modules)}"
+    # vargain.native, the loader of the compiled cores, is in every FMU (the vargain
+    # package is shipped whole) whether or not the FMU's own modules use a core yet.
+    loader = {"vargain.native"}
+    assert modules - loader == closure - loader, (
+        f"shipped but never imported: {sorted(modules - closure - loader)}; "
+        f"imported but not shipped: {sorted(closure - modules - loader)}"
     )
+    assert "vargain.native" in modules
     assert not any(m.startswith(("orchestrator", "vargain.cli", "vargain.build")) for m in modules)
     uses_robots = any(m.startswith("robot_models") for m in closure)
-    assert data == ({"robot_models/robots/cicese2.urdf", "robot_models/robots/rotradi3.urdf"}
-                    if uses_robots else set())
+    expected = (
+        {"robot_models/robots/cicese2.urdf", "robot_models/robots/rotradi3.urdf"}
+        if uses_robots
+        else set()
+    )
+    # the compiled cores: sources and build declarations of the shipped packages, and
+    # each library the build record names, beside its source
+    with zipfile.ZipFile(fmu_dir / f"{spec.name}.fmu") as zf:
+        record = json.loads(zf.read("resources/vargain_build.json"))
+    for package in spec.packages:
+        pkg = ROOT / package
+        expected |= {
+            p.relative_to(ROOT).as_posix()
+            for p in pkg.rglob("*")
+            if p.is_file() and build._is_native_file(p)
+        }
+    cores = record["native_cores"]
+    assert set(cores) == {
+        p.relative_to(ROOT).as_posix()
+        for package in spec.packages
+        for p in native.core_sources(ROOT / package)
+    }
+    for source, lib in cores.items():
+        if lib is not None:
+            expected.add(f"{Path(source).parent.as_posix()}/{lib}")
+            assert lib == runtime_native.library_name(ROOT / source)
+    assert data == expected
+
+
+@pytest.mark.fmu
+def test_plant_fmus_carry_the_compiled_core(fmu_dir: Path) -> None:
+    """Where the core compiles here, both plant FMUs ship its library."""
+    try:
+        native.cached_core(ROOT / "plant_fmu" / "native" / "plant_core.cpp")
+    except native.CoreUnavailableError as exc:
+        pytest.skip(str(exc))
+    for robot in ("cicese2", "rotradi3"):
+        with zipfile.ZipFile(fmu_dir / f"plant_{robot}.fmu") as zf:
+            record = json.loads(zf.read("resources/vargain_build.json"))
+        assert record["native_cores"]["plant_fmu/native/plant_core.cpp"] is not None
 
 
 def test_the_closure_follows_lazy_imports() -> None:
