@@ -77,6 +77,8 @@ def library() -> ctypes.CDLL | None:
         lib.vg_plant_step.argtypes = [_P, ctypes.c_double]
         lib.vg_plant_error.restype = ctypes.c_char_p
         lib.vg_plant_error.argtypes = [_P]
+        lib.vg_plant_counts.restype = None
+        lib.vg_plant_counts.argtypes = [_P, ctypes.POINTER(ctypes.c_long)]
         for name, nargs in (("vg_plant_aba", 4), ("vg_plant_crba", 2), ("vg_plant_nle", 3)):
             fn = getattr(lib, name)
             fn.restype = None
@@ -250,6 +252,13 @@ class NativePlantCore:
         return out[:n], out[n : 2 * n], out[2 * n :]
 
     # ------------------------------------------------------------ test hooks
+    def counts(self) -> dict[str, tuple[int, int]]:
+        """Calls of pinocchio's algorithms since construction, and how many of them
+        the core answered from its memo of the last arguments: ``{name: (calls, hits)}``."""
+        out = (ctypes.c_long * 6)()
+        self._lib.vg_plant_counts(self._handle, out)
+        return {name: (out[k], out[3 + k]) for k, name in enumerate(("aba", "crba", "nle"))}
+
     def _call(self, name: str, *args: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
         out = np.zeros(shape)
         arrays = [np.ascontiguousarray(a, dtype=float) for a in args]

@@ -28,6 +28,7 @@
 
 #include <array>
 #include <cmath>
+#include <cstring>
 #include <exception>
 #include <limits>
 #include <string>
@@ -79,8 +80,35 @@ namespace
     std::string error;
 
     // ------------------------------------------------------------ pinocchio
+    // Each algorithm remembers its last arguments and result: the stick-slip path
+    // asks again for what it just had (the mode selection's M(q), h(q, q') are the
+    // first RK4 stage's; every iteration of locate_stop starts from the same state).
+    // A hit needs bit-identical arguments (memcmp), so it returns exactly what the
+    // call would: these are pure functions of their arguments for a fixed model.
+    struct Memo
+    {
+      bool valid = false;
+      Vec a{}, b{}, c{};
+    };
+    Memo aba_memo, crba_memo, nle_memo;
+    Vec aba_out{}, nle_out{};
+    Mat crba_out{};
+    long calls[3] = {0, 0, 0}, hits[3] = {0, 0, 0};  // aba, crba, nle (diagnostics)
+
+    bool same(const Vec & x, const Vec & y) const
+    {
+      return std::memcmp(x.data(), y.data(), sizeof(double) * n) == 0;
+    }
+
     void aba(const Vec & q, const Vec & v, const Vec & tau, Vec & out)
     {
+      ++calls[0];
+      if (aba_memo.valid && same(aba_memo.a, q) && same(aba_memo.b, v) && same(aba_memo.c, tau))
+      {
+        ++hits[0];
+        out = aba_out;
+        return;
+      }
       for (int i = 0; i < n; ++i)
       {
         bq[i] = q[i];
@@ -91,11 +119,20 @@ namespace
       const Eigen::VectorXd & a = pinocchio::aba(model, data, rq, rv, rt);
       for (int i = 0; i < n; ++i)
         out[i] = a[i];
+      aba_memo = Memo{true, q, v, tau};
+      aba_out = out;
     }
 
     // M(q) by CRBA; only the upper triangle is read (CRBA fills it; the binding mirrors).
     void crba(const Vec & q, Mat & M)
     {
+      ++calls[1];
+      if (crba_memo.valid && same(crba_memo.a, q))
+      {
+        ++hits[1];
+        M = crba_out;
+        return;
+      }
       for (int i = 0; i < n; ++i)
         bq[i] = q[i];
       const RefV rq(bq);
@@ -103,10 +140,19 @@ namespace
       for (int i = 0; i < n; ++i)
         for (int j = i; j < n; ++j)
           M[i][j] = M[j][i] = m(i, j);
+      crba_memo = Memo{true, q, Vec{}, Vec{}};
+      crba_out = M;
     }
 
     void nle(const Vec & q, const Vec & v, Vec & out)
     {
+      ++calls[2];
+      if (nle_memo.valid && same(nle_memo.a, q) && same(nle_memo.b, v))
+      {
+        ++hits[2];
+        out = nle_out;
+        return;
+      }
       for (int i = 0; i < n; ++i)
       {
         bq[i] = q[i];
@@ -116,6 +162,8 @@ namespace
       const Eigen::VectorXd & h = pinocchio::nonLinearEffects(model, data, rq, rv);
       for (int i = 0; i < n; ++i)
         out[i] = h[i];
+      nle_memo = Memo{true, q, v, Vec{}};
+      nle_out = out;
     }
 
     // ------------------------------------------------------------ helpers
@@ -789,6 +837,17 @@ VG_API void vg_plant_crba(void * handle, const double * q, double * out)
   for (int i = 0; i < p->n; ++i)
     for (int j = 0; j < p->n; ++j)
       out[p->n * i + j] = M[i][j];
+}
+
+/// Diagnostics: calls and memo hits of aba, crba, nle since construction (6 longs).
+VG_API void vg_plant_counts(void * handle, long * out)
+{
+  const Plant * p = static_cast<Plant *>(handle);
+  for (int k = 0; k < 3; ++k)
+  {
+    out[k] = p->calls[k];
+    out[3 + k] = p->hits[k];
+  }
 }
 
 /// ``out = nonLinearEffects(q, v)``.
