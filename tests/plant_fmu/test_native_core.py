@@ -203,3 +203,48 @@ def test_a_library_of_other_sources_is_never_loaded(tmp_path: Path, monkeypatch)
     assert runtime.find_library(src) is None
     runtime.declaration_path(src).write_text('std = "c11"\n')  # the declaration counts too
     assert runtime.library_name(src) != old
+
+
+_CLOSED_LOOP = r"""
+import sys
+from pathlib import Path
+import numpy as np
+from orchestrator.experiments import load_experiment
+from orchestrator.runner import system_spec
+from orchestrator.engine.master import simulate
+from plant_fmu import native_core
+out = {}
+for exp_name, run in (("sofpd-vs-pd", "sofpd"), ("sofpd-vs-pd", "pd"), ("regulation", "sinhv")):
+    r = simulate(system_spec(load_experiment(exp_name), run, Path(sys.argv[1])), stop_time=4.0)
+    assert r.completed, r.error
+    out[f"{exp_name}/{run}"] = r.values
+    out[f"{exp_name}/{run}/names"] = np.array(r.names)
+np.savez(sys.argv[2], **out)
+print("native", native_core.library() is not None)
+"""
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_closed_loop_traces_on_built_fmus_are_identical(
+    compiled: Path, fmu_dir: Path, tmp_path: Path
+) -> None:
+    """sofpd-vs-pd (SOF-PD, PD) and regulation (SINHv) through the master, 4 s each,
+    with ``VARGAIN_NATIVE=0`` and with the compiled core: every recorded signal equal."""
+    traces = {}
+    for switch in ("0", "1"):
+        path = tmp_path / f"native{switch}.npz"
+        env = dict(os.environ, VARGAIN_NATIVE=switch)
+        p = subprocess.run(
+            [sys.executable, "-c", _CLOSED_LOOP, str(fmu_dir), str(path)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=600,
+            check=False,
+        )
+        assert p.returncode == 0, p.stderr
+        assert p.stdout.strip().endswith("native " + ("True" if switch == "1" else "False"))
+        traces[switch] = np.load(path)
+    for key in traces["0"].files:
+        assert np.array_equal(traces["0"][key], traces["1"][key]), key
