@@ -29,6 +29,16 @@ kernels of :mod:`plant_fmu.rk4_kernel`), about a quarter of that with 1; ~0.4 ms
 joint stuck and the other sliding (the general path below), ~0.01 ms at rest under a
 torque it held at the previous step.
 
+Compiled core
+-------------
+When the library of ``plant_fmu/native/plant_core.cpp`` is available (built by
+``vargain build``; ``VARGAIN_NATIVE=0`` disables it), :meth:`PlantCore.step` is one
+native call doing all of the above, function by function as the Python code here,
+with pinocchio's C++ ``aba``/``crba``/``nonLinearEffects``: bit-identical results
+(``tests/plant_fmu/test_native_core.py``), about 4.5 µs per sliding step and 9 µs
+per stick–slip step on cicese2 (docs/native.md, BENCHMARKS.md).  This Python code
+stays the reference and runs wherever the library is missing.
+
 Joint friction
 --------------
 ``f_i = Fv_i q'_i + Fc_i sign(q'_i)`` (robots.md).  The Coulomb term is a discontinuity:
