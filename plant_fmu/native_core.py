@@ -28,7 +28,7 @@ from __future__ import annotations
 import ctypes
 import functools
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -209,6 +209,10 @@ class NativePlantCore:
         if not handle:
             return None
         return cls(lib, handle, io, n)
+
+    def __reduce__(self) -> Any:
+        # copy.copy / deepcopy / pickle would share (and free twice) the C++ object
+        raise TypeError("a compiled plant core cannot be copied or pickled")
 
     def __del__(self) -> None:
         handle, self._handle = getattr(self, "_handle", None), None

@@ -19,6 +19,7 @@ import os
 import subprocess
 import sys
 import zlib
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -248,3 +249,32 @@ def test_closed_loop_traces_on_built_fmus_are_identical(
         traces[switch] = np.load(path)
     for key in traces["0"].files:
         assert np.array_equal(traces["0"][key], traces["1"][key]), key
+
+
+def _fma(a: float, b: float, c: float) -> float:
+    """Correctly rounded a * b + c (math.fma is Python >= 3.13)."""
+    return float(Fraction(a) * Fraction(b) + Fraction(c))
+
+
+def test_numpy_matvec_rounds_as_the_core_assumes() -> None:
+    """The Python path's holding torques use numpy's ``M @ a`` (OpenBLAS dgemv); the
+    core reproduces its operation order on x86-64 with FMA (``Plant::mat_vec``).  If
+    this fails, numpy rounds differently on this machine: a release decision of the
+    compiled core could then differ from the Python path's when a holding torque is
+    within an ulp of its Coulomb level (the state arithmetic is unaffected)."""
+    rng = np.random.default_rng(3)
+    for n in (2, 3):
+        for _ in range(1500):
+            a = rng.standard_normal((n, n))
+            M = np.ascontiguousarray(a @ a.T)
+            x = rng.standard_normal(n)
+            if rng.integers(2):
+                x[rng.integers(n)] = 0.0  # a stuck joint's zero acceleration
+            y = M @ x
+            for i in range(n):
+                m = M[i].tolist()
+                xs = x.tolist()
+                want = _fma(m[0], xs[0], m[1] * xs[1])
+                if n == 3:
+                    want = _fma(m[2], xs[2], want)
+                assert y[i] == want, (n, M, x)
