@@ -407,7 +407,8 @@ def build_all(
     specs = fmu_specs() if not names else [spec_by_name(n) for n in names]
     # The compiled cores, once for all FMUs, into the cache where the source tree's
     # unit tests and plain-loop runs find them too (vargain.native.cache_dir).
-    cores = native.compile_tree(sorted({_package_root(p) for s in specs for p in s.packages}))
+    roots = sorted({_package_root(p) for s in specs for p in s.packages})
+    cores = native.compile_tree(roots, retry=force)
     if progress:
         for source, lib in cores.items():
             print(f"compiled core {source.name}: {lib}", file=sys.stderr, flush=True)

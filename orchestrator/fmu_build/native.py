@@ -166,6 +166,10 @@ class CoreUnavailableError(RuntimeError):
     """A compiled core cannot be built here (no compiler, missing headers, ...)."""
 
 
+class CoreCompileError(CoreUnavailableError):
+    """The compiler ran and failed on a core."""
+
+
 @dataclass(frozen=True)
 class CoreDeclaration:
     """What a core's source needs to compile (``<stem>.build.toml``; all optional).
@@ -330,42 +334,57 @@ def compile_core(
     cmd += [f"-l{lib}" for lib in (*decl.libraries, *libraries)]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if proc.returncode != 0:
-        raise CoreUnavailableError(
+        raise CoreCompileError(
             f"compiling {source.name} failed ({' '.join(cmd)}): {proc.stderr.strip()[-4000:]}"
         )
     return out
 
 
-def cached_core(source: Path, cache: Path | None = None) -> Path:
+def cached_core(source: Path, cache: Path | None = None, *, retry: bool = False) -> Path:
     """The library of ``source`` in ``cache`` (default :func:`vargain.native.cache_dir`).
 
     Compiled (:func:`compile_core`) only if no library of the current digest is
     there; written under a temporary name and renamed, so concurrent builds are safe.
+    A failed compilation leaves ``<library>.failed`` (the compiler's message) beside
+    it, so that later builds of the same sources do not spend minutes failing again;
+    ``retry=True`` (``vargain build --force``) compiles anyway.
 
     Raises
     ------
     CoreUnavailableError
-        If it cannot be compiled.
+        If it cannot be compiled (:class:`CoreCompileError` if the compiler failed,
+        now or, without ``retry``, before).
     """
     cache = runtime.cache_dir() if cache is None else cache
     name = runtime.library_name(source)
     target = cache / name
     if target.is_file():
         return target
+    failed = cache / f"{name}.failed"
+    if failed.is_file() and not retry:
+        raise CoreCompileError(
+            f"{failed.read_text().strip()} (earlier attempt; delete {failed} or rebuild "
+            "with --force to retry)"
+        )
     cache.mkdir(parents=True, exist_ok=True)
     part = cache / f".{name}.{os.getpid()}.{os.urandom(4).hex()}.part"
     try:
         compile_core(source, part)
         os.replace(part, target)
+    except CoreCompileError as exc:
+        failed.write_text(str(exc) + "\n")
+        raise
     finally:
         part.unlink(missing_ok=True)
+    failed.unlink(missing_ok=True)
     return target
 
 
 def compile_tree(
-    package_roots: Iterable[Path], cache: Path | None = None
+    package_roots: Iterable[Path], cache: Path | None = None, *, retry: bool = False
 ) -> dict[Path, Path | str]:
-    """Compile (if needed) the cores of the given package folders into the cache.
+    """Compile (if needed) the cores of the given package folders into the cache
+    (:func:`cached_core`).
 
     Returns
     -------
@@ -376,7 +395,7 @@ def compile_tree(
     for root in package_roots:
         for source in core_sources(root):
             try:
-                result[source] = cached_core(source, cache)
+                result[source] = cached_core(source, cache, retry=retry)
             except CoreUnavailableError as exc:
                 result[source] = str(exc)
     return result

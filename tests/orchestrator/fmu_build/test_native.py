@@ -9,6 +9,7 @@ processes that do not exit cleanly.
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -233,3 +234,64 @@ def test_build_without_a_compiler_falls_back_to_the_stock_binary(
     assert "binaries/linux64/libpythonfmu-export.so" not in names
     assert '"linux64_binary": "pythonfmu-stock"' in record
     assert build.fmu_is_current(path, build.spec_by_name("reference_setpoint2"))
+
+
+# ---------------------------------------------------------------- compiled cores
+
+
+def test_a_c_core_with_a_declaration_compiles_and_loads(tmp_path: Path, monkeypatch) -> None:
+    """The generic path the cores share: declaration, cache by digest, run-time loader."""
+    from vargain import native as runtime
+
+    monkeypatch.setenv(runtime.ENV_CACHE, str(tmp_path / "cache"))
+    src = tmp_path / "pkg" / "native" / "twice.c"
+    src.parent.mkdir(parents=True)
+    # every core is compiled with -fvisibility=hidden: exported functions say so
+    src.write_text(
+        '__attribute__((visibility("default"))) int vg_twice(int x) { return FACTOR * x; }\n'
+    )
+    runtime.declaration_path(src).write_text('std = "c11"\ndefines = ["FACTOR=2"]\n')
+    assert native.core_sources(tmp_path / "pkg") == [src]
+    try:
+        lib_path = native.cached_core(src)
+    except native.CoreUnavailableError as exc:
+        pytest.skip(str(exc))
+    assert lib_path == tmp_path / "cache" / runtime.library_name(src)
+    lib = runtime.load_library(src)
+    assert lib is not None and lib.vg_twice(21) == 42
+    monkeypatch.setenv(runtime.ENV_SWITCH, "0")
+    assert runtime.load_library(src) is None
+
+
+def test_a_failing_core_is_compiled_once_until_retried(tmp_path: Path) -> None:
+    cache = tmp_path / "cache"
+    src = tmp_path / "native" / "broken.c"
+    src.parent.mkdir()
+    src.write_text("int f(void) { return }\n")
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("needs a C compiler")
+    with pytest.raises(native.CoreCompileError, match="compiling broken.c failed"):
+        native.cached_core(src, cache)
+    with pytest.raises(native.CoreCompileError, match="earlier attempt"):
+        native.cached_core(src, cache)
+    with pytest.raises(native.CoreCompileError, match="compiling broken.c failed"):
+        native.cached_core(src, cache, retry=True)
+    src.write_text("int f(void) { return 1; }\n")  # new sources, new digest: compiled
+    assert native.cached_core(src, cache).is_file()
+
+
+def test_a_plant_built_without_a_cxx_compiler_ships_no_core(tmp_path: Path, monkeypatch) -> None:
+    """No compiler: a warning, the FMU without the library (its Python path runs)."""
+    from vargain import native as runtime
+
+    monkeypatch.setenv(runtime.ENV_CACHE, str(tmp_path / "empty-cache"))
+    monkeypatch.setattr(native.shutil, "which", lambda name: None)
+    with pytest.warns(RuntimeWarning, match="without its compiled library"):
+        (path,) = build.build_all(tmp_path / "fmus", ["plant_cicese2"], force=True)
+    with zipfile.ZipFile(path) as zf:
+        names = set(zf.namelist())
+        record = json.loads(zf.read("resources/vargain_build.json"))
+    assert record["native_cores"] == {"plant_fmu/native/plant_core.cpp": None}
+    assert "resources/plant_fmu/native/plant_core.cpp" in names
+    assert not any(n.endswith(".so") for n in names if n.startswith("resources/"))
+    assert build.fmu_is_current(path, build.spec_by_name("plant_cicese2"))
