@@ -280,6 +280,7 @@ def test_a_failing_core_is_compiled_once_until_retried(tmp_path: Path) -> None:
     assert native.cached_core(src, cache).is_file()
 
 
+@pytest.mark.filterwarnings("ignore:building the FMUs with pythonfmu's stock Linux binary")
 def test_a_plant_built_without_a_cxx_compiler_ships_no_core(tmp_path: Path, monkeypatch) -> None:
     """No compiler: a warning, the FMU without the library (its Python path runs)."""
     from vargain import native as runtime
