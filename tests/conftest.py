@@ -73,3 +73,18 @@ def open_slave():
             except Exception:  # noqa: BLE001, S110 - teardown is best effort
                 pass
         slave.freeInstance()
+
+
+@pytest.fixture(scope="session")
+def native_cores() -> list[Path]:
+    """Compile the source tree's cores (``native/*.c``) beside their sources.
+
+    The libraries are git-ignored; :func:`vargain.native.load_library` finds
+    them.  Skips the test where no C compiler is available.
+    """
+    from orchestrator.fmu_build.native import ShimUnavailableError, compile_tree_cores
+
+    try:
+        return compile_tree_cores()
+    except ShimUnavailableError as exc:
+        pytest.skip(f"compiled cores unavailable: {exc}")

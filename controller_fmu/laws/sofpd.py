@@ -46,6 +46,14 @@ SOF tuner (§2.2, Figure 3), per gain per joint -- see :class:`SofTuner`:
 
 The torque of eq. (3) uses the gains ``k(t)`` just updated at this sample.
 
+Compiled core
+-------------
+Where the library compiled from ``native/sofpd_core.c`` is present (FMU builds
+ship it; ``VARGAIN_NATIVE=0`` disables it) :class:`SofpdLaw` runs each sample
+as one call of that core (:mod:`controller_fmu.laws.sofpd_native`): the same
+float operations in the same order, so the torques and gains are identical to
+the bit.  This module's Python stays the reference and the test oracle.
+
 Open constants: defaults and how they were chosen
 -------------------------------------------------
 The paper gives the bounds (Table 4), initial gains (Table 5) and tables
@@ -119,6 +127,7 @@ from typing import Any
 
 import numpy as np
 
+from controller_fmu.laws import sofpd_native
 from controller_fmu.laws.base import (
     ControlLaw,
     LawFields,
@@ -480,7 +489,7 @@ class SofpdLaw(ControlLaw):
             raise ParameterError(f"params must be a SofpdParams; got {type(params).__name__}")
         super().__init__(params)
         p = params
-        self.p_tuners = [
+        self._p_tuners = [
             SofTuner(
                 p.performance_index_p,
                 p.kp0[i],
@@ -494,7 +503,7 @@ class SofpdLaw(ControlLaw):
             )
             for i in range(self.n)
         ]
-        self.v_tuners = [
+        self._v_tuners = [
             SofTuner(
                 p.performance_index_d,
                 p.kv0[i],
@@ -510,12 +519,42 @@ class SofpdLaw(ControlLaw):
         ]
         self._e_prev: list[float] | None = None
         # hot-path copies of the constants (validated in SofpdParams)
-        self._tuner_pairs = tuple(zip(self.p_tuners, self.v_tuners, strict=True))
-        self._tuners = (*self.p_tuners, *self.v_tuners)
+        self._tuner_pairs = tuple(zip(self._p_tuners, self._v_tuners, strict=True))
+        self._tuners = (*self._p_tuners, *self._v_tuners)
         self._qi = (p.qi_z, p.qi_s, p.qi_m, p.qi_sign == "magnitude")
         self._scale_e = p.scale_e
         self._scale_de_i = p.scale_de_i
         self._scale_de_f = p.scale_de_f
+        # the compiled sample (None: this module's Python runs it)
+        self._core = (
+            sofpd_native.SofpdCore(p, list(self._tuners)) if sofpd_native.available() else None
+        )
+
+    @property
+    def native(self) -> bool:
+        """True if the samples run in the compiled core (see the module docs)."""
+        return self._core is not None
+
+    @property
+    def p_tuners(self) -> list[SofTuner]:
+        """The P-gain tuners of joints 1..n (their ``k``, ``past``, ``rules`` are current).
+
+        With the compiled core the state lives in C and is copied into the
+        tuner objects when this is read; their :attr:`SofTuner.last` is then
+        not kept.
+        """
+        self._sync_tuners()
+        return self._p_tuners
+
+    @property
+    def v_tuners(self) -> list[SofTuner]:
+        """The D-gain tuners of joints 1..n (see :attr:`p_tuners`)."""
+        self._sync_tuners()
+        return self._v_tuners
+
+    def _sync_tuners(self) -> None:
+        if self._core is not None:
+            self._e_prev = self._core.store_tuners(list(self._tuners))
 
     def _check_h(self, h: float) -> None:
         check_sample_period_matches(h, self.params.sample_period)
@@ -555,6 +594,10 @@ class SofpdLaw(ControlLaw):
     def _compute(
         self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float
     ) -> LawOutput:
+        core = self._core
+        if core is not None:  # the same sample in one native call
+            tau, kp, kv = core.step(q, v, qd, dqd)
+            return LawOutput(tau=tau, kp=kp, kv=kv)
         e_list = (qd - q).tolist()
         de_v = (dqd - v).tolist()
         e_prev = e_list if self._e_prev is None else self._e_prev
@@ -574,21 +617,29 @@ class SofpdLaw(ControlLaw):
 
     def _reset_extra(self) -> None:
         self._e_prev = None
-        for t in self.p_tuners + self.v_tuners:
+        for t in self._tuners:
             t.reset()
+        if self._core is not None:
+            self._core.load_tuners(list(self._tuners), None)
 
     def _get_extra(self) -> dict[str, Any]:
+        self._sync_tuners()
         return {
             "e_prev": None if self._e_prev is None else list(self._e_prev),
-            "p_tuners": [t.get_state() for t in self.p_tuners],
-            "v_tuners": [t.get_state() for t in self.v_tuners],
+            "p_tuners": [t.get_state() for t in self._p_tuners],
+            "v_tuners": [t.get_state() for t in self._v_tuners],
         }
 
     def _snapshot_extra(self) -> Any:
+        if self._core is not None:
+            return self._core.snapshot()
         # e_prev and the past/rule tuples are replaced, never mutated
         return (self._e_prev, tuple([(t.k, t.past, t.rules) for t in self._tuners]))
 
     def _restore_extra(self, extra: Any) -> None:
+        if self._core is not None:
+            self._core.restore(extra)
+            return
         self._e_prev, tuners = extra
         for t, (k, past, rules) in zip(self._tuners, tuners, strict=True):
             t.k, t.past, t.rules = k, past, rules
@@ -596,7 +647,9 @@ class SofpdLaw(ControlLaw):
     def _set_extra(self, extra: dict[str, Any]) -> None:
         ep = extra["e_prev"]
         self._e_prev = None if ep is None else [float(x) for x in ep]
-        for t, s in zip(self.p_tuners, extra["p_tuners"], strict=True):
+        for t, s in zip(self._p_tuners, extra["p_tuners"], strict=True):
             t.set_state(s)
-        for t, s in zip(self.v_tuners, extra["v_tuners"], strict=True):
+        for t, s in zip(self._v_tuners, extra["v_tuners"], strict=True):
             t.set_state(s)
+        if self._core is not None:
+            self._core.load_tuners(list(self._tuners), self._e_prev)

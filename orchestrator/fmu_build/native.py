@@ -6,7 +6,15 @@ it).  :func:`compile_teardown_shim` compiles a small C library that becomes the 
 ``binaries/linux64/<modelIdentifier>.so``: it loads the unchanged stock library from
 beside it, forwards every ``fmi2*`` call, and resets pythonfmu's interpreter state
 before the stock library's static destructors run.  :func:`install_shim` rewrites a
-built FMU to use it.  Host-side build tooling only: nothing here runs inside an FMU.
+built FMU to use it.
+
+The compiled cores of the laws and references (``native/*.c`` inside a shipped
+package, e.g. ``controller_fmu/laws/native/sofpd_core.c``) are compiled by
+:func:`compile_core` to ``<source without suffix>.so`` beside their source, where
+:func:`vargain.native.load_library` finds them; :func:`core_sources` lists them
+and :func:`compile_tree_cores` builds them in the source tree (for tests and
+benchmarks; the ``.so`` files are git-ignored).  Host-side build tooling only:
+nothing here runs inside an FMU.
 """
 
 from __future__ import annotations
@@ -95,6 +103,55 @@ def compile_teardown_shim(out: Path) -> Path:
             f"compiling {SHIM_SOURCE.name} failed ({' '.join(cmd)}): {proc.stderr.strip()}"
         )
     return out
+
+
+#: Flags of every compiled core: no fused multiply-add contraction (the cores
+#: must reproduce the Python's float operations to the bit), no -ffast-math.
+CORE_FLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+
+
+def compile_core(source: Path, out: Path) -> Path:
+    """Compile one core's C source to the shared library ``out`` and return it.
+
+    Raises
+    ------
+    ShimUnavailableError
+        If there is no C compiler or the compiler fails.
+    """
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    cmd = [compiler(), *CORE_FLAGS, "-o", str(tmp), str(source), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        raise ShimUnavailableError(
+            f"compiling {source.name} failed ({' '.join(cmd)}): {proc.stderr.strip()}"
+        )
+    os.replace(tmp, out)  # atomic: a concurrent loader never sees a half-written file
+    return out
+
+
+def core_sources(package_root: Path) -> list[Path]:
+    """The compiled cores' C sources of a package: every ``native/*.c`` under it."""
+    return sorted(p for p in package_root.rglob("native/*.c") if "__pycache__" not in p.parts)
+
+
+def compile_tree_cores(*, force: bool = False) -> list[Path]:
+    """Compile the cores of the source tree beside their sources; return the libraries.
+
+    A library newer than its source is kept unless ``force``.
+    """
+    import controller_fmu
+    import reference_fmu
+
+    libs = []
+    for package in (controller_fmu, reference_fmu):
+        for source in core_sources(Path(package.__file__).resolve().parent):
+            lib = source.with_suffix(".so")
+            if force or not lib.is_file() or lib.stat().st_mtime < source.stat().st_mtime:
+                compile_core(source, lib)
+            libs.append(lib)
+    return libs
 
 
 def install_shim(fmu: Path, shim: Path, model_identifier: str) -> None:

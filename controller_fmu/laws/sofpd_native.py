@@ -1,0 +1,156 @@
+"""ctypes binding of the compiled SOF-PD core (``native/sofpd_core.c``).
+
+:class:`SofpdCore` holds one law's constants, state and input/output block as
+C doubles and runs one sample of :meth:`SofpdLaw._compute
+<controller_fmu.laws.sofpd.SofpdLaw._compute>` per :meth:`SofpdCore.step` (one
+native call).  The C repeats the Python's float operations in order, so the
+results are identical to the bit (tests/controller_fmu/test_sofpd_native.py).
+
+ctypes rather than a CPython extension: the FMU may run in any Python, and a
+call with three pointer arguments costs ~0.6 µs here, against ~0.15 µs for an
+extension function (measured on the development machine; docs in
+BENCHMARKS.md) -- a difference of under 1 % of a co-simulation step.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from vargain.native import load_library
+
+if TYPE_CHECKING:
+    from controller_fmu.laws.sofpd import SofpdParams, SofTuner
+
+#: The C source; the library is ``native/sofpd_core.so`` beside it.
+SOURCE = Path(__file__).resolve().parent / "native" / "sofpd_core.c"
+
+#: Layout version the binding is written for (``SOFPD_CORE_ABI`` in the C).
+ABI = 1
+
+N_RULES = 4
+# indices of the constants (the C's CFG_* enum)
+_CFG_N, _CFG_DEPTH, _CFG_MAGNITUDE, _CFG_QI = 0, 1, 2, 3
+_CFG_WIDTH = 6
+_CFG_TABLE_P = 7
+_CFG_TABLE_D = _CFG_TABLE_P + 16
+_CFG_K = _CFG_TABLE_D + 16  # k_pl, k_pu, k_vl, k_vu, scale_kp, scale_kv, d_kp, d_kv
+_CFG_JOINTS = _CFG_K + 8
+
+_P = ctypes.c_void_p
+
+
+def _library() -> Any:
+    """The loaded core with its prototypes, or None (Python path)."""
+    lib = load_library(SOURCE)
+    if lib is None:
+        return None
+    try:
+        if lib.sofpd_core_abi() != ABI:
+            return None
+        fn = lib.sofpd_step
+    except AttributeError:
+        return None
+    fn.argtypes = [_P, _P, _P]
+    fn.restype = ctypes.c_int
+    return lib
+
+
+def available() -> bool:
+    """True if the compiled core can be used (library present, not disabled)."""
+    return _library() is not None
+
+
+class SofpdCore:
+    """One SOF-PD law's compiled sample: constants, state and I/O in C memory.
+
+    Parameters
+    ----------
+    params : SofpdParams
+        The law's (validated) constants.
+    tuners : sequence of SofTuner
+        The law's ``2n`` tuners (P tuners of joints 1..n, then D tuners): their
+        state initialises the core (:meth:`load_tuners`).
+
+    Raises
+    ------
+    RuntimeError
+        If the library is not available (check :func:`available` first).
+    """
+
+    def __init__(self, params: SofpdParams, tuners: list[SofTuner]) -> None:
+        lib = _library()
+        if lib is None:
+            raise RuntimeError(f"the compiled SOF-PD core is not available ({SOURCE.name})")
+        n, depth = params.n, params.past_buffer_depth
+        self.n, self.depth = n, depth
+        self.stride = 1 + depth + N_RULES
+        cfg = [0.0] * (_CFG_JOINTS + 3 * n)
+        cfg[_CFG_N], cfg[_CFG_DEPTH] = float(n), float(depth)
+        cfg[_CFG_MAGNITUDE] = 1.0 if params.qi_sign == "magnitude" else 0.0
+        cfg[_CFG_QI : _CFG_QI + 3] = [params.qi_z, params.qi_s, params.qi_m]
+        cfg[_CFG_WIDTH] = params.membership_width
+        cfg[_CFG_TABLE_P:_CFG_TABLE_D] = [v for row in params.performance_index_p for v in row]
+        cfg[_CFG_TABLE_D:_CFG_K] = [v for row in params.performance_index_d for v in row]
+        cfg[_CFG_K:_CFG_JOINTS] = [
+            params.k_pl,
+            params.k_pu,
+            params.k_vl,
+            params.k_vu,
+            params.scale_kp,
+            params.scale_kv,
+            params.d_kp,
+            params.d_kv,
+        ]
+        cfg[_CFG_JOINTS:] = [*params.scale_e, *params.scale_de_i, *params.scale_de_f]
+        self._cfg = (ctypes.c_double * len(cfg))(*cfg)
+        self._state = (ctypes.c_double * (1 + n + 2 * n * self.stride))()
+        self._state_size = ctypes.sizeof(self._state)
+        self._io = (ctypes.c_double * (7 * n))()
+        #: numpy views of the input block (q, v, qd, dqd) and the outputs (3, n)
+        self.inputs = np.frombuffer(self._io, dtype=float)[: 4 * n]
+        self.outputs = np.frombuffer(self._io, dtype=float)[4 * n :].reshape(3, n)
+        self._call = lib.sofpd_step
+        self._args = (
+            ctypes.addressof(self._cfg),
+            ctypes.addressof(self._state),
+            ctypes.addressof(self._io),
+        )
+        self._state_addr = ctypes.addressof(self._state)
+        self.load_tuners(tuners, None)
+
+    def step(self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray) -> np.ndarray:
+        """One sample; returns a fresh ``(3, n)`` array: rows tau, kp, kv."""
+        np.concatenate((q, v, qd, dqd), out=self.inputs)
+        self._call(*self._args)
+        return self.outputs.copy()
+
+    # ------------------------------------------------------------------ state
+    def snapshot(self) -> bytes:
+        """The whole state as bytes (for :meth:`restore`)."""
+        return ctypes.string_at(self._state_addr, self._state_size)
+
+    def restore(self, snap: bytes) -> None:
+        """Return to a state of :meth:`snapshot`."""
+        ctypes.memmove(self._state_addr, snap, self._state_size)
+
+    def load_tuners(self, tuners: list[SofTuner], e_prev: list[float] | None) -> None:
+        """Set the state from tuner objects (``k``, ``past``, ``rules``) and ``e(t - T)``."""
+        state = [0.0 if e_prev is None else 1.0]
+        state += [0.0] * self.n if e_prev is None else [float(x) for x in e_prev]
+        for t in tuners:
+            state += [t.k, *t.past, *t.rules]
+        self._state[:] = state
+
+    def store_tuners(self, tuners: list[SofTuner]) -> list[float] | None:
+        """Copy the state into the tuner objects; return ``e(t - T)`` (None before any)."""
+        values = self._state[:]
+        n, depth, stride = self.n, self.depth, self.stride
+        base = 1 + n
+        for j, t in enumerate(tuners):
+            row = values[base + j * stride : base + (j + 1) * stride]
+            t.k, t.past, t.rules = row[0], tuple(row[1 : 1 + depth]), tuple(row[1 + depth :])
+        return None if values[0] == 0.0 else values[1 : 1 + n]
