@@ -85,6 +85,7 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
+from reference_fmu import table3_native
 from vargain.errors import ParameterError
 from vargain.validation import as_vector, check_finite, check_positive
 
@@ -272,6 +273,14 @@ class Table3Trajectory:
     * ``q_d  = a + (b + c sin wt) s``
     * ``q̇_d = (b + c sin wt) s' + c w cos(wt) s``
     * ``q̈_d = (b + c sin wt) s'' + 2 c w cos(wt) s' - c w^2 sin(wt) s``
+
+    Where the library compiled from ``native/table3_core.c`` is present (FMU
+    builds ship it; ``VARGAIN_NATIVE=0`` disables it), :meth:`evaluate_lists`
+    (and so :meth:`evaluate`) is one call of that core
+    (:mod:`reference_fmu.table3_native`), which calls numpy's own power, exp,
+    sin and cos loops and repeats the other float operations in order: the
+    values are identical to the bit.  The array methods (:meth:`position`, ...)
+    stay in numpy.
     """
 
     def __init__(self, params: Table3Params | None = None) -> None:
@@ -291,6 +300,17 @@ class Table3Trajectory:
             (a, b, c, c * w, 2.0 * c * w, c * w**2, 3.0 * beta, 6.0 * beta, 9.0 * beta**2)
             for a, b, c, w, beta in zip(p.a, p.b, p.c, p.omega, p.beta, strict=True)
         )
+        # the compiled evaluate_lists (None: the Python below runs it)
+        self._core = (
+            table3_native.Table3Core(self._coeffs, self._neg_beta, self._w)
+            if table3_native.available()
+            else None
+        )
+
+    @property
+    def native(self) -> bool:
+        """True if :meth:`evaluate_lists` runs in the compiled core (see the notes)."""
+        return self._core is not None
 
     def _parts(self, t: ArrayLike) -> tuple[np.ndarray, ...]:
         tt = np.asarray(t, dtype=float)[..., None]
@@ -335,6 +355,9 @@ class Table3Trajectory:
     def evaluate_lists(self, t: float) -> tuple[list[float], list[float], list[float]]:
         """:meth:`evaluate` as lists of floats (the FMU's outputs; no array round trip)."""
         t = _check_time(t)
+        core = self._core
+        if core is not None:  # the same floats in one native call
+            return core.evaluate_lists(t)
         t3, t4 = np.power(t, _POWERS_3_4).tolist()  # as tt**3, tt**4 (same numpy power)
         t2 = t * t  # numpy's tt**2 is the square t * t
         e = np.exp(self._neg_beta * t3).tolist()
