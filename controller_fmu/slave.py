@@ -238,8 +238,9 @@ class ControllerSlave(VargainSlave):
         else:
             law.restore(self._committed)
         ins = self._inputs
-        out = law.step(ins["q"], ins["dq"], ins["qd"], ins["dqd"], self.sample_period)
-        self._outputs = [out.tau.tolist(), out.kp.tolist(), out.kv.tolist()]
+        self._outputs = law.step_lists(
+            ins["q"], ins["dq"], ins["qd"], ins["dqd"], self.sample_period
+        )
         self._fresh = True
         self._sampled = True
 

@@ -380,6 +380,15 @@ class ControlLaw:
         self._steps += 1
         return out
 
+    def step_lists(self, q: Any, dq: Any, qd: Any, dqd: Any, h: float) -> list[list[float]]:
+        """:meth:`step` with the result as ``[tau, kp, kv]``, lists of floats.
+
+        What the controller FMU needs for its outputs; a law with a compiled
+        core may return them without building arrays first.
+        """
+        out = self.step(q, dq, qd, dqd, h)
+        return [out.tau.tolist(), out.kp.tolist(), out.kv.tolist()]
+
     def get_state(self) -> dict[str, Any]:
         """Return the whole internal state as a JSON-serialisable deep copy.
 

@@ -52,7 +52,11 @@ Where the library compiled from ``native/sofpd_core.c`` is present (FMU builds
 ship it; ``VARGAIN_NATIVE=0`` disables it) :class:`SofpdLaw` runs each sample
 as one call of that core (:mod:`controller_fmu.laws.sofpd_native`): the same
 float operations in the same order, so the torques and gains are identical to
-the bit.  This module's Python stays the reference and the test oracle.
+the bit.  A step at the period of the previous one on numpy vectors of finite
+values (the controller FMU's every sample) is a single call, input checks and
+velocity source included; any other step (the first, a new ``h``, an input the
+checks reject) runs :meth:`ControlLaw.step`, whose checks raise as before.
+This module's Python stays the reference and the test oracle.
 
 Open constants: defaults and how they were chosen
 -------------------------------------------------
@@ -553,8 +557,47 @@ class SofpdLaw(ControlLaw):
         return self._v_tuners
 
     def _sync_tuners(self) -> None:
-        if self._core is not None:
-            self._e_prev = self._core.store_tuners(list(self._tuners))
+        core = self._core
+        if core is not None:
+            self._e_prev = core.store_tuners(list(self._tuners))
+            self._velocity.q_prev = core.q_prev()
+
+    def step(self, q: Any, dq: Any, qd: Any, dqd: Any, h: float) -> LawOutput:
+        """Compute the torque for one sample (see :meth:`ControlLaw.step`)."""
+        core = self._core
+        if core is None:
+            return super().step(q, dq, qd, dqd, h)
+        if type(h) is float and h == self._h_checked:
+            rows = core.sample(q, dq, qd, dqd)
+            if rows is not None:
+                self._steps += 1
+                return LawOutput(tau=np.array(rows[0]), kp=np.array(rows[1]), kv=np.array(rows[2]))
+        return self._checked_step(q, dq, qd, dqd, h)
+
+    def step_lists(self, q: Any, dq: Any, qd: Any, dqd: Any, h: float) -> list[list[float]]:
+        """:meth:`step` as ``[tau, kp, kv]`` lists of floats (see :meth:`ControlLaw.step_lists`)."""
+        core = self._core
+        if core is not None and type(h) is float and h == self._h_checked:
+            rows = core.sample(q, dq, qd, dqd)
+            if rows is not None:
+                self._steps += 1
+                return rows
+        return super().step_lists(q, dq, qd, dqd, h)
+
+    def _checked_step(self, q: Any, dq: Any, qd: Any, dqd: Any, h: float) -> LawOutput:
+        """:meth:`ControlLaw.step` (checks, velocity in Python) around the core's state."""
+        core = self._core
+        assert core is not None
+        self._velocity.q_prev = core.q_prev()
+        out = super().step(q, dq, qd, dqd, h)
+        core.set_q_prev(self._velocity.q_prev)
+        core.set_period(self._h_checked)
+        return out
+
+    def get_state(self) -> dict[str, Any]:
+        """Return the whole internal state (see :meth:`ControlLaw.get_state`)."""
+        self._sync_tuners()
+        return super().get_state()
 
     def _check_h(self, h: float) -> None:
         check_sample_period_matches(h, self.params.sample_period)
@@ -621,9 +664,9 @@ class SofpdLaw(ControlLaw):
             t.reset()
         if self._core is not None:
             self._core.load_tuners(list(self._tuners), None)
+            self._core.set_q_prev(None)
 
     def _get_extra(self) -> dict[str, Any]:
-        self._sync_tuners()
         return {
             "e_prev": None if self._e_prev is None else list(self._e_prev),
             "p_tuners": [t.get_state() for t in self._p_tuners],
@@ -653,3 +696,4 @@ class SofpdLaw(ControlLaw):
             t.set_state(s)
         if self._core is not None:
             self._core.load_tuners(list(self._tuners), self._e_prev)
+            self._core.set_q_prev(self._velocity.q_prev)  # set_state restored it first

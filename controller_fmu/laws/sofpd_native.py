@@ -2,8 +2,10 @@
 
 :class:`SofpdCore` holds one law's constants, state and input/output block as
 C doubles and runs one sample of :meth:`SofpdLaw._compute
-<controller_fmu.laws.sofpd.SofpdLaw._compute>` per :meth:`SofpdCore.step` (one
-native call).  The C repeats the Python's float operations in order, so the
+<controller_fmu.laws.sofpd.SofpdLaw._compute>` per :meth:`SofpdCore.step`, or a
+whole :meth:`SofpdLaw.step <controller_fmu.laws.sofpd.SofpdLaw.step>` (input
+checks, velocity source, sample) per :meth:`SofpdCore.sample`: one native call
+each.  The C repeats the Python's float operations in order, so the
 results are identical to the bit (tests/controller_fmu/test_sofpd_native.py).
 
 ctypes rather than a CPython extension: the FMU may run in any Python, and a
@@ -29,7 +31,7 @@ if TYPE_CHECKING:
 SOURCE = Path(__file__).resolve().parent / "native" / "sofpd_core.c"
 
 #: Layout version the binding is written for (``SOFPD_CORE_ABI`` in the C).
-ABI = 1
+ABI = 2
 
 N_RULES = 4
 # indices of the constants (the C's CFG_* enum)
@@ -38,7 +40,8 @@ _CFG_WIDTH = 6
 _CFG_TABLE_P = 7
 _CFG_TABLE_D = _CFG_TABLE_P + 16
 _CFG_K = _CFG_TABLE_D + 16  # k_pl, k_pu, k_vl, k_vu, scale_kp, scale_kv, d_kp, d_kv
-_CFG_JOINTS = _CFG_K + 8
+_CFG_MEASURED = _CFG_K + 8
+_CFG_JOINTS = _CFG_MEASURED + 1
 
 _P = ctypes.c_void_p
 
@@ -51,11 +54,12 @@ def _library() -> Any:
     try:
         if lib.sofpd_core_abi() != ABI:
             return None
-        fn = lib.sofpd_step
+        lib.sofpd_step, lib.sofpd_sample  # noqa: B018 - present in this build
     except AttributeError:
         return None
-    fn.argtypes = [_P, _P, _P]
-    fn.restype = ctypes.c_int
+    for fn in (lib.sofpd_step, lib.sofpd_sample):
+        fn.argtypes = [_P, _P, _P]
+        fn.restype = ctypes.c_int
     return lib
 
 
@@ -105,15 +109,20 @@ class SofpdCore:
             params.d_kp,
             params.d_kv,
         ]
+        cfg[_CFG_MEASURED] = 1.0 if params.velocity_source == "measured" else 0.0
         cfg[_CFG_JOINTS:] = [*params.scale_e, *params.scale_de_i, *params.scale_de_f]
         self._cfg = (ctypes.c_double * len(cfg))(*cfg)
-        self._state = (ctypes.c_double * (1 + n + 2 * n * self.stride))()
+        self._tuner_base = 2 + 2 * n
+        self._state = (ctypes.c_double * (self._tuner_base + 2 * n * self.stride))()
         self._state_size = ctypes.sizeof(self._state)
-        self._io = (ctypes.c_double * (7 * n))()
-        #: numpy views of the input block (q, v, qd, dqd) and the outputs (3, n)
+        self._io = (ctypes.c_double * (8 * n + 1))()
+        #: numpy views of the input block (q, v or dq, qd, dqd) and the outputs (3, n)
         self.inputs = np.frombuffer(self._io, dtype=float)[: 4 * n]
-        self.outputs = np.frombuffer(self._io, dtype=float)[4 * n :].reshape(3, n)
+        self.outputs = np.frombuffer(self._io, dtype=float)[4 * n : 7 * n].reshape(3, n)
+        self._shape = (n,)
+        self._out_slices = (4 * n, 5 * n, 6 * n, 7 * n)
         self._call = lib.sofpd_step
+        self._call_sample = lib.sofpd_sample
         self._args = (
             ctypes.addressof(self._cfg),
             ctypes.addressof(self._state),
@@ -123,10 +132,55 @@ class SofpdCore:
         self.load_tuners(tuners, None)
 
     def step(self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray) -> np.ndarray:
-        """One sample; returns a fresh ``(3, n)`` array: rows tau, kp, kv."""
+        """One sample on checked inputs and velocity ``v``; a fresh ``(3, n)`` array: tau, kp, kv."""
         np.concatenate((q, v, qd, dqd), out=self.inputs)
         self._call(*self._args)
         return self.outputs.copy()
+
+    def sample(self, q: Any, dq: Any, qd: Any, dqd: Any) -> list[list[float]] | None:
+        """A whole law step at the period of :meth:`set_period`: ``[tau, kp, kv]`` lists.
+
+        Returns None, with the state untouched, unless every input is a numpy
+        vector of shape ``(n,)`` of finite real numbers: the caller then runs
+        the Python step (whose checks raise naming the input and joint).
+        """
+        shape = self._shape
+        if not (
+            type(q) is np.ndarray
+            and type(dq) is np.ndarray
+            and type(qd) is np.ndarray
+            and type(dqd) is np.ndarray
+            and q.shape == shape
+            and dq.shape == shape
+            and qd.shape == shape
+            and dqd.shape == shape
+        ):
+            return None
+        try:
+            np.concatenate((q, dq, qd, dqd), out=self.inputs)
+        except (TypeError, ValueError):  # e.g. complex or object entries
+            return None
+        if self._call_sample(*self._args):
+            return None  # a non-finite input
+        io = self._io
+        a, b, c, d = self._out_slices
+        return [io[a:b], io[b:c], io[c:d]]
+
+    def set_period(self, h: float) -> None:
+        """The sample period :meth:`sample` uses (one that passed the law's checks)."""
+        self._io[7 * self.n] = h
+
+    def q_prev(self) -> np.ndarray | None:
+        """The previous position of the backward difference (None before any sample)."""
+        if self._state[1 + self.n] == 0.0:
+            return None
+        return np.array(self._state[2 + self.n : 2 + 2 * self.n])
+
+    def set_q_prev(self, q_prev: np.ndarray | None) -> None:
+        """Set the previous position (the Python velocity estimator's ``q_prev``)."""
+        n = self.n
+        self._state[1 + n] = 0.0 if q_prev is None else 1.0
+        self._state[2 + n : 2 + 2 * n] = [0.0] * n if q_prev is None else q_prev.tolist()
 
     # ------------------------------------------------------------------ state
     def snapshot(self) -> bytes:
@@ -139,17 +193,19 @@ class SofpdCore:
 
     def load_tuners(self, tuners: list[SofTuner], e_prev: list[float] | None) -> None:
         """Set the state from tuner objects (``k``, ``past``, ``rules``) and ``e(t - T)``."""
-        state = [0.0 if e_prev is None else 1.0]
-        state += [0.0] * self.n if e_prev is None else [float(x) for x in e_prev]
+        n = self.n
+        self._state[0] = 0.0 if e_prev is None else 1.0
+        self._state[1 : 1 + n] = [0.0] * n if e_prev is None else [float(x) for x in e_prev]
+        state: list[float] = []
         for t in tuners:
             state += [t.k, *t.past, *t.rules]
-        self._state[:] = state
+        self._state[self._tuner_base :] = state
 
     def store_tuners(self, tuners: list[SofTuner]) -> list[float] | None:
         """Copy the state into the tuner objects; return ``e(t - T)`` (None before any)."""
         values = self._state[:]
         n, depth, stride = self.n, self.depth, self.stride
-        base = 1 + n
+        base = self._tuner_base
         for j, t in enumerate(tuners):
             row = values[base + j * stride : base + (j + 1) * stride]
             t.k, t.past, t.rules = row[0], tuple(row[1 : 1 + depth]), tuple(row[1 + depth :])

@@ -8,7 +8,10 @@ shipped as modules in the FMU's ``resources/`` folder, never copied into the
 script.  ``resources/requirements.txt`` lists the third-party packages the FMU
 imports (install them with ``pythonfmu deploy``), and
 ``resources/vargain_build.json`` records a hash of the sources so that the
-orchestrator rebuilds stale FMUs automatically.
+orchestrator rebuilds stale FMUs automatically.  The compiled cores of a
+package (``native/*.c``, :func:`orchestrator.fmu_build.native.core_sources`)
+are compiled and shipped beside their sources as ``native/*.so``, where the
+FMU's Python finds them (:func:`vargain.native.load_library`).
 """
 
 from __future__ import annotations
@@ -144,9 +147,14 @@ def _package_files(package: str) -> list[Path]:
     # host's own (a complete copy of the same build is harmless).  The host-only
     # ``orchestrator`` package is never shipped.
     root = _package_root(package)
+    native_sources = set(native.core_sources(root))  # shipped with their libraries
     files = []
     for path in sorted(root.rglob("*")):
-        if path.is_file() and "__pycache__" not in path.parts and path.suffix in (".py", ".urdf"):
+        if (
+            path.is_file()
+            and "__pycache__" not in path.parts
+            and (path.suffix in (".py", ".urdf") or path in native_sources)
+        ):
             files.append(path)
     return files
 
@@ -155,6 +163,7 @@ def source_hash(spec: FmuSpec) -> str:
     """SHA-256 over the spec, every file the FMU ships and the native front library."""
     h = hashlib.sha256()
     h.update(native.SHIM_SOURCE.read_bytes())
+    h.update(repr(native.CORE_FLAGS).encode())  # the cores' C sources are package files
     stock = native.stock_library()
     if stock.is_file():  # the pythonfmu binary the FMU ships
         h.update(stock.read_bytes())
@@ -195,14 +204,50 @@ def _entry_script(spec: FmuSpec) -> str:
     )
 
 
-def build_fmu(spec: FmuSpec, out_dir: Path, *, shim: Path | None = None) -> Path:
+def spec_core_sources(spec: FmuSpec) -> list[Path]:
+    """The C sources of the compiled cores in the packages ``spec`` ships."""
+    return [src for p in spec.packages for src in native.core_sources(_package_root(p))]
+
+
+def compile_cores(sources: list[Path], tmpdir: Path) -> dict[Path, Path]:
+    """Compile each core source into ``tmpdir``: ``{source: library}``.
+
+    A core that cannot be compiled (no C compiler) is left out with a warning:
+    its FMUs then run the Python path, which gives the same results, slower.
+    """
+    libs: dict[Path, Path] = {}
+    for i, source in enumerate(sources):
+        try:
+            libs[source] = native.compile_core(
+                source, tmpdir / f"core{i}" / source.with_suffix(".so").name
+            )
+        except native.ShimUnavailableError as exc:
+            warnings.warn(
+                f"shipping the FMUs without the compiled core {source.name}: {exc}; they "
+                "run its Python path (same results, slower)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+    return libs
+
+
+def build_fmu(
+    spec: FmuSpec,
+    out_dir: Path,
+    *,
+    shim: Path | None = None,
+    cores: dict[Path, Path] | None = None,
+) -> Path:
     """Build one FMU into ``out_dir`` and return its path.
 
     The FMU is built in a temporary folder, checked (:func:`fmu_problem`) and
     renamed into place, so a reader never sees a half-written file and two
     processes building the same FMU both end with a complete one.  With ``shim``
     (the compiled :mod:`orchestrator.fmu_build.native` front library) the Linux binary is the
-    front library and the stock pythonfmu library sits beside it.
+    front library and the stock pythonfmu library sits beside it.  ``cores``
+    maps the C sources of the compiled cores to their libraries
+    (:func:`compile_cores`; compiled here when not given): each library is
+    shipped beside its source in ``resources/``.
     """
     from pythonfmu.builder import FmuBuilder
 
@@ -214,6 +259,9 @@ def build_fmu(spec: FmuSpec, out_dir: Path, *, shim: Path | None = None) -> Path
         script.parent.mkdir()
         script.write_text(_entry_script(spec))
         stage = tmpdir / "stage"
+        if cores is None:
+            cores = compile_cores(spec_core_sources(spec), tmpdir / "cores")
+        shipped_cores: list[str] = []
         project: list[Path] = []
         for package in spec.packages:
             root = _package_root(package)
@@ -222,6 +270,11 @@ def build_fmu(spec: FmuSpec, out_dir: Path, *, shim: Path | None = None) -> Path
                 target = dest / path.relative_to(root)
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(path, target)
+                if path in cores:  # the compiled core beside its source
+                    shutil.copy2(cores[path], target.with_suffix(".so"))
+                    shipped_cores.append(
+                        str(target.with_suffix(".so").relative_to(stage).as_posix())
+                    )
             project.append(dest)
         extra = stage / "extra"
         extra.mkdir()
@@ -233,6 +286,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path, *, shim: Path | None = None) -> Path
                     "vargain_version": __version__,
                     "source_hash": source_hash(spec),
                     "linux64_binary": "vargain-front" if shim is not None else "pythonfmu-stock",
+                    "native_cores": shipped_cores,
                 },
                 indent=2,
             )
@@ -289,6 +343,7 @@ def fmu_problem(path: Path, spec: FmuSpec) -> str | None:
     needed = ["modelDescription.xml", binary]
     if info.get("linux64_binary") == "vargain-front":
         needed.append(f"binaries/{native.PLATFORM}/{native.STOCK_LIBRARY}")
+    needed += [f"resources/{lib}" for lib in info.get("native_cores", [])]
     for name in needed:
         if name not in names:
             return f"lacks {name}"
@@ -335,8 +390,10 @@ def build_all(
     if todo:
         with tempfile.TemporaryDirectory(prefix="vargain_native_") as tmp:
             shim = front_library(Path(tmp)) if sys.platform.startswith("linux") else None
+            sources = sorted({src for spec in todo for src in spec_core_sources(spec)})
+            cores = compile_cores(sources, Path(tmp) / "cores")
             for spec in todo:
                 if progress:
                     print(f"building {out_dir / (spec.name + '.fmu')}", file=sys.stderr, flush=True)
-                build_fmu(spec, out_dir, shim=shim)
+                build_fmu(spec, out_dir, shim=shim, cores=cores)
     return [out_dir / f"{s.name}.fmu" for s in specs]

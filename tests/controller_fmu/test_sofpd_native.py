@@ -15,6 +15,7 @@ import pytest
 
 from controller_fmu.laws import sofpd_native
 from controller_fmu.laws.sofpd import SofpdLaw, SofpdParams
+from vargain.errors import ParameterError
 
 H = 0.0025
 TABLE7 = {"k_pu": 3500.0, "scale_kp": 0.0005714285714285715}  # sofpd-table7.toml
@@ -120,3 +121,42 @@ def test_switch_forces_python(monkeypatch):
     monkeypatch.setenv("VARGAIN_NATIVE", "0")
     assert not sofpd_native.available()
     assert not SofpdLaw(SofpdParams.default(2)).native
+
+
+def test_step_lists_checks_and_period_changes(monkeypatch):
+    """The single-call step and every way out of it: lists, ints, bad inputs, a new h."""
+    params = SofpdParams.default(2)
+    py, nat = pair(params, monkeypatch)
+    seq = inputs(2, 3000, 11)
+    h2 = H * (1 + 1e-7)  # passes the sample-period check, changes the velocity
+    for k, (q, dq, qd, dqd) in enumerate(seq):
+        h = h2 if 1000 <= k < 1500 else H
+        if k % 400 == 399:  # a non-finite input: the same error, the state untouched
+            bad = dq.copy()
+            bad[1] = np.nan
+            errors = []
+            for law in (py, nat):
+                with pytest.raises(ParameterError) as info:
+                    law.step(q, bad, qd, dqd, h)
+                errors.append(str(info.value))
+            assert errors[0] == errors[1] and "dq[2]" in errors[0]
+        if k % 7 == 0:
+            args = (q.tolist(), dq.tolist(), list(qd), dqd.reshape(1, 2))  # the checked path
+        elif k % 7 == 1:
+            args = (q.astype(np.float32).astype(float), dq, qd, dqd)
+        else:
+            args = (q, dq, qd, dqd)
+        if k % 2:
+            a = py.step_lists(*args, h)
+            b = nat.step_lists(*args, h)
+            assert np.array(a).tobytes() == np.array(b).tobytes(), f"sample {k}"
+        else:
+            assert bits(py.step(*args, h)) == bits(nat.step(*args, h)), f"sample {k}"
+    assert py.get_state() == nat.get_state()
+    with pytest.raises(ParameterError):
+        nat.step(seq[0][0], seq[0][1], seq[0][2], np.array([1.0, 2.0, 3.0]), H)
+    with pytest.warns(np.exceptions.ComplexWarning):  # as the Python path: real part kept
+        outs = [law.step(seq[0][0], seq[0][1], seq[0][2], np.array([1j, 2.0]), H)
+                for law in (py, nat)]
+    assert bits(outs[0]) == bits(outs[1])
+    assert py.get_state() == nat.get_state()

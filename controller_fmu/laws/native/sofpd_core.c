@@ -5,6 +5,10 @@
  * for robot manipulators", IJICIC 9(5), 2013.  One call of sofpd_step is one
  * sample of SofpdLaw._compute: the input section (par. 2.1), the 2n SOF tuners
  * (par. 2.2, Figure 3, eq. 1, Assumption 3.1) and the torque of eq. (3).
+ * sofpd_sample is a whole SofpdLaw.step on checked inputs: the finiteness check
+ * of the inputs, the velocity source (ControlLaw's VelocityEstimator: measured
+ * dq, or the backward difference (q(t) - q(t - T)) / h, zero at the first
+ * sample), then sofpd_step's arithmetic.
  *
  * The Python in sofpd.py is the readable reference and the test oracle.  Every
  * expression below repeats the Python's float operations in the same order, so
@@ -15,15 +19,17 @@
  * Memory layout (doubles; the Python binding sofpd_native.py builds it):
  *   cfg   constants, indices CFG_* below, then scale_e[n], scale_de_i[n],
  *         scale_de_f[n];
- *   state [0] 1 once e(t - T) exists, [1..n] e(t - T), then 2n tuners (the P
+ *   state [0] 1 once e(t - T) exists, [1..n] e(t - T), [n + 1] 1 once
+ *         q(t - T) exists, [n + 2..2n + 1] q(t - T), then 2n tuners (the P
  *         tuners of joints 1..n, then the D tuners), each
  *         k, past[depth] (oldest first), R1..R4 (newest first);
- *   io    inputs q[n], v[n], qd[n], dqd[n], then outputs tau[n], kp[n], kv[n].
+ *   io    inputs q[n], v[n] (sofpd_sample: dq[n]), qd[n], dqd[n], then outputs
+ *         tau[n], kp[n], kv[n], then h and v[n] (sofpd_sample's scratch).
  */
 
 #include <math.h>
 
-#define SOFPD_CORE_ABI 1
+#define SOFPD_CORE_ABI 2
 
 #define SF_MAX 6.0
 #define N_RULES 4
@@ -46,6 +52,7 @@ enum {
     CFG_SCALE_KV,
     CFG_D_KP,
     CFG_D_KV,
+    CFG_MEASURED, /* velocity_source: 1 measured dq, 0 backward difference */
     CFG_JOINTS /* scale_e[n], scale_de_i[n], scale_de_f[n] follow */
 };
 
@@ -146,8 +153,9 @@ static double tuner_update(double *t, int depth, const double *table, double k_l
     return k_new;
 }
 
-/* One sample of SofpdLaw._compute; returns 0. */
-int sofpd_step(const double *cfg, double *state, double *io)
+/* The arithmetic of one sample on q, v, qd, dqd (SofpdLaw._compute). */
+static void sample(const double *cfg, double *state, const double *q, const double *v,
+                   const double *qd, const double *dqd, double *out)
 {
     const int n = (int)cfg[CFG_N];
     const int depth = (int)cfg[CFG_DEPTH];
@@ -157,11 +165,10 @@ int sofpd_step(const double *cfg, double *state, double *io)
     const double *scale_e = cfg + CFG_JOINTS;
     const double *scale_de_i = scale_e + n;
     const double *scale_de_f = scale_de_i + n;
-    const double *q = io, *v = io + n, *qd = io + 2 * n, *dqd = io + 3 * n;
-    double *tau = io + 4 * n, *kp = io + 5 * n, *kv = io + 6 * n;
+    double *tau = out, *kp = out + n, *kv = out + 2 * n;
     double *e_prev = state + 1;
     const int stride = 1 + depth + N_RULES;
-    double *p_tuners = state + 1 + n;
+    double *p_tuners = state + 2 + 2 * n;
     double *v_tuners = p_tuners + n * stride;
     const int first = state[0] == 0.0; /* no e(t - T) yet: de = 0 */
 
@@ -189,5 +196,39 @@ int sofpd_step(const double *cfg, double *state, double *io)
         e_prev[i] = e;
     }
     state[0] = 1.0;
+}
+
+/* One sample of SofpdLaw._compute, with v given; returns 0. */
+int sofpd_step(const double *cfg, double *state, double *io)
+{
+    const int n = (int)cfg[CFG_N];
+    sample(cfg, state, io, io + n, io + 2 * n, io + 3 * n, io + 4 * n);
+    return 0;
+}
+
+/* One SofpdLaw.step on q, dq, qd, dqd and h = io[7n] (a period that passed the
+ * law's checks).  Returns 0, or 1 without touching the state if an input is not
+ * finite (the caller then runs the Python step, which raises naming it). */
+int sofpd_sample(const double *cfg, double *state, double *io)
+{
+    const int n = (int)cfg[CFG_N];
+    const double *q = io, *dq = io + n;
+    const double h = io[7 * n];
+    double *v = io + 7 * n + 1;
+    double *q_prev = state + 2 + n;
+    for (int i = 0; i < 4 * n; i++)
+        if (!isfinite(io[i]))
+            return 1;
+    for (int i = 0; i < n; i++) {
+        if (cfg[CFG_MEASURED] != 0.0)
+            v[i] = dq[i];
+        else if (state[1 + n] == 0.0)
+            v[i] = 0.0;
+        else
+            v[i] = (q[i] - q_prev[i]) / h;
+        q_prev[i] = q[i];
+    }
+    state[1 + n] = 1.0;
+    sample(cfg, state, q, v, io + 2 * n, io + 3 * n, io + 4 * n);
     return 0;
 }
