@@ -27,7 +27,7 @@ from vargain.native import load_library
 SOURCE = Path(__file__).resolve().parent / "native" / "table3_core.c"
 
 #: Layout version the binding is written for (``TABLE3_CORE_ABI`` in the C).
-ABI = 1
+ABI = 2
 
 _P = ctypes.c_void_p
 
@@ -45,6 +45,12 @@ class _Math(ctypes.Structure):
         ("cos", _P),
         ("cos_data", _P),
     ]
+
+
+class _Ctx(ctypes.Structure):
+    """``table3_ctx`` of the C: constants, numpy's loops, scratch and I/O block."""
+
+    _fields_ = [("cfg", _P), ("math", _P), ("work", _P), ("io", _P)]
 
 
 class _UFunc(ctypes.Structure):
@@ -125,7 +131,7 @@ def _library() -> tuple[Any, _Math] | None:
         _MATH.append(_math())
     if _MATH[0] is None:
         return None
-    fn.argtypes = [_P, _P, _P, _P]
+    fn.argtypes = [_P]
     fn.restype = ctypes.c_int
     return lib, _MATH[0]
 
@@ -166,17 +172,19 @@ class Table3Core:
         self._work = (ctypes.c_double * (6 + 5 * n))()
         self._io = (ctypes.c_double * (1 + 3 * n))()
         self._call = lib.table3_evaluate
-        self._args = (
+        self._ctx = _Ctx(
             ctypes.addressof(self._cfg),
             ctypes.addressof(self._math),
             ctypes.addressof(self._work),
             ctypes.addressof(self._io),
         )
+        self._ctx_ptr = _P(ctypes.addressof(self._ctx))  # a c_void_p: the cheapest argument
+        self._slices = (1, 1 + n, 1 + 2 * n, 1 + 3 * n)
 
     def evaluate_lists(self, t: float) -> tuple[list[float], list[float], list[float]]:
         """``(qd, dqd, ddqd)`` at the (checked, finite) time ``t``, as lists of floats."""
         io = self._io
         io[0] = t
-        self._call(*self._args)
-        n = self.n
-        return io[1 : 1 + n], io[1 + n : 1 + 2 * n], io[1 + 2 * n : 1 + 3 * n]
+        self._call(self._ctx_ptr)
+        a, b, c, d = self._slices
+        return io[a:b], io[b:c], io[c:d]

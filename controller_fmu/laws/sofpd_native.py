@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 SOURCE = Path(__file__).resolve().parent / "native" / "sofpd_core.c"
 
 #: Layout version the binding is written for (``SOFPD_CORE_ABI`` in the C).
-ABI = 2
+ABI = 3
 
 N_RULES = 4
 # indices of the constants (the C's CFG_* enum)
@@ -46,6 +46,12 @@ _CFG_JOINTS = _CFG_MEASURED + 1
 _P = ctypes.c_void_p
 
 
+class _Ctx(ctypes.Structure):
+    """``sofpd_ctx`` of the C: where the constants, the state and the I/O block are."""
+
+    _fields_ = [("cfg", _P), ("state", _P), ("io", _P)]
+
+
 def _library() -> Any:
     """The loaded core with its prototypes, or None (Python path)."""
     lib = load_library(SOURCE)
@@ -58,7 +64,7 @@ def _library() -> Any:
     except AttributeError:
         return None
     for fn in (lib.sofpd_step, lib.sofpd_sample):
-        fn.argtypes = [_P, _P, _P]
+        fn.argtypes = [_P]
         fn.restype = ctypes.c_int
     return lib
 
@@ -119,48 +125,38 @@ class SofpdCore:
         #: numpy views of the input block (q, v or dq, qd, dqd) and the outputs (3, n)
         self.inputs = np.frombuffer(self._io, dtype=float)[: 4 * n]
         self.outputs = np.frombuffer(self._io, dtype=float)[4 * n : 7 * n].reshape(3, n)
-        self._shape = (n,)
         self._out_slices = (4 * n, 5 * n, 6 * n, 7 * n)
         self._call = lib.sofpd_step
         self._call_sample = lib.sofpd_sample
-        self._args = (
-            ctypes.addressof(self._cfg),
-            ctypes.addressof(self._state),
-            ctypes.addressof(self._io),
+        self._ctx = _Ctx(
+            ctypes.addressof(self._cfg), ctypes.addressof(self._state), ctypes.addressof(self._io)
         )
+        self._ctx_ptr = _P(ctypes.addressof(self._ctx))  # a c_void_p: the cheapest argument
         self._state_addr = ctypes.addressof(self._state)
         self.load_tuners(tuners, None)
 
     def step(self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray) -> np.ndarray:
         """One sample on checked inputs and velocity ``v``; a fresh ``(3, n)`` array: tau, kp, kv."""
         np.concatenate((q, v, qd, dqd), out=self.inputs)
-        self._call(*self._args)
+        self._call(self._ctx_ptr)
         return self.outputs.copy()
 
     def sample(self, q: Any, dq: Any, qd: Any, dqd: Any) -> list[list[float]] | None:
         """A whole law step at the period of :meth:`set_period`: ``[tau, kp, kv]`` lists.
 
-        Returns None, with the state untouched, unless every input is a numpy
-        vector of shape ``(n,)`` of finite real numbers: the caller then runs
-        the Python step (whose checks raise naming the input and joint).
+        Returns None, with the state untouched, unless every input is a
+        1-d sequence of ``n`` finite real numbers: the caller then runs the
+        Python step (whose checks raise naming the input and joint, or accept
+        what they accept, such as a ``(1, n)`` array).
         """
-        shape = self._shape
-        if not (
-            type(q) is np.ndarray
-            and type(dq) is np.ndarray
-            and type(qd) is np.ndarray
-            and type(dqd) is np.ndarray
-            and q.shape == shape
-            and dq.shape == shape
-            and qd.shape == shape
-            and dqd.shape == shape
-        ):
-            return None
-        try:
+        n = self.n
+        try:  # n entries each, all 1-d (concatenate refuses other ranks), real
+            if len(q) != n or len(dq) != n or len(qd) != n or len(dqd) != n:
+                return None
             np.concatenate((q, dq, qd, dqd), out=self.inputs)
-        except (TypeError, ValueError):  # e.g. complex or object entries
+        except (TypeError, ValueError):  # a scalar, a 2-d input, complex entries, ...
             return None
-        if self._call_sample(*self._args):
+        if self._call_sample(self._ctx_ptr):
             return None  # a non-finite input
         io = self._io
         a, b, c, d = self._out_slices

@@ -27,7 +27,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define TABLE3_CORE_ABI 1
+#define TABLE3_CORE_ABI 2
 #define N_COEFFS 9
 
 /* numpy's PyUFuncGenericFunction: one 1-d inner loop of a ufunc. */
@@ -46,6 +46,14 @@ typedef struct {
     void *cos_data;
 } table3_math;
 
+/* What table3_evaluate works on (one pointer: the cheapest ctypes call). */
+typedef struct {
+    const double *cfg;
+    const table3_math *math;
+    double *work;
+    double *io;
+} table3_ctx;
+
 /* Version of the layout above; the binding refuses a library of another one. */
 int table3_core_abi(void) { return TABLE3_CORE_ABI; }
 
@@ -58,8 +66,11 @@ static void unary(ufunc_loop f, void *data, double *x, double *y, intptr_t n)
 }
 
 /* One sample of Table3Trajectory.evaluate_lists at io[0]; returns 0. */
-int table3_evaluate(const double *cfg, const table3_math *m, double *work, double *io)
+int table3_evaluate(const table3_ctx *ctx)
 {
+    const double *cfg = ctx->cfg;
+    const table3_math *m = ctx->math;
+    double *work = ctx->work, *io = ctx->io;
     const intptr_t n = (intptr_t)cfg[0];
     const double *coeffs = cfg + 1;
     const double *neg_beta = coeffs + N_COEFFS * n;

@@ -25,11 +25,13 @@
  *         k, past[depth] (oldest first), R1..R4 (newest first);
  *   io    inputs q[n], v[n] (sofpd_sample: dq[n]), qd[n], dqd[n], then outputs
  *         tau[n], kp[n], kv[n], then h and v[n] (sofpd_sample's scratch).
+ * The entry points take one sofpd_ctx pointing at the three (a single ctypes
+ * argument is the cheapest call from Python).
  */
 
 #include <math.h>
 
-#define SOFPD_CORE_ABI 2
+#define SOFPD_CORE_ABI 3
 
 #define SF_MAX 6.0
 #define N_RULES 4
@@ -55,6 +57,12 @@ enum {
     CFG_MEASURED, /* velocity_source: 1 measured dq, 0 backward difference */
     CFG_JOINTS /* scale_e[n], scale_de_i[n], scale_de_f[n] follow */
 };
+
+typedef struct {
+    const double *cfg;
+    double *state;
+    double *io;
+} sofpd_ctx;
 
 /* Version of the layout above; the binding refuses a library of another one. */
 int sofpd_core_abi(void) { return SOFPD_CORE_ABI; }
@@ -199,8 +207,10 @@ static void sample(const double *cfg, double *state, const double *q, const doub
 }
 
 /* One sample of SofpdLaw._compute, with v given; returns 0. */
-int sofpd_step(const double *cfg, double *state, double *io)
+int sofpd_step(const sofpd_ctx *ctx)
 {
+    const double *cfg = ctx->cfg;
+    double *state = ctx->state, *io = ctx->io;
     const int n = (int)cfg[CFG_N];
     sample(cfg, state, io, io + n, io + 2 * n, io + 3 * n, io + 4 * n);
     return 0;
@@ -209,8 +219,10 @@ int sofpd_step(const double *cfg, double *state, double *io)
 /* One SofpdLaw.step on q, dq, qd, dqd and h = io[7n] (a period that passed the
  * law's checks).  Returns 0, or 1 without touching the state if an input is not
  * finite (the caller then runs the Python step, which raises naming it). */
-int sofpd_sample(const double *cfg, double *state, double *io)
+int sofpd_sample(const sofpd_ctx *ctx)
 {
+    const double *cfg = ctx->cfg;
+    double *state = ctx->state, *io = ctx->io;
     const int n = (int)cfg[CFG_N];
     const double *q = io, *dq = io + n;
     const double h = io[7 * n];

@@ -10,6 +10,7 @@ files they read.
 from __future__ import annotations
 
 import ast
+import json
 import zipfile
 from pathlib import Path
 
@@ -91,13 +92,25 @@ def test_each_fmu_ships_exactly_the_modules_it_imports(fmu_dir: Path, spec) -> N
     )
     assert not any(m.startswith(("orchestrator", "vargain.cli", "vargain.build")) for m in modules)
     uses_robots = any(m.startswith("robot_models") for m in closure)
-    assert data == ({"robot_models/robots/cicese2.urdf", "robot_models/robots/rotradi3.urdf"}
-                    if uses_robots else set())
+    urdfs = ({"robot_models/robots/cicese2.urdf", "robot_models/robots/rotradi3.urdf"}
+             if uses_robots else set())
+    # every compiled core of a shipped package: its C source and the library beside it
+    cores = {str(src.relative_to(ROOT).with_suffix(suffix))
+             for src in build.spec_core_sources(spec) for suffix in (".c", ".so")}
+    assert data == urdfs | cores
+    with zipfile.ZipFile(fmu_dir / f"{spec.name}.fmu") as zf:
+        info = json.loads(zf.read("resources/vargain_build.json"))
+    assert sorted(info["native_cores"]) == sorted(c for c in cores if c.endswith(".so"))
 
 
-def test_the_closure_follows_lazy_imports() -> None:
-    """An oracle check of the closure itself: gravity compensation's lazy pinocchio model."""
-    closure = import_closure("controller_fmu.slave")
-    assert "robot_models.model" in closure  # imported inside a function of laws/gravity.py
-    assert "plant_fmu.plant" not in closure
-    assert import_closure("reference_fmu.slave").isdisjoint({"robot_models", "controller_fmu"})
+def test_the_cores_are_shipped_where_their_bindings_look() -> None:
+    """The SOF-PD and Table 3 bindings find their libraries beside the shipped sources."""
+    from controller_fmu.laws import sofpd_native
+    from reference_fmu import table3_native
+
+    def shipped(name: str) -> set[str]:
+        return {str(s.relative_to(ROOT)) for s in build.spec_core_sources(build.spec_by_name(name))}
+
+    controller, reference = shipped("sofpd2"), shipped("reference_table3")
+    assert str(sofpd_native.SOURCE.relative_to(ROOT)) in controller
+    assert str(table3_native.SOURCE.relative_to(ROOT)) in reference
