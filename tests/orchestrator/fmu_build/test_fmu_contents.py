@@ -85,6 +85,9 @@ def _shipped(fmu: Path) -> tuple[set[str], set[str]]:
 @pytest.mark.parametrize("spec", build.fmu_specs(), ids=lambda s: s.name)
 def test_each_fmu_ships_exactly_the_modules_it_imports(fmu_dir: Path, spec) -> None:
     closure = import_closure(spec.base_module)
+    # vargain is shipped whole; its run-time loader of the compiled cores is
+    # imported only by FMUs with a core (today the controllers and references)
+    closure |= {"vargain.native"}
     modules, data = _shipped(fmu_dir / f"{spec.name}.fmu")
     assert modules == closure, (
         f"shipped but never imported: {sorted(modules - closure)}; "
