@@ -567,11 +567,10 @@ class SofpdLaw(ControlLaw):
         core = self._core
         if core is None:
             return super().step(q, dq, qd, dqd, h)
-        if type(h) is float and h == self._h_checked:
-            rows = core.sample(q, dq, qd, dqd)
-            if rows is not None:
-                self._steps += 1
-                return LawOutput(tau=np.array(rows[0]), kp=np.array(rows[1]), kv=np.array(rows[2]))
+        if type(h) is float and h == self._h_checked and core.run(q, dq, qd, dqd):
+            self._steps += 1
+            tau, kp, kv = core.outputs.copy()  # rows of one fresh array
+            return LawOutput(tau=tau, kp=kp, kv=kv)
         return self._checked_step(q, dq, qd, dqd, h)
 
     def step_lists(self, q: Any, dq: Any, qd: Any, dqd: Any, h: float) -> list[list[float]]:

@@ -141,10 +141,10 @@ class SofpdCore:
         self._call(self._ctx_ptr)
         return self.outputs.copy()
 
-    def sample(self, q: Any, dq: Any, qd: Any, dqd: Any) -> list[list[float]] | None:
-        """A whole law step at the period of :meth:`set_period`: ``[tau, kp, kv]`` lists.
+    def run(self, q: Any, dq: Any, qd: Any, dqd: Any) -> bool:
+        """A whole law step at the period of :meth:`set_period`; outputs in :attr:`outputs`.
 
-        Returns None, with the state untouched, unless every input is a
+        Returns False, with the state untouched, unless every input is a
         1-d sequence of ``n`` finite real numbers: the caller then runs the
         Python step (whose checks raise naming the input and joint, or accept
         what they accept, such as a ``(1, n)`` array).
@@ -152,12 +152,16 @@ class SofpdCore:
         n = self.n
         try:  # n entries each, all 1-d (concatenate refuses other ranks), real
             if len(q) != n or len(dq) != n or len(qd) != n or len(dqd) != n:
-                return None
+                return False
             np.concatenate((q, dq, qd, dqd), out=self.inputs)
         except (TypeError, ValueError):  # a scalar, a 2-d input, complex entries, ...
+            return False
+        return not self._call_sample(self._ctx_ptr)  # 1: a non-finite input
+
+    def sample(self, q: Any, dq: Any, qd: Any, dqd: Any) -> list[list[float]] | None:
+        """:meth:`run`, returning ``[tau, kp, kv]`` as lists of floats (None: not run)."""
+        if not self.run(q, dq, qd, dqd):
             return None
-        if self._call_sample(self._ctx_ptr):
-            return None  # a non-finite input
         io = self._io
         a, b, c, d = self._out_slices
         return [io[a:b], io[b:c], io[c:d]]
