@@ -8,10 +8,12 @@ checks, velocity source, sample) per :meth:`SofpdCore.sample`: one native call
 each.  The C repeats the Python's float operations in order, so the
 results are identical to the bit (tests/controller_fmu/test_sofpd_native.py).
 
-ctypes rather than a CPython extension: the FMU may run in any Python, and a
-call with three pointer arguments costs ~0.6 µs here, against ~0.15 µs for an
-extension function (measured on the development machine; docs in
-BENCHMARKS.md) -- a difference of under 1 % of a co-simulation step.
+ctypes rather than a CPython extension: the FMU runs in the host's Python,
+whatever its version, and the call with one prebuilt context pointer costs
+~0.2-0.3 µs here against ~0.15 µs for an extension function doing the same
+marshalling; with the copies around it the difference is ~1 µs per sample,
+~2 % of a co-simulation step (BENCHMARKS.md, "compiled SOF-PD and Table 3
+cores").
 """
 
 from __future__ import annotations
