@@ -72,6 +72,10 @@ class _UFunc(ctypes.Structure):
     ]
 
 
+#: Size of CPython's object header that :class:`_UFunc` assumes.
+_HEAD = ctypes.sizeof(ctypes.c_ssize_t) + ctypes.sizeof(_P)
+
+
 def numpy_loop(ufunc: np.ufunc, nin: int) -> tuple[int, int] | None:
     """``(loop, data)`` pointers of ``ufunc``'s all-float64 inner loop, or None.
 
@@ -79,15 +83,15 @@ def numpy_loop(ufunc: np.ufunc, nin: int) -> tuple[int, int] | None:
     """
     if type(ufunc) is not np.ufunc or ufunc.nin != nin or ufunc.nout != 1:
         return None
+    if object.__basicsize__ != _HEAD:  # another object header (a free-threaded build)
+        return None
     raw = _UFunc.from_address(id(ufunc))
-    if (
-        raw.name is None
-        or raw.name.decode(errors="replace") != ufunc.__name__
-        or (raw.nin, raw.nout, raw.nargs) != (nin, 1, nin + 1)
-        or raw.ntypes != ufunc.ntypes
-        or not raw.functions
-        or not raw.types
-    ):
+    # the plain integers first: only then are the pointers read
+    if (raw.nin, raw.nout, raw.nargs) != (nin, 1, nin + 1) or raw.ntypes != ufunc.ntypes:
+        return None
+    if not raw.functions or not raw.types or raw.name is None:
+        return None
+    if raw.name.decode(errors="replace") != ufunc.__name__:
         return None
     double = np.dtype(float).num
     nargs = nin + 1

@@ -225,11 +225,17 @@ def test_build_without_a_compiler_falls_back_to_the_stock_binary(
 ) -> None:
     monkeypatch.setenv("CC", "no-such-compiler")
     monkeypatch.setattr(native.shutil, "which", lambda name: None)
-    with pytest.warns(RuntimeWarning, match="stock Linux binary: no C compiler found"):
+    with pytest.warns(RuntimeWarning) as caught:
         (path,) = build.build_all(tmp_path, ["reference_setpoint2"], force=True)
+    messages = [str(w.message) for w in caught]
+    assert any("stock Linux binary: no C compiler found" in m for m in messages)
+    # the compiled cores are left out too: the FMU runs their Python path
+    assert any("without the compiled core table3_core.c" in m for m in messages)
     with zipfile.ZipFile(path) as zf:
         names = set(zf.namelist())
         record = zf.read("resources/vargain_build.json").decode()
     assert "binaries/linux64/libpythonfmu-export.so" not in names
     assert '"linux64_binary": "pythonfmu-stock"' in record
+    assert not any(n.endswith("native/table3_core.so") for n in names)
+    assert '"native_cores": []' in record
     assert build.fmu_is_current(path, build.spec_by_name("reference_setpoint2"))
