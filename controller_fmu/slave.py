@@ -140,7 +140,11 @@ class ControllerSlave(VargainSlave):
         self._phase = Fraction(0)
         self._between = False  # strictly between two sample instants: outputs held
         self._warned_coarse = False
-        self._inputs = {name: np.zeros(n) for name, _, _ in _SIGNALS_IN}
+        # q, dq, qd, dqd: consecutive rows of one block, so that a setReal of
+        # all of them is one slice assignment and a law with a compiled core
+        # can read them in place (ControlLaw.bind_inputs)
+        self._input_block = np.zeros((len(_SIGNALS_IN), n))
+        self._inputs = {name: self._input_block[k] for k, (name, _, _) in enumerate(_SIGNALS_IN)}
         # outputs tau, kp, kv as lists of floats (rows of _SIGNALS_OUT)
         self._outputs: list[list[float]] = [[0.0] * n, [0.0] * n, [0.0] * n]
         self._law: Any = None
@@ -219,6 +223,8 @@ class ControllerSlave(VargainSlave):
             )
             raise type(exc)(message) from None
         self._law.reset()
+        ins = self._inputs
+        self._law.bind_inputs(ins["q"], ins["dq"], ins["qd"], ins["dqd"])
         self._committed = None
         self._fresh = False
         self._sampled = False

@@ -55,6 +55,7 @@ from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
 
+import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
 from pythonfmu.enums import Fmi2Status
 from pythonfmu.variables import Boolean, Integer, Real, String
@@ -179,6 +180,8 @@ class VargainSlave(Fmi2Slave):
         # vector variables: vr -> (values source, index) / (setter, on_set callback)
         self._vector_out: dict[int, tuple[Callable[[], Sequence[float]], int, int]] = {}
         self._vector_in: dict[int, tuple[Callable[[float], None], Callable[[], None] | None]] = {}
+        # vector inputs: vr -> (store, index), for the one-slice setReal plans
+        self._vector_in_slot: dict[int, tuple[Any, int]] = {}
         self._get_plans: dict[tuple[int, ...], Callable[[], list[float]]] = {}
         self._set_plans: dict[tuple[int, ...], Callable[[list[float]], None]] = {}
 
@@ -263,6 +266,7 @@ class VargainSlave(Fmi2Slave):
                     description=description,
                 )
                 self._vector_in[self._names[var_name]] = (setter, on_set)
+                self._vector_in_slot[self._names[var_name]] = (store, i)
             else:
                 if values is None:
                     raise ValueError(f"output vector {name} needs a values source")
@@ -450,6 +454,16 @@ class VargainSlave(Fmi2Slave):
                 if member[1] is not None and member[1] not in callbacks:
                     callbacks.append(member[1])
         frozen_setters, frozen_callbacks = tuple(setters), tuple(callbacks)
+        span = self._contiguous_span(vrs)
+        if span is not None:
+            flat, start, stop = span
+
+            def plan_span(values: list[float]) -> None:  # one slice of one float block
+                flat[start:stop] = values
+                for callback in frozen_callbacks:
+                    callback()
+
+            return plan_span
 
         def plan(values: list[float]) -> None:
             for setter, value in zip(frozen_setters, values):  # noqa: B905 - equal lengths
@@ -458,6 +472,43 @@ class VargainSlave(Fmi2Slave):
                 callback()
 
         return plan
+
+    def _contiguous_span(self, vrs: list[int]) -> tuple[np.ndarray, int, int] | None:
+        """``(flat, start, stop)`` if ``vrs`` are, in order, consecutive elements of
+        one float64 block (vector-input stores that are views of one array,
+        such as the controller's), else None.
+
+        Writing ``flat[start:stop] = values`` is then what the element setters
+        do, in one call (a list of floats assigned to float64 elements).
+        """
+        addresses = []
+        base = None
+        for vr in vrs:
+            slot = self._vector_in_slot.get(vr)
+            if slot is None:
+                return None
+            store, i = slot
+            if type(store) is not np.ndarray or store.dtype != np.float64 or store.ndim != 1:
+                return None
+            root = store if store.base is None else store.base
+            if base is None:
+                base = root
+            if root is not base:
+                return None
+            addresses.append(store.__array_interface__["data"][0] + i * store.strides[0])
+        if (
+            base is None
+            or type(base) is not np.ndarray
+            or base.dtype != np.float64
+            or not base.flags.c_contiguous
+        ):
+            return None
+        step = base.itemsize
+        if any(b - a != step for a, b in zip(addresses, addresses[1:])):  # noqa: B905
+            return None
+        flat = base.reshape(-1)  # a view: writes reach the stores
+        start = (addresses[0] - base.__array_interface__["data"][0]) // step
+        return flat, start, start + len(vrs)
 
     # ------------------------------------------------------------------ logging
     @property

@@ -380,6 +380,14 @@ class ControlLaw:
         self._steps += 1
         return out
 
+    def bind_inputs(self, q: Any, dq: Any, qd: Any, dqd: Any) -> None:
+        """Say where the inputs of the coming steps will be (the caller's stores).
+
+        A hint only: :meth:`step` must still be given the inputs.  A law with a
+        compiled core may then read these arrays in place when :meth:`step`
+        receives these very objects; the default ignores it.
+        """
+
     def step_lists(self, q: Any, dq: Any, qd: Any, dqd: Any, h: float) -> list[list[float]]:
         """:meth:`step` with the result as ``[tau, kp, kv]``, lists of floats.
 

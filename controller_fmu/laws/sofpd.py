@@ -583,6 +583,11 @@ class SofpdLaw(ControlLaw):
                 return rows
         return super().step_lists(q, dq, qd, dqd, h)
 
+    def bind_inputs(self, q: Any, dq: Any, qd: Any, dqd: Any) -> None:
+        """Let the compiled core read these arrays in place (:meth:`ControlLaw.bind_inputs`)."""
+        if self._core is not None:
+            self._core.bind_inputs(q, dq, qd, dqd)
+
     def _checked_step(self, q: Any, dq: Any, qd: Any, dqd: Any, h: float) -> LawOutput:
         """:meth:`ControlLaw.step` (checks, velocity in Python) around the core's state."""
         core = self._core

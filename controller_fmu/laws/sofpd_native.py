@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 SOURCE = Path(__file__).resolve().parent / "native" / "sofpd_core.c"
 
 #: Layout version the binding is written for (``SOFPD_CORE_ABI`` in the C).
-ABI = 3
+ABI = 4
 
 N_RULES = 4
 # indices of the constants (the C's CFG_* enum)
@@ -51,7 +51,7 @@ _P = ctypes.c_void_p
 class _Ctx(ctypes.Structure):
     """``sofpd_ctx`` of the C: where the constants, the state and the I/O block are."""
 
-    _fields_ = [("cfg", _P), ("state", _P), ("io", _P)]
+    _fields_ = [("cfg", _P), ("state", _P), ("io", _P), ("inputs", _P)]
 
 
 def _library() -> Any:
@@ -130,10 +130,13 @@ class SofpdCore:
         self._out_slices = (4 * n, 5 * n, 6 * n, 7 * n)
         self._call = lib.sofpd_step
         self._call_sample = lib.sofpd_sample
-        self._ctx = _Ctx(
-            ctypes.addressof(self._cfg), ctypes.addressof(self._state), ctypes.addressof(self._io)
-        )
+        io = ctypes.addressof(self._io)
+        self._ctx = _Ctx(ctypes.addressof(self._cfg), ctypes.addressof(self._state), io, io)
         self._ctx_ptr = _P(ctypes.addressof(self._ctx))  # a c_void_p: the cheapest argument
+        # bind_inputs: the caller's four arrays, read in place through a second context
+        self._bound: tuple[np.ndarray, ...] = ()
+        self._bound_ctx = _Ctx(ctypes.addressof(self._cfg), ctypes.addressof(self._state), io, io)
+        self._bound_ptr = _P(ctypes.addressof(self._bound_ctx))
         self._state_addr = ctypes.addressof(self._state)
         self.load_tuners(tuners, None)
 
@@ -151,6 +154,9 @@ class SofpdCore:
         Python step (whose checks raise naming the input and joint, or accept
         what they accept, such as a ``(1, n)`` array).
         """
+        bound = self._bound
+        if bound and q is bound[0] and dq is bound[1] and qd is bound[2] and dqd is bound[3]:
+            return not self._call_sample(self._bound_ptr)  # read in place
         n = self.n
         try:  # n entries each, all 1-d (concatenate refuses other ranks), real
             if len(q) != n or len(dq) != n or len(qd) != n or len(dqd) != n:
@@ -159,6 +165,35 @@ class SofpdCore:
         except (TypeError, ValueError):  # a scalar, a 2-d input, complex entries, ...
             return False
         return not self._call_sample(self._ctx_ptr)  # 1: a non-finite input
+
+    def bind_inputs(self, q: Any, dq: Any, qd: Any, dqd: Any) -> bool:
+        """Read these four arrays in place when :meth:`run` gets these very objects.
+
+        They must be consecutive float64 vectors of ``n`` entries in one
+        C-contiguous block (the controller FMU's input stores); else nothing is
+        bound and False is returned.  The block is kept alive with the core.
+        """
+        arrays = (q, dq, qd, dqd)
+        self._bound = ()
+        if not all(type(a) is np.ndarray for a in arrays):
+            return False
+        base = q.base if q.base is not None else q
+        if not (
+            type(base) is np.ndarray
+            and base.dtype == np.float64
+            and base.flags.c_contiguous
+            and all(a.base is base or a is base for a in arrays)
+            and all(a.dtype == np.float64 and a.shape == (self.n,) for a in arrays)
+            and all(a.flags.c_contiguous for a in arrays)
+        ):
+            return False
+        start = q.__array_interface__["data"][0]
+        row = self.n * 8
+        if any(a.__array_interface__["data"][0] != start + k * row for k, a in enumerate(arrays)):
+            return False
+        self._bound_ctx.inputs = start
+        self._bound = (q, dq, qd, dqd, base)
+        return True
 
     def sample(self, q: Any, dq: Any, qd: Any, dqd: Any) -> list[list[float]] | None:
         """:meth:`run`, returning ``[tau, kp, kv]`` as lists of floats (None: not run)."""

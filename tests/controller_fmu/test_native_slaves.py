@@ -65,14 +65,18 @@ def test_controller_slave_bit_identical(monkeypatch, params):
     assert not py._law.native and nat._law.native
     ins = [vr[f"{n}[{i}]"] for n in ("q", "dq", "qd", "dqd") for i in (1, 2)]
     outs = [vr[f"{n}[{i}]"] for n in ("tau", "kp", "kv") for i in (1, 2)]
+    assert nat._law._core._bound  # the core reads the slave's input stores in place
+    assert nat._contiguous_span(ins) is not None and nat._contiguous_span(ins[::-1]) is None
     rng = np.random.default_rng(5)
     t, saved = 0.0, None
     plan = [T] * 40 + [T / 2] * 8 + [T / 4] * 8 + [2 * T, 3 * T] + [T] * 20
     for k in range(1500):
         h = plan[k % len(plan)]
         x = (rng.normal(size=8) * 10.0 ** rng.uniform(-4, 0)).tolist()
+        order = ins if k % 5 else ins[::-1]  # reversed: the element-wise setReal plan
+        values = x if k % 5 else x[::-1]
         for s in (py, nat):
-            s.set_real(ins, x)
+            s.set_real(order, values)
         assert same(py.get_real(outs), nat.get_real(outs)), k
         if k % 3 == 0:  # the host changes an input again at the same instant
             x[0] += 1e-3

@@ -160,3 +160,27 @@ def test_step_lists_checks_and_period_changes(monkeypatch):
                 for law in (py, nat)]
     assert bits(outs[0]) == bits(outs[1])
     assert py.get_state() == nat.get_state()
+
+
+def test_bound_input_block(monkeypatch):
+    """Inputs read in place from the caller's block (the controller FMU's stores)."""
+    py, nat = pair(SofpdParams.default(2), monkeypatch)
+    block = np.zeros((4, 2))
+    q, dq, qd, dqd = block
+    nat.bind_inputs(q, dq, qd, dqd)
+    assert nat._core._bound
+    for k, row in enumerate(inputs(2, 3000, 21)):
+        block[:] = row
+        if k % 500 == 499:
+            block[3, 0] = np.inf  # refused in C, then by the Python checks with the message
+            with pytest.raises(ParameterError, match=r"dqd\[1\]"):
+                nat.step_lists(q, dq, qd, dqd, H)
+            with pytest.raises(ParameterError, match=r"dqd\[1\]"):
+                py.step_lists(q, dq, qd, dqd, H)
+            block[:] = row
+        a, b = py.step_lists(q, dq, qd, dqd, H), nat.step_lists(q, dq, qd, dqd, H)
+        assert np.array(a).tobytes() == np.array(b).tobytes(), f"sample {k}"
+    assert py.get_state() == nat.get_state()
+    other = np.zeros((4, 3))
+    assert not nat._core.bind_inputs(*other[:, :2])  # not consecutive: not bound
+    assert not nat._core.bind_inputs(q, qd, dq, dqd)  # out of order: not bound

@@ -26,12 +26,13 @@
  *   io    inputs q[n], v[n] (sofpd_sample: dq[n]), qd[n], dqd[n], then outputs
  *         tau[n], kp[n], kv[n], then h and v[n] (sofpd_sample's scratch).
  * The entry points take one sofpd_ctx pointing at the three (a single ctypes
- * argument is the cheapest call from Python).
+ * argument is the cheapest call from Python) and at the 4n inputs of
+ * sofpd_sample (io's own, or the caller's block read in place).
  */
 
 #include <math.h>
 
-#define SOFPD_CORE_ABI 3
+#define SOFPD_CORE_ABI 4
 
 #define SF_MAX 6.0
 #define N_RULES 4
@@ -62,6 +63,7 @@ typedef struct {
     const double *cfg;
     double *state;
     double *io;
+    const double *in; /* sofpd_sample's q, dq, qd, dqd (4n) */
 } sofpd_ctx;
 
 /* Version of the layout above; the binding refuses a library of another one. */
@@ -216,20 +218,21 @@ int sofpd_step(const sofpd_ctx *ctx)
     return 0;
 }
 
-/* One SofpdLaw.step on q, dq, qd, dqd and h = io[7n] (a period that passed the
- * law's checks).  Returns 0, or 1 without touching the state if an input is not
+/* One SofpdLaw.step on q, dq, qd, dqd (ctx->in) and h = io[7n] (a period that
+ * passed the law's checks).  Returns 0, or 1 without touching the state if an input is not
  * finite (the caller then runs the Python step, which raises naming it). */
 int sofpd_sample(const sofpd_ctx *ctx)
 {
     const double *cfg = ctx->cfg;
     double *state = ctx->state, *io = ctx->io;
     const int n = (int)cfg[CFG_N];
-    const double *q = io, *dq = io + n;
+    const double *in = ctx->in;
+    const double *q = in, *dq = in + n;
     const double h = io[7 * n];
     double *v = io + 7 * n + 1;
     double *q_prev = state + 2 + n;
     for (int i = 0; i < 4 * n; i++)
-        if (!isfinite(io[i]))
+        if (!isfinite(in[i]))
             return 1;
     for (int i = 0; i < n; i++) {
         if (cfg[CFG_MEASURED] != 0.0)
@@ -241,6 +244,6 @@ int sofpd_sample(const sofpd_ctx *ctx)
         q_prev[i] = q[i];
     }
     state[1 + n] = 1.0;
-    sample(cfg, state, q, v, io + 2 * n, io + 3 * n, io + 4 * n);
+    sample(cfg, state, q, v, in + 2 * n, in + 3 * n, io + 4 * n);
     return 0;
 }
