@@ -30,8 +30,12 @@ def test_sofpd_experiments_bit_identical(fmu_dir, native_cores):
     assert res["native"]["sofpd_native"] and res["native"]["table3_native"]
     assert not res["python"]["sofpd_native"] and not res["python"]["table3_native"]
     assert set(res["runs"]) == {
-        "sofpd-vs-pd/sofpd", "sofpd-vs-pd/pd", "sofpd-vs-pd/pd_at_bounds",
-        "sofpd-table7/sofpd", "sofpd-table7/sofpd_t7", "sofpd-table7/pd",
+        "sofpd-vs-pd/sofpd",
+        "sofpd-vs-pd/pd",
+        "sofpd-vs-pd/pd_at_bounds",
+        "sofpd-table7/sofpd",
+        "sofpd-table7/sofpd_t7",
+        "sofpd-table7/pd",
     }
     for key, run in res["runs"].items():
         assert run["samples"] == 8001, key

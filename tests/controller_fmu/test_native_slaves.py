@@ -57,8 +57,9 @@ def _round_trip(s):
     return s._fmu_state_from_bytes(s._fmu_state_to_bytes(s._get_fmu_state()))
 
 
-@pytest.mark.parametrize("params", [{}, {"k_pu": 3500.0, "scale_kp": 0.0005714285714285715}],
-                         ids=["table4", "table7"])
+@pytest.mark.parametrize(
+    "params", [{}, {"k_pu": 3500.0, "scale_kp": 0.0005714285714285715}], ids=["table4", "table7"]
+)
 def test_controller_slave_bit_identical(monkeypatch, params):
     py, vr = _start(Sofpd2, monkeypatch, False, params)
     nat, _ = _start(Sofpd2, monkeypatch, True, params)

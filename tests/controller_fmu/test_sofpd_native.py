@@ -156,8 +156,9 @@ def test_step_lists_checks_and_period_changes(monkeypatch):
     with pytest.raises(ParameterError):
         nat.step(seq[0][0], seq[0][1], seq[0][2], np.array([1.0, 2.0, 3.0]), H)
     with pytest.warns(np.exceptions.ComplexWarning):  # as the Python path: real part kept
-        outs = [law.step(seq[0][0], seq[0][1], seq[0][2], np.array([1j, 2.0]), H)
-                for law in (py, nat)]
+        outs = [
+            law.step(seq[0][0], seq[0][1], seq[0][2], np.array([1j, 2.0]), H) for law in (py, nat)
+        ]
     assert bits(outs[0]) == bits(outs[1])
     assert py.get_state() == nat.get_state()
 

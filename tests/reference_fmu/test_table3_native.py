@@ -55,15 +55,16 @@ def test_random_and_out_of_order_times(monkeypatch):
     same(py, nat, times.tolist())
     same(py, nat, [3.0, 1.0, 3.0, 0.0, 19.9975, 0.0025])
     q, v, a = nat.evaluate(1.25)
-    assert (q.tobytes(), v.tobytes(), a.tobytes()) == tuple(
-        x.tobytes() for x in py.evaluate(1.25)
-    )
+    assert (q.tobytes(), v.tobytes(), a.tobytes()) == tuple(x.tobytes() for x in py.evaluate(1.25))
 
 
 def test_other_coefficients_and_joint_counts(monkeypatch):
     params = Table3Params(
-        a=(0.1, -0.3, 1.0), b=(0.5, 0.0, -0.2), c=(0.3, 0.25, 0.1),
-        omega=(2.0, 0.5, 3.7), beta=(1.5, 0.05, 4.0),
+        a=(0.1, -0.3, 1.0),
+        b=(0.5, 0.0, -0.2),
+        c=(0.3, 0.25, 0.1),
+        omega=(2.0, 0.5, 3.7),
+        beta=(1.5, 0.05, 4.0),
     )
     py, nat = pair(monkeypatch, params)
     same(py, nat, np.random.default_rng(1).uniform(0, 30, 20_000).tolist())
