@@ -73,3 +73,21 @@ def open_slave():
             except Exception:  # noqa: BLE001, S110 - teardown is best effort
                 pass
         slave.freeInstance()
+
+
+@pytest.fixture(scope="session")
+def native_cores() -> list[Path]:
+    """Compile the source tree's C cores (SOF-PD, Table 3) into the native cache.
+
+    :func:`vargain.native.load_library` finds them there
+    (:func:`vargain.native.cache_dir`, git-ignored).  Skips the test where they
+    cannot be compiled (no C compiler).
+    """
+    from orchestrator.fmu_build.native import compile_tree
+
+    root = Path(__file__).resolve().parent.parent
+    built = compile_tree([root / "controller_fmu", root / "reference_fmu"])
+    missing = {src.name: why for src, why in built.items() if not isinstance(why, Path)}
+    if missing:
+        pytest.skip(f"compiled cores unavailable: {missing}")
+    return sorted(built.values())

@@ -140,6 +140,21 @@ def test_plant_fmus_carry_the_compiled_core(fmu_dir: Path) -> None:
         assert record["native_cores"]["plant_fmu/native/plant_core.cpp"] is not None
 
 
+def test_the_cores_are_shipped_where_their_bindings_look() -> None:
+    """Each binding's SOURCE is a core source of the FMUs that use it."""
+    from controller_fmu.laws import sofpd_native
+    from plant_fmu import native_core
+    from reference_fmu import table3_native
+
+    def shipped(name: str) -> set[Path]:
+        spec = build.spec_by_name(name)
+        return {src for p in spec.packages for src in native.core_sources(ROOT / p)}
+
+    assert sofpd_native.SOURCE.resolve() in shipped("sofpd2")
+    assert table3_native.SOURCE.resolve() in shipped("reference_table3")
+    assert native_core.SOURCE.resolve() in shipped("plant_cicese2")
+
+
 def test_the_closure_follows_lazy_imports() -> None:
     """An oracle check of the closure itself: gravity compensation's lazy pinocchio model."""
     closure = import_closure("controller_fmu.slave")
