@@ -90,4 +90,10 @@ def native_cores() -> list[Path]:
     missing = {src.name: why for src, why in built.items() if not isinstance(why, Path)}
     if missing:
         pytest.skip(f"compiled cores unavailable: {missing}")
+    from controller_fmu.laws import sofpd_native
+    from reference_fmu import table3_native
+
+    # compiled but not usable (a symbol not exported, an ABI mismatch) is a bug, not a skip
+    assert sofpd_native.available(), f"built {built} but the SOF-PD core does not load"
+    assert table3_native.available(), f"built {built} but the Table 3 core does not load"
     return sorted(built.values())

@@ -27,6 +27,9 @@
 #include <stddef.h>
 #include <stdint.h>
 
+/* cores are compiled with -fvisibility=hidden: only these are exported */
+#define VG_API __attribute__((visibility("default")))
+
 #define TABLE3_CORE_ABI 2
 #define N_COEFFS 9
 
@@ -55,7 +58,7 @@ typedef struct {
 } table3_ctx;
 
 /* Version of the layout above; the binding refuses a library of another one. */
-int table3_core_abi(void) { return TABLE3_CORE_ABI; }
+VG_API int table3_core_abi(void) { return TABLE3_CORE_ABI; }
 
 /* y[0..n) = f(x[0..n)) through a unary float64 loop (contiguous, as numpy calls it). */
 static void unary(ufunc_loop f, void *data, double *x, double *y, intptr_t n)
@@ -66,7 +69,7 @@ static void unary(ufunc_loop f, void *data, double *x, double *y, intptr_t n)
 }
 
 /* One sample of Table3Trajectory.evaluate_lists at io[0]; returns 0. */
-int table3_evaluate(const table3_ctx *ctx)
+VG_API int table3_evaluate(const table3_ctx *ctx)
 {
     const double *cfg = ctx->cfg;
     const table3_math *m = ctx->math;

@@ -32,6 +32,9 @@
 
 #include <math.h>
 
+/* cores are compiled with -fvisibility=hidden: only these are exported */
+#define VG_API __attribute__((visibility("default")))
+
 #define SOFPD_CORE_ABI 4
 
 #define SF_MAX 6.0
@@ -67,7 +70,7 @@ typedef struct {
 } sofpd_ctx;
 
 /* Version of the layout above; the binding refuses a library of another one. */
-int sofpd_core_abi(void) { return SOFPD_CORE_ABI; }
+VG_API int sofpd_core_abi(void) { return SOFPD_CORE_ABI; }
 
 /* Q_F (par. 2.1): clip to [-6, 6], round to the nearest 0.5, halves away from 0
  * (quantize_f: copysign(floor(2|x| + 0.5) / 2, x) + 0.0). */
@@ -209,7 +212,7 @@ static void sample(const double *cfg, double *state, const double *q, const doub
 }
 
 /* One sample of SofpdLaw._compute, with v given; returns 0. */
-int sofpd_step(const sofpd_ctx *ctx)
+VG_API int sofpd_step(const sofpd_ctx *ctx)
 {
     const double *cfg = ctx->cfg;
     double *state = ctx->state, *io = ctx->io;
@@ -221,7 +224,7 @@ int sofpd_step(const sofpd_ctx *ctx)
 /* One SofpdLaw.step on q, dq, qd, dqd (ctx->in) and h = io[7n] (a period that
  * passed the law's checks).  Returns 0, or 1 without touching the state if an input is not
  * finite (the caller then runs the Python step, which raises naming it). */
-int sofpd_sample(const sofpd_ctx *ctx)
+VG_API int sofpd_sample(const sofpd_ctx *ctx)
 {
     const double *cfg = ctx->cfg;
     double *state = ctx->state, *io = ctx->io;

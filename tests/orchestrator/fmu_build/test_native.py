@@ -226,6 +226,7 @@ def test_build_without_a_compiler_falls_back_to_the_stock_binary(
 ) -> None:
     monkeypatch.setenv("CC", "no-such-compiler")
     monkeypatch.setattr(native.shutil, "which", lambda name: None)
+    monkeypatch.setenv("VARGAIN_NATIVE_CACHE", str(tmp_path / "empty-cache"))  # nothing prebuilt
     with pytest.warns(RuntimeWarning) as caught:
         (path,) = build.build_all(tmp_path, ["reference_setpoint2"], force=True)
     messages = [str(w.message) for w in caught]
