@@ -15,7 +15,7 @@ from typing import Any
 
 import pytest
 
-from orchestrator.batch.execution import LOCAL_CLUSTER_CONFIG, close, connect, run_sweep
+from orchestrator.batch.execution import LOCAL_CLUSTER_CONFIG, run_sweep
 from orchestrator.batch.results import flatten_metrics, read_results, read_rows, write_report
 from orchestrator.batch.spec import expand, load_sweep, sweep_from_dict, validate_targets
 from orchestrator.studies.experiments import load_experiment
@@ -568,15 +568,17 @@ def test_interrupt_right_after_a_row_is_fsynced_keeps_it_in_the_results(
     assert sorted(r["run_id"] for r in read_results(out)) == on_disk
 
 
-def _worker_settings() -> dict[str, Any]:
-    import dask
+_CLUSTER_PROBE = """
+import json, sys, time
+import dask, psutil
+from orchestrator.batch.execution import LOCAL_CLUSTER_CONFIG, close, connect
 
+
+def settings():
     return {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
 
 
-def _background_cpu_s() -> float:
-    import psutil
-
+def cpu():
     me = psutil.Process()
     total = 0.0
     for p in [me, *me.children(recursive=True)]:
@@ -588,23 +590,38 @@ def _background_cpu_s() -> float:
     return total
 
 
-@pytest.mark.slow
-def test_embedded_cluster_runs_with_the_lean_dask_settings_in_every_worker() -> None:
-    """The workers (other processes) get LOCAL_CLUSTER_CONFIG, and the idle cluster's
-    background CPU stays far below Dask's defaults (~100 ms/s measured for 2 workers)."""
-    import dask
-
+if __name__ == "__main__":
     client, cluster = connect(None, 2)
     try:
-        settings = client.run(_worker_settings)
-        assert len(settings) == 2
-        for got in settings.values():
-            assert got == LOCAL_CLUSTER_CONFIG
-        assert dask.config.get("distributed.admin.tick.interval") != "1s"  # caller untouched
+        workers = client.run(settings)
         time.sleep(0.5)
-        c0 = _background_cpu_s()
+        c0 = cpu()
         time.sleep(3.0)
-        ms_per_s = 1000.0 * (_background_cpu_s() - c0) / 3.0
-        assert ms_per_s < 60.0, f"idle cluster used {ms_per_s:.0f} ms CPU per second"
+        ms = 1000.0 * (cpu() - c0) / 3.0
+        caller = dask.config.get("distributed.admin.tick.interval")
     finally:
         close(client, cluster)
+    print(json.dumps({"workers": list(workers.values()), "ms_per_s": ms, "caller": caller}))
+"""
+
+
+@pytest.mark.slow
+def test_embedded_cluster_runs_with_the_lean_dask_settings_in_every_worker(
+    tmp_path: Path,
+) -> None:
+    """The workers (other processes) get LOCAL_CLUSTER_CONFIG, and the idle cluster's
+    background CPU (driver with its scheduler, two workers; a fresh process, so no
+    other test's threads count) stays far below Dask's defaults (~100 ms/s measured)."""
+    script = tmp_path / "probe.py"
+    script.write_text(_CLUSTER_PROBE)
+    root = Path(__file__).resolve().parents[3]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
+    p = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env,
+        check=False,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    assert res["workers"] == [LOCAL_CLUSTER_CONFIG] * 2
+    assert res["caller"] != "1s"  # the driver's own configuration is left as it was
+    assert res["ms_per_s"] < 60.0, f"idle cluster used {res['ms_per_s']:.0f} ms CPU per second"
