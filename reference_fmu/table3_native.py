@@ -23,7 +23,7 @@ import numpy as np
 
 from vargain.native import load_library
 
-#: The C source; the library is ``native/table3_core.so`` beside it.
+#: The C source; its library (``table3_core.<digest>.so``, :func:`vargain.native.library_name`) is found beside it or in the native cache.
 SOURCE = Path(__file__).resolve().parent / "native" / "table3_core.c"
 
 #: Layout version the binding is written for (``TABLE3_CORE_ABI`` in the C).

@@ -29,7 +29,7 @@ from vargain.native import load_library
 if TYPE_CHECKING:
     from controller_fmu.laws.sofpd import SofpdParams, SofTuner
 
-#: The C source; the library is ``native/sofpd_core.so`` beside it.
+#: The C source; its library (``sofpd_core.<digest>.so``, :func:`vargain.native.library_name`) is found beside it or in the native cache.
 SOURCE = Path(__file__).resolve().parent / "native" / "sofpd_core.c"
 
 #: Layout version the binding is written for (``SOFPD_CORE_ABI`` in the C).
