@@ -120,18 +120,7 @@ def machine_speedup(iterations: int = 12_000_000) -> float:
 
 def background_ms_per_s(seconds: float = 2.0) -> float:
     """CPU per second of this process and its children while the cluster is idle."""
-    import psutil
-
-    def cpu() -> float:
-        me = psutil.Process()
-        total = 0.0
-        for p in [me, *me.children(recursive=True)]:
-            try:
-                t = p.cpu_times()
-            except psutil.Error:
-                continue
-            total += t.user + t.system
-        return total
+    from orchestrator.batch.execution import process_tree_cpu_s as cpu
 
     time.sleep(0.5)  # let the workers settle
     c0 = cpu()

@@ -280,3 +280,17 @@ def c_host_args(
         "--",
         *outputs,
     ]
+
+
+def python_and_native(make: Any, monkeypatch: Any) -> tuple[Any, Any]:
+    """``(make() on the Python path, make() with its compiled core)``.
+
+    The first is built with ``VARGAIN_NATIVE=0``; asserts that the objects'
+    ``native`` flags say so (the compiled one really uses its library).
+    """
+    with monkeypatch.context() as m:
+        m.setenv("VARGAIN_NATIVE", "0")
+        py = make()
+    nat = make()
+    assert not py.native and nat.native
+    return py, nat

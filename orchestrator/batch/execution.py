@@ -193,6 +193,25 @@ def _prepare_dir(spec: SweepSpec, out_dir: Path, n_runs: int) -> None:
 
 
 # ---------------------------------------------------------------------- Dask
+def process_tree_cpu_s() -> float:
+    """CPU seconds (user + system) of this process and all its children so far.
+
+    With an embedded cluster that is the driver, its in-process scheduler and
+    the worker processes: what the cluster costs the machine's cores.
+    """
+    import psutil
+
+    me = psutil.Process()
+    total = 0.0
+    for proc in [me, *me.children(recursive=True)]:
+        try:
+            t = proc.cpu_times()
+        except psutil.Error:  # a child that just exited
+            continue
+        total += t.user + t.system
+    return total
+
+
 def local_cluster(n_workers: int | None = None) -> tuple[Any, Any]:
     """A client on a new ``LocalCluster`` of single-threaded worker processes.
 

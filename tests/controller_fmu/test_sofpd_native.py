@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from fmu_helpers import python_and_native
 
 from controller_fmu.laws import sofpd_native
 from controller_fmu.laws.sofpd import SofpdLaw, SofpdParams
@@ -28,12 +29,7 @@ def _cores(native_cores):
 
 def pair(params: SofpdParams, monkeypatch: pytest.MonkeyPatch) -> tuple[SofpdLaw, SofpdLaw]:
     """(Python law, compiled law) with the same parameters."""
-    with monkeypatch.context() as m:
-        m.setenv("VARGAIN_NATIVE", "0")
-        py = SofpdLaw(params)
-    nat = SofpdLaw(params)
-    assert not py.native and nat.native
-    return py, nat
+    return python_and_native(lambda: SofpdLaw(params), monkeypatch)
 
 
 def inputs(n: int, steps: int, seed: int) -> np.ndarray:

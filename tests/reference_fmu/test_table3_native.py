@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fmu_helpers import python_and_native
 
 from reference_fmu import table3_native
 from reference_fmu.references import Table3Params, Table3Trajectory
@@ -23,12 +24,8 @@ def _cores(native_cores):
 
 
 def pair(monkeypatch: pytest.MonkeyPatch, params: Table3Params | None = None):
-    with monkeypatch.context() as m:
-        m.setenv("VARGAIN_NATIVE", "0")
-        py = Table3Trajectory(params)
-    nat = Table3Trajectory(params)
-    assert not py.native and nat.native
-    return py, nat
+    """(Python trajectory, compiled trajectory) with the same coefficients."""
+    return python_and_native(lambda: Table3Trajectory(params), monkeypatch)
 
 
 def same(py: Table3Trajectory, nat: Table3Trajectory, times) -> None:

@@ -570,24 +570,13 @@ def test_interrupt_right_after_a_row_is_fsynced_keeps_it_in_the_results(
 
 _CLUSTER_PROBE = """
 import json, sys, time
-import dask, psutil
+import dask
 from orchestrator.batch.execution import LOCAL_CLUSTER_CONFIG, close, connect
+from orchestrator.batch.execution import process_tree_cpu_s as cpu
 
 
 def settings():
     return {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
-
-
-def cpu():
-    me = psutil.Process()
-    total = 0.0
-    for p in [me, *me.children(recursive=True)]:
-        try:
-            t = p.cpu_times()
-        except psutil.Error:
-            continue
-        total += t.user + t.system
-    return total
 
 
 if __name__ == "__main__":
