@@ -25,12 +25,32 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-__all__ = ["check_keys", "number", "params", "read_toml", "string", "where"]
+__all__ = ["check_keys", "number", "params", "parameter_tables", "read_toml", "string", "where"]
 
 
 def where(source: str, key: str) -> str:
     """``"file.toml: key"``, or ``key`` alone when there is no file name."""
     return f"{source}: {key}" if source else key
+
+
+def parameter_tables(data: dict[str, Any], source: str, parse: Any) -> tuple[Any, ...]:
+    """The ``[[parameters]]`` array of a sweep or tuning spec, parsed and checked.
+
+    ``parse(table, source, i)`` turns the i-th table into a record with a
+    ``target``; at least one table is required and no target may repeat.
+    """
+    plist = data.get("parameters", [])
+    if not isinstance(plist, list) or not plist:
+        raise ConfigurationError(f"{where(source, 'parameters')}: need at least one [[parameters]]")
+    parsed = tuple(parse(p, source, i) for i, p in enumerate(plist))
+    seen: set[str] = set()
+    for p in parsed:
+        if p.target in seen:
+            raise ConfigurationError(
+                f"{where(source, 'parameters')}: target {p.target!r} is given twice"
+            )
+        seen.add(p.target)
+    return parsed
 
 
 def check_keys(table: dict[str, Any], allowed: set[str], where: str) -> None:

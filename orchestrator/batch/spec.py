@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from orchestrator.studies.experiments import Experiment, experiment_to_dict, load_experiment
-from orchestrator.tomlcheck import check_keys, number, read_toml
+from orchestrator.tomlcheck import check_keys, number, parameter_tables, read_toml
 from orchestrator.tomlcheck import where as _where
 from vargain.errors import ConfigurationError
 
@@ -422,19 +422,7 @@ def sweep_from_dict(data: dict[str, Any], source: str = "") -> SweepSpec:
                 raise ConfigurationError(
                     f"{_where(source, k)} only applies to mode = 'random' (mode is {mode!r})"
                 )
-    plist = data.get("parameters", [])
-    if not isinstance(plist, list) or not plist:
-        raise ConfigurationError(
-            f"{_where(source, 'parameters')}: need at least one [[parameters]]"
-        )
-    params = tuple(_parameter(p, source, i) for i, p in enumerate(plist))
-    seen: set[str] = set()
-    for p in params:
-        if p.target in seen:
-            raise ConfigurationError(
-                f"{_where(source, 'parameters')}: target {p.target!r} is given twice"
-            )
-        seen.add(p.target)
+    params = parameter_tables(data, source, _parameter)
     if mode != "random":
         for p in params:
             if p.kind == "distribution":

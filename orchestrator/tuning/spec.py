@@ -46,7 +46,7 @@ from typing import Any
 
 from orchestrator.batch.spec import COMPONENTS, named_experiment, parameter_table
 from orchestrator.studies.experiments import Experiment, experiment_to_dict
-from orchestrator.tomlcheck import check_keys, number, where
+from orchestrator.tomlcheck import check_keys, number, parameter_tables, where
 from vargain.errors import ConfigurationError
 
 if sys.version_info >= (3, 11):
@@ -472,19 +472,7 @@ def tune_from_dict(data: dict[str, Any], source: str = "") -> TuneSpec:
             f"{_where(source, 'objective.direction')} must be one of {', '.join(DIRECTIONS)}; "
             f"got {direction!r}"
         )
-    plist = data.get("parameters", [])
-    if not isinstance(plist, list) or not plist:
-        raise ConfigurationError(
-            f"{_where(source, 'parameters')}: need at least one [[parameters]]"
-        )
-    params = tuple(_parameter(p, source, i) for i, p in enumerate(plist))
-    seen: set[str] = set()
-    for p in params:
-        if p.target in seen:
-            raise ConfigurationError(
-                f"{_where(source, 'parameters')}: target {p.target!r} is given twice"
-            )
-        seen.add(p.target)
+    params = parameter_tables(data, source, _parameter)
     targets = [p.target for p in params]
     gains = has_gains(exp)
     # The objective: one scalar metric (a per-joint metric needs its joint).

@@ -228,18 +228,6 @@ def test_flatten_metrics() -> None:
 
 
 # ---------------------------------------------------------------------- FMU fixtures
-@pytest.fixture(scope="module")
-def cluster_client():
-    """A real Dask LocalCluster: 2 worker processes, 1 thread each."""
-    from distributed import Client, LocalCluster
-
-    cluster = LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
-    )
-    client = Client(cluster)
-    yield client
-    client.close()
-    cluster.close()
 
 
 def _same(a: Any, b: Any) -> bool:
