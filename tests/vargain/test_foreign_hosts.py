@@ -234,3 +234,56 @@ def test_a_failed_instance_can_still_be_terminated_and_freed(fmu_dir) -> None:
     )  # fmt: skip
     assert proc.returncode == 0, (proc.returncode, proc.stderr[-2000:])
     assert "failures 40" in proc.stdout, proc.stdout[-2000:]
+
+
+_SIMULATE_WITH_CORES = """
+import hashlib, json, sys
+import numpy as np
+from fmpy import simulate_fmu
+
+fmus = sys.argv[1]
+tau = np.array([(0.0, 30.0, 6.0), (10.0, -30.0, -4.0)],
+               dtype=[("time", float), ("tau[1]", float), ("tau[2]", float)])
+names = ("q[1]", "q[2]", "dq[1]", "dq[2]", "qd[1]", "qd[2]", "dqd[1]", "dqd[2]")
+ctrl = np.array([(0.0, 0.1, -0.1, 0.2, 0.0, 0.5, 0.2, 0.0, 0.0)],
+                dtype=[("time", float)] + [(n, float) for n in names])
+out = {}
+for name, inp in (("plant_cicese2", tau), ("sofpd2", ctrl), ("reference_table3", None)):
+    r = simulate_fmu(f"{fmus}/{name}.fmu", input=inp)  # fmpy's defaults otherwise
+    out[name] = [len(r), hashlib.sha256(r.tobytes()).hexdigest()]
+maps = open("/proc/self/maps").read()
+out["loaded"] = sorted({line.rsplit("/", 1)[-1].split(".")[0]
+                        for line in maps.splitlines() if "/native/" in line and "_core." in line})
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_compiled_cores_load_in_fmpy_simulate_fmu_and_match_the_python_path(
+    fmu_dir, tmp_path
+) -> None:
+    """Through fmpy's own simulate_fmu (its defaults, a stick-slip plant input): the FMUs
+    load their compiled cores from their resources, and every output equals the
+    VARGAIN_NATIVE=0 run's to the bit (the Python path is the oracle)."""
+    import os
+
+    script = tmp_path / "sim.py"
+    script.write_text(_SIMULATE_WITH_CORES)
+    runs = {}
+    for switch in ("1", "0"):
+        p = subprocess.run(
+            [sys.executable, str(script), str(fmu_dir)],
+            capture_output=True, text=True, timeout=300, check=False,
+            env={**os.environ, "VARGAIN_NATIVE": switch}, cwd=tmp_path,
+        )  # fmt: skip
+        assert p.returncode == 0, p.stderr
+        runs[switch] = json.loads(p.stdout.strip().splitlines()[-1])
+    compiled, python = runs["1"], runs["0"]
+    if not compiled["loaded"]:
+        pytest.skip("the FMUs were built without their compiled cores (no compiler)")
+    assert compiled["loaded"] == ["plant_core", "sofpd_core", "table3_core"]
+    assert python["loaded"] == []
+    for name in ("plant_cicese2", "sofpd2", "reference_table3"):
+        assert compiled[name][0] == 1001  # fmpy's default: 1000 output intervals
+        assert compiled[name] == python[name], name
