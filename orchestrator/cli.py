@@ -1,6 +1,7 @@
 """The ``vargain`` command line.
 
-``vargain build``      build every FMU into ``fmus/`` (or ``--out DIR``)
+``vargain build``      build every FMU into ``fmus/`` (or ``--out DIR``): the pythonfmu FMUs
+                       and, in ``fmus/standalone/``, the standalone (compiled C) FMUs
 ``vargain list``       list the shipped experiments
 ``vargain run EXP``    run an experiment and write its results (the main job)
 ``vargain bound ...``  stability certificates and gain-bound tuning
@@ -28,8 +29,10 @@ DEFAULT_FMU_DIR = Path("fmus")
 
 def _cmd_build(args: argparse.Namespace) -> int:
     from orchestrator.fmu_build import build_all
+    from orchestrator.fmu_build.standalone import build_all_standalone
 
     paths = build_all(Path(args.out), args.fmu or None, force=args.force, progress=True)
+    paths += build_all_standalone(Path(args.out), args.fmu or None, force=args.force, progress=True)
     for p in paths:
         print(p)
     return 0
@@ -90,7 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("build", help="build the FMUs with pythonfmu")
+    p = sub.add_parser(
+        "build", help="build the FMUs (pythonfmu, and standalone in fmus/standalone/)"
+    )
     p.add_argument("--out", default=str(DEFAULT_FMU_DIR), help="output folder (default: fmus/)")
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
     p.add_argument("fmu", nargs="*", help="FMU names (default: all)")
@@ -112,6 +117,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=float, default=None, help="override the stop time (s)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument(
+        "--fmu-kind",
+        choices=("pythonfmu", "standalone"),
+        default="pythonfmu",
+        help="which FMUs to run: pythonfmu (default) or standalone (compiled C, where one "
+        "exists; the plants stay pythonfmu)",
+    )
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser(

@@ -20,7 +20,7 @@ An FMU is compiled from (all shipped flat in ``sources/``):
 
 The binary is ``binaries/linux64/<modelIdentifier>.so`` (gcc ``-O2 -fPIC
 -shared -fvisibility=hidden -ffp-contract=off``, only the ``fmi2*`` symbols
-exported, linked against libc and libm only).  ``resources/vargain_build.json``
+exported, linked against libc and libm only).  ``resources/vargain_standalone.json``
 records the source hash, so stale FMUs are rebuilt.  The FMUs go to
 ``<fmu_dir>/standalone/<name>.fmu`` (:data:`SUBDIR`).
 """
@@ -194,9 +194,7 @@ def standalone_model_description(name: str, sources: list[str], digest: str) -> 
 def _xml_text(root: Element) -> bytes:
     from xml.dom.minidom import parseString
 
-    return parseString(tostring(root, encoding="UTF-8")).toprettyxml(
-        indent="\t", encoding="UTF-8"
-    )
+    return parseString(tostring(root, encoding="UTF-8")).toprettyxml(indent="\t", encoding="UTF-8")
 
 
 # --------------------------------------------------------------------------- C tables
@@ -217,7 +215,9 @@ _CAUSALITY = {"parameter": "VG_PARAMETER", "input": "VG_INPUT", "output": "VG_OU
 _TYPE = {"Real": "VG_REAL", "Integer": "VG_INTEGER", "Boolean": "VG_BOOLEAN", "String": "VG_STRING"}
 
 
-def variable_table(root: Element, name: str, n_joints: int, defines: tuple[str, ...]) -> tuple[str, str]:
+def variable_table(
+    root: Element, name: str, n_joints: int, defines: tuple[str, ...]
+) -> tuple[str, str]:
     """``(vg_vars.h, vg_vars.c)`` generated from a model description.
 
     Raises
@@ -234,10 +234,14 @@ def variable_table(root: Element, name: str, n_joints: int, defines: tuple[str, 
         vr = int(sv.get("valueReference", "-1"))
         var_name = sv.get("name", "")
         if vr != k:
-            raise StandaloneBuildError(f"{name}: value references must be 0..N-1 in order; {var_name} has {vr}")
+            raise StandaloneBuildError(
+                f"{name}: value references must be 0..N-1 in order; {var_name} has {vr}"
+            )
         causality = sv.get("causality", "local")
         if causality not in _CAUSALITY:
-            raise StandaloneBuildError(f"{name}: causality {causality!r} of {var_name} is not supported")
+            raise StandaloneBuildError(
+                f"{name}: causality {causality!r} of {var_name} is not supported"
+            )
         typ = sv[0]
         if typ.tag not in _TYPE:
             raise StandaloneBuildError(f"{name}: type {typ.tag} of {var_name} is not supported")
@@ -262,7 +266,9 @@ def variable_table(root: Element, name: str, n_joints: int, defines: tuple[str, 
             if base not in macros:
                 macros[base] = vr
             elif vr != macros[base] + sum(
-                1 for s in variables[: k] if s.get("name", "").split("[")[0] == var_name.split("[")[0]
+                1
+                for s in variables[:k]
+                if s.get("name", "").split("[")[0] == var_name.split("[")[0]
             ):
                 raise StandaloneBuildError(f"{name}: the elements of {base} are not consecutive")
         if var_name == "sample_period":
@@ -437,7 +443,7 @@ def build_standalone_fmu(name: str, out_dir: Path) -> Path:
         (stage / "modelDescription.xml").write_bytes(_xml_text(root))
         resources = stage / "resources"
         resources.mkdir()
-        (resources / "vargain_build.json").write_text(
+        (resources / "vargain_standalone.json").write_text(
             json.dumps(
                 {"fmu": name, "kind": "standalone", "source_hash": standalone_hash(name)}, indent=2
             )
@@ -461,7 +467,7 @@ def standalone_is_current(path: Path, name: str) -> bool:
         with zipfile.ZipFile(path) as zf:
             if zf.testzip() is not None:
                 return False
-            info = json.loads(zf.read("resources/vargain_build.json"))
+            info = json.loads(zf.read("resources/vargain_standalone.json"))
             ident = model_identifier(spec_by_name(name))
             zf.getinfo(f"binaries/{native.PLATFORM}/{ident}.so")
     except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
@@ -481,9 +487,15 @@ def build_all_standalone(
         if force or not standalone_is_current(path, name):
             start = time.perf_counter()
             if progress:
-                print(f"compiling standalone {path} ({MODELS[name].model.name})", file=sys.stderr, flush=True)
+                print(
+                    f"compiling standalone {path} ({MODELS[name].model.name})",
+                    file=sys.stderr,
+                    flush=True,
+                )
             build_standalone_fmu(name, out_dir)
             if progress:
-                print(f"  built in {time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True)
+                print(
+                    f"  built in {time.perf_counter() - start:.1f} s", file=sys.stderr, flush=True
+                )
         paths.append(path)
     return paths

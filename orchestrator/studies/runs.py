@@ -51,8 +51,12 @@ class RunOutcome:
     metrics: dict[str, Any]
 
 
-def resolve_fmu(name: str, fmu_dir: Path) -> Path:
-    """Path of an FMU given by build name (built on demand) or by file path."""
+def resolve_fmu(name: str, fmu_dir: Path, fmu_kind: str = "pythonfmu") -> Path:
+    """Path of an FMU given by build name (built on demand) or by file path.
+
+    With ``fmu_kind="standalone"`` a build name that has a standalone FMU
+    resolves to it (``fmu_dir/standalone/NAME.fmu``); the others stay pythonfmu.
+    """
     if name.endswith(".fmu"):
         path = Path(name)
         if not path.is_file():
@@ -64,6 +68,11 @@ def resolve_fmu(name: str, fmu_dir: Path) -> Path:
         spec_by_name(name)
     except KeyError as exc:
         raise ConfigurationError(str(exc.args[0])) from None
+    if fmu_kind == "standalone":
+        from orchestrator.fmu_build.standalone import MODELS, build_all_standalone
+
+        if name in MODELS:
+            return build_all_standalone(Path(fmu_dir), [name])[0]
     return build_all(Path(fmu_dir), [name])[0]
 
 
@@ -74,8 +83,9 @@ def system_spec(
     *,
     mode: str | None = None,
     overrides: dict[str, dict[str, Any]] | None = None,
+    fmu_kind: str = "pythonfmu",
 ) -> SystemSpec:
-    """The co-simulation system of one controller run of ``exp``."""
+    """The co-simulation system of one controller run of ``exp`` (FMUs of ``fmu_kind``)."""
     run = exp.controller(run_name)
     overrides = overrides or {}
     assert exp.reference is not None and exp.plant is not None
@@ -83,9 +93,9 @@ def system_spec(
     plant_params = {**exp.plant.parameters, **run.plant_parameters, **overrides.get("plant", {})}
     ctrl_params = {**run.parameters, **overrides.get("controller", {})}
     components = (
-        Component("reference", resolve_fmu(exp.reference.fmu, fmu_dir), ref_params),
-        Component("plant", resolve_fmu(exp.plant.fmu, fmu_dir), plant_params),
-        Component("controller", resolve_fmu(run.fmu, fmu_dir), ctrl_params),
+        Component("reference", resolve_fmu(exp.reference.fmu, fmu_dir, fmu_kind), ref_params),
+        Component("plant", resolve_fmu(exp.plant.fmu, fmu_dir, fmu_kind), plant_params),
+        Component("controller", resolve_fmu(run.fmu, fmu_dir, fmu_kind), ctrl_params),
     )
     record: list[str] = []
     for r in exp.record:
@@ -146,8 +156,13 @@ def run_experiment(
     stop_time: float | None = None,
     plots: bool = True,
     quiet: bool = True,
+    fmu_kind: str = "pythonfmu",
 ) -> dict[str, Any]:
-    """Run every controller of ``exp``, write the outputs, return the summary."""
+    """Run every controller of ``exp``, write the outputs, return the summary.
+
+    ``fmu_kind="standalone"`` runs the standalone FMUs where they exist
+    (:func:`resolve_fmu`).
+    """
     if exp.include:
         return {
             "experiment": exp.name,
@@ -160,6 +175,7 @@ def run_experiment(
                     stop_time=stop_time,
                     plots=plots,
                     quiet=quiet,
+                    fmu_kind=fmu_kind,
                 )
                 for name in exp.include
             },
@@ -173,7 +189,10 @@ def run_experiment(
     if not (math.isfinite(stop) and stop > 0):
         raise ConfigurationError(f"stop_time must be finite and > 0; got {stop_time!r}")
     outcomes: list[RunOutcome] = []
-    specs = {run.name: system_spec(exp, run.name, fmu_dir, mode=mode) for run in exp.controllers}
+    specs = {
+        run.name: system_spec(exp, run.name, fmu_dir, mode=mode, fmu_kind=fmu_kind)
+        for run in exp.controllers
+    }
     summary: dict[str, Any] = {
         "experiment": exp.name,
         "description": exp.description,
@@ -332,6 +351,7 @@ def run_experiment_cli(args: Any) -> int:
         stop_time=args.stop_time,
         plots=not args.no_plots,
         quiet=args.quiet,
+        fmu_kind=getattr(args, "fmu_kind", "pythonfmu"),
     )
     failed = _failed_runs(summary)
     print(f"results written to {out}/")
