@@ -6,7 +6,8 @@
  * Structure follows the FMI standard's Reference FMUs (src/fmi2Functions.c):
  * each function checks the instance's state against a mask of the states in
  * which the standard allows the call, then its arguments; messages are
- * formatted here and handed to the host's logger as data ("%s").
+ * formatted here, completely, and handed to the host's logger as a format
+ * without arguments, every '%' doubled (vg_log).
  *
  * The instance's data is one block of plain data (header, variable store,
  * model context, committed model context); fmi2GetFMUstate copies it,
@@ -129,6 +130,24 @@ static int category_of(fmi2Status status)
     }
 }
 
+/* `text` as a format without arguments: every '%' doubled.  The text is
+ * complete (formatted here); a logger that formats (a C host) prints it as is,
+ * one that does not (a Python callback: ctypes cannot take the varargs) gets
+ * the text itself rather than "%s". */
+static void emit(const fmi2CallbackFunctions *cb, const char *name, fmi2Status status,
+                 const char *category, const char *text)
+{
+    char escaped[2 * VG_MSG_MAX];
+    size_t k = 0;
+    for (const char *p = text; *p && k + 2 < sizeof escaped; p++) {
+        if (*p == '%')
+            escaped[k++] = '%';
+        escaped[k++] = *p;
+    }
+    escaped[k] = '\0';
+    cb->logger(cb->componentEnvironment, name, status, category, escaped);
+}
+
 /* Warnings and worse always reach the host's logger (as the twin's); other
  * messages only with debug logging on and their category enabled. */
 static void vg_log(vg_instance *I, fmi2Status status, const char *fmt, ...)
@@ -144,7 +163,7 @@ static void vg_log(vg_instance *I, fmi2Status status, const char *fmt, ...)
     va_start(ap, fmt);
     vsnprintf(text + used, sizeof text - (size_t)used, fmt, ap);
     va_end(ap);
-    I->cb.logger(I->cb.componentEnvironment, I->name, status, CATEGORIES[cat], "%s", text);
+    emit(&I->cb, I->name, status, CATEGORIES[cat], text);
 }
 
 /* A call in a state where the standard does not allow it. */
@@ -417,11 +436,16 @@ static fmi2Status sampled_step(vg_instance *I, double t, double step)
         }
         return fmi2OK;
     }
+    if (dr > (double)VG_MAX_SAMPLES && fabs(dr * step - T) <= tol)
+        return step_error(I, t,
+                          "step size %g s = sample_period/%.0f: at most %lld steps per sample "
+                          "period are supported",
+                          step, dr, VG_MAX_SAMPLES);
     return step_error(I, t,
-                      "step size %g s is neither an integer multiple nor an integer divisor (at most "
-                      "1/%lld) of the law's sample_period %g s (relative tolerance %g); use e.g. %g, "
-                      "%g, %g or %g s, or set the parameter sample_period",
-                      step, VG_MAX_SAMPLES, T, VG_STEP_TOLERANCE, T, 2 * T, 4 * T, T / 2);
+                      "step size %g s is neither an integer multiple nor an integer divisor of the "
+                      "law's sample_period %g s (relative tolerance %g); use e.g. %g, %g, %g or %g "
+                      "s, or set the parameter sample_period",
+                      step, T, VG_STEP_TOLERANCE, T, 2 * T, 4 * T, T / 2);
 }
 
 /* ------------------------------------------------------------------ FMI functions */
@@ -442,21 +466,20 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     tmp.cb = *functions;
     tmp.name = (char *)(instanceName ? instanceName : "?");
     if (!instanceName || !*instanceName) {
-        functions->logger(functions->componentEnvironment, "?", fmi2Error, "logStatusError", "%s",
-                          "fmi2Instantiate: instanceName must be a non-empty string");
+        emit(functions, "?", fmi2Error, "logStatusError",
+             "fmi2Instantiate: instanceName must be a non-empty string");
         return NULL;
     }
     if (fmuType != fmi2CoSimulation) {
-        functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
-                          "%s", "fmi2Instantiate: this FMU supports co-simulation only (fmuType = fmi2CoSimulation)");
+        emit(functions, instanceName, fmi2Error, "logStatusError",
+             "fmi2Instantiate: this FMU supports co-simulation only (fmuType = fmi2CoSimulation)");
         return NULL;
     }
     if (!fmuGUID || strcmp(fmuGUID, vg_vars.guid) != 0) {
         char text[VG_MSG_MAX];
         snprintf(text, sizeof text, "%s: fmi2Instantiate: wrong GUID %s (this FMU, %s, has %s)",
                  instanceName, fmuGUID ? fmuGUID : "NULL", vg_vars.model_identifier, vg_vars.guid);
-        functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
-                          "%s", text);
+        emit(functions, instanceName, fmi2Error, "logStatusError", text);
         return NULL;
     }
     vg_instance *I = calloc(1, sizeof *I);
