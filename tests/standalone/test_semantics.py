@@ -116,7 +116,9 @@ def test_a_bad_step_fails_as_in_the_twin(
         assert msg == twin_msg
 
 
-def test_steps_beyond_the_internal_sample_limit_are_refused(standalone_dir: Path, open_slave) -> None:
+def test_steps_beyond_the_internal_sample_limit_are_refused(
+    standalone_dir: Path, open_slave
+) -> None:
     slave = open_slave(standalone_dir / "pd2.fmu", "huge")
     initialize(slave)
     status, msg = _failing_step(slave, 0.0, 2e6 * T)
@@ -172,7 +174,10 @@ def test_a_non_finite_input_discards_the_step_as_in_the_twin(
         open_slave.dead(slave)
         outcome.append((status, msg))
     assert outcome[0] == outcome[1]
-    assert outcome[1] == (DISCARD, "doStep at t=0.0025 s failed: qd must be finite; got qd[2]=inf (joint 2)")
+    assert outcome[1] == (
+        DISCARD,
+        "doStep at t=0.0025 s failed: qd must be finite; got qd[2]=inf (joint 2)",
+    )
 
 
 def test_unknown_value_references_and_types_are_refused(standalone_dir: Path, open_slave) -> None:

@@ -1,0 +1,133 @@
+/* A C host for the standalone FMUs: no Python anywhere in the process.
+ *
+ *   standalone_host SO GUID STEPS H CYCLES
+ *
+ * CYCLES times: fmi2Instantiate -> fmi2SetupExperiment -> fmi2EnterInitializationMode
+ * -> fmi2ExitInitializationMode -> STEPS x fmi2DoStep(H) -> fmi2GetReal(vr 0)
+ * -> FMU state: get, size, serialize, deserialize, set, free both
+ * -> calls the FMU must refuse (NULL arrays, an unknown vr, a NaN step: fmi2Error)
+ * -> fmi2Reset -> fmi2FreeInstance.  Then prints "libpython mapped: yes|no" from
+ * /proc/self/maps, "done" and exits 0.  Exit status 2: dlopen/dlsym, 3: instantiate,
+ * 4: a call that must succeed failed, 5: a call that must fail succeeded.
+ */
+#include <dlfcn.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+static int n_errors_logged = 0;
+
+static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2String c, fmi2String m,
+                   ...)
+{
+    va_list ap;
+    (void)e;
+    if (s >= fmi2Error)
+        n_errors_logged++;
+    if (getenv("HOST_QUIET"))
+        return;
+    fprintf(stderr, "[%s] %d %s: ", n ? n : "?", (int)s, c ? c : "");
+    va_start(ap, m);
+    vfprintf(stderr, m, ap);
+    va_end(ap);
+    fprintf(stderr, "\n");
+}
+
+#define SYM(name)                                                                                  \
+    name##TYPE *name##_ = (name##TYPE *)dlsym(h, #name);                                           \
+    if (!name##_) {                                                                                \
+        printf("dlsym %s failed\n", #name);                                                        \
+        return 2;                                                                                  \
+    }
+#define OK(call)                                                                                   \
+    do {                                                                                           \
+        fmi2Status st_ = (call);                                                                   \
+        if (st_ > fmi2Warning) {                                                                   \
+            printf("%s returned %d\n", #call, (int)st_);                                           \
+            return 4;                                                                              \
+        }                                                                                          \
+    } while (0)
+#define FAILS(call)                                                                                \
+    do {                                                                                           \
+        int before_ = n_errors_logged;                                                             \
+        if ((call) != fmi2Error || n_errors_logged == before_) {                                   \
+            printf("%s did not fail with a message\n", #call);                                     \
+            return 5;                                                                              \
+        }                                                                                          \
+    } while (0)
+
+int main(int argc, char **argv)
+{
+    if (argc != 6) {
+        fprintf(stderr, "usage: %s SO GUID STEPS H CYCLES\n", argv[0]);
+        return 1;
+    }
+    void *h = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+    if (!h) {
+        printf("dlopen failed: %s\n", dlerror());
+        return 2;
+    }
+    SYM(fmi2Instantiate) SYM(fmi2SetupExperiment) SYM(fmi2EnterInitializationMode)
+    SYM(fmi2ExitInitializationMode) SYM(fmi2GetReal) SYM(fmi2DoStep) SYM(fmi2Terminate)
+    SYM(fmi2FreeInstance) SYM(fmi2Reset) SYM(fmi2GetFMUstate) SYM(fmi2SetFMUstate)
+    SYM(fmi2FreeFMUstate) SYM(fmi2SerializedFMUstateSize) SYM(fmi2SerializeFMUstate)
+    SYM(fmi2DeSerializeFMUstate)
+    const long steps = atol(argv[3]);
+    const double step = atof(argv[4]);
+    const long cycles = atol(argv[5]);
+    fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
+    double value = 0.0;
+    for (long k = 0; k < cycles; k++) {
+        fmi2Component c = fmi2Instantiate_("host", fmi2CoSimulation, argv[2], "", &cb, fmi2False,
+                                           fmi2False);
+        if (!c) {
+            printf("fmi2Instantiate returned NULL\n");
+            return 3;
+        }
+        OK(fmi2SetupExperiment_(c, fmi2False, 0.0, 0.0, fmi2False, 0.0));
+        OK(fmi2EnterInitializationMode_(c));
+        OK(fmi2ExitInitializationMode_(c));
+        for (long i = 0; i < steps; i++)
+            OK(fmi2DoStep_(c, i * step, step, fmi2True));
+        const fmi2ValueReference vr0 = 0, bad = 1000000;
+        OK(fmi2GetReal_(c, &vr0, 1, &value));
+        fmi2FMUstate s = NULL, s2 = NULL;
+        size_t size = 0;
+        OK(fmi2GetFMUstate_(c, &s));
+        OK(fmi2SerializedFMUstateSize_(c, s, &size));
+        fmi2Byte *bytes = malloc(size);
+        OK(fmi2SerializeFMUstate_(c, s, bytes, size));
+        OK(fmi2DeSerializeFMUstate_(c, bytes, size, &s2));
+        OK(fmi2SetFMUstate_(c, s2));
+        FAILS(fmi2DeSerializeFMUstate_(c, bytes, size - 1, &s2));
+        bytes[size / 2] ^= 1;
+        FAILS(fmi2DeSerializeFMUstate_(c, bytes, size, &s2));
+        free(bytes);
+        OK(fmi2FreeFMUstate_(c, &s));
+        OK(fmi2FreeFMUstate_(c, &s2));
+        FAILS(fmi2GetReal_(c, NULL, 1, NULL));
+        FAILS(fmi2GetReal_(c, &bad, 1, &value));
+        FAILS(fmi2DoStep_(c, steps * step, NAN, fmi2True));
+        OK(fmi2Reset_(c));
+        if (k % 2)
+            FAILS(fmi2Terminate_(c)); /* not allowed after a reset (state: instantiated) */
+        fmi2FreeInstance_(c);
+    }
+    printf("value %.17g\n", value);
+    FILE *maps = fopen("/proc/self/maps", "r");
+    char line[4096];
+    int python = 0;
+    while (maps && fgets(line, sizeof line, maps))
+        if (strstr(line, "libpython"))
+            python = 1;
+    if (maps)
+        fclose(maps);
+    printf("libpython mapped: %s\n", python ? "yes" : "no");
+    printf("done\n");
+    dlclose(h);
+    return 0;
+}
