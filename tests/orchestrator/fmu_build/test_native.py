@@ -241,7 +241,10 @@ def test_build_without_a_compiler_falls_back_to_the_stock_binary(
     assert '"linux64_binary": "pythonfmu-stock"' in record
     assert not any(n.startswith("resources/reference_fmu/native/table3_core.") and
                    n.endswith(".so") for n in names)
-    assert json.loads(record)["native_cores"] == {"reference_fmu/native/table3_core.c": None}
+    assert json.loads(record)["native_cores"] == {
+        "reference_fmu/native/circle_core.c": None,
+        "reference_fmu/native/table3_core.c": None,
+    }
     assert build.fmu_is_current(path, build.spec_by_name("reference_setpoint2"))
 
 
