@@ -160,6 +160,14 @@ def twin_model_description(spec: FmuSpec) -> Element:
     with tempfile.TemporaryDirectory(prefix="vargain_twin_") as tmp:
         instance = cls(instance_name="dummyInstance", resources=tmp)
         root = instance.to_xml({})
+    # the exact start values (the XML prints Reals with 16 digits: pi/2 is not
+    # 1.570796326794897), for the C table
+    for sv in root.iter("ScalarVariable"):
+        var = instance.vars[int(sv.get("valueReference", "-1"))]
+        if sv.get("causality") != "output" and var.getter is not None:
+            value = var.getter()
+            if isinstance(value, float):
+                sv.set("_exact_start", value.hex())
     options = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True, **spec.options}
     cosim = root.find("CoSimulation")
     assert cosim is not None
@@ -193,6 +201,9 @@ def standalone_model_description(name: str, sources: list[str], digest: str) -> 
 
 def _xml_text(root: Element) -> bytes:
     from xml.dom.minidom import parseString
+
+    for sv in root.iter("ScalarVariable"):
+        sv.attrib.pop("_exact_start", None)
 
     return parseString(tostring(root, encoding="UTF-8")).toprettyxml(indent="\t", encoding="UTF-8")
 
@@ -248,7 +259,7 @@ def variable_table(
         start = typ.get("start")
         real, integer, string = "0.0", "0", "NULL"
         if typ.tag == "Real" and start is not None:
-            real = float(start).hex()
+            real = sv.get("_exact_start") or float(start).hex()
         elif typ.tag == "Integer" and start is not None:
             integer = str(int(start))
         elif typ.tag == "Boolean" and start is not None:
