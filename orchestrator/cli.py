@@ -121,8 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--fmu-kind",
         choices=("pythonfmu", "standalone"),
         default="pythonfmu",
-        help="which FMUs to run: pythonfmu (default) or standalone (compiled C, where one "
-        "exists; the plants stay pythonfmu)",
+        help="which FMUs to run: pythonfmu (default) or standalone (compiled C; pythonfmu "
+        "where a component has no standalone FMU)",
     )
     p.set_defaults(func=_cmd_run)
 

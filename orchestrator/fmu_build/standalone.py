@@ -53,6 +53,7 @@ SHELL_DIR = ROOT / "vargain" / "fmi2"
 MODELS_DIR = SHELL_DIR / "models"
 LAWS_NATIVE = ROOT / "controller_fmu" / "laws" / "native"
 REFERENCE_NATIVE = ROOT / "reference_fmu" / "native"
+PLANT_NATIVE = ROOT / "plant_fmu" / "native"
 
 #: gcc flags of the binary (no FMA contraction, no fast math: the cores' results
 #: are those of their Python twins to rounding).
@@ -79,6 +80,10 @@ class StandaloneModel:
     files: tuple[Path, ...]
     defines: tuple[str, ...] = ()
     robots: bool = False
+    #: the robot of a plant FMU: linked against the compiled plant core (C++ with
+    #: pinocchio, compiled once into the native cache), which the FMU ships in
+    #: binaries/; a plant carries no sources/
+    plant: str | None = None
 
 
 def _law(model: str, *defines: str) -> StandaloneModel:
@@ -108,6 +113,24 @@ MODELS: dict[str, StandaloneModel] = {
     ),
 }
 
+
+def _plant_models() -> dict[str, StandaloneModel]:
+    """The plant FMUs, where the plant core has its C API (``plant_core.h``)."""
+    if not (PLANT_NATIVE / "plant_core.h").is_file():
+        return {}
+    return {
+        f"plant_{robot}": StandaloneModel(
+            MODELS_DIR / "plant.c",
+            (PLANT_NATIVE / "plant_core.h",),
+            (f"VG_PLANT_MODEL=vg_plant_model_{robot}",),
+            plant=robot,
+        )
+        for robot in ("cicese2", "rotradi3")
+    }
+
+
+MODELS.update(_plant_models())
+
 _SHELL_FILES = (SHELL_DIR / "fmi2_shell.c", SHELL_DIR / "vg_check.c", SHELL_DIR / "vg_model.h")
 _FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 
@@ -132,7 +155,8 @@ def standalone_hash(name: str) -> str:
     """Hash of everything a standalone FMU is made from (twin's sources, C, this module)."""
     h = hashlib.sha256()
     h.update(source_hash(spec_by_name(name)).encode())
-    for path in [*_files(name), Path(__file__)]:
+    extra = [PLANT_NATIVE / "plant_core.cpp"] if MODELS[name].plant else []
+    for path in [*_files(name), *extra, Path(__file__)]:
         h.update(path.name.encode())
         h.update(path.read_bytes())
     h.update(" ".join(MODELS[name].defines).encode())
@@ -193,9 +217,10 @@ def standalone_model_description(name: str, sources: list[str], digest: str) -> 
     assert cosim is not None
     cosim.set("needsExecutionTool", "false")
     cosim.set("canNotUseMemoryManagementFunctions", "true")
-    files = SubElement(cosim, "SourceFiles")
-    for src in sources:
-        SubElement(files, "File", {"name": src})
+    if sources:
+        files = SubElement(cosim, "SourceFiles")
+        for src in sources:
+            SubElement(files, "File", {"name": src})
     return root
 
 
@@ -403,7 +428,13 @@ def write_sources(name: str, dest: Path) -> tuple[Element, list[str]]:
     if m.robots:
         (dest / "vg_robots.h").write_text(robots_header())
     c_files = sorted({p.name for p in _files(name) if p.suffix == ".c"} | {"vg_vars.c"})
-    root = standalone_model_description(name, c_files, standalone_hash(name))
+    if m.plant:
+        from plant_fmu.native_core import model_source
+
+        (dest / "vg_plant_model.c").write_text(model_source(m.plant, f"vg_plant_model_{m.plant}"))
+        c_files.append("vg_plant_model.c")
+    listed = [] if m.plant else c_files  # a plant's core is C++ and pinocchio: no sources
+    root = standalone_model_description(name, listed, standalone_hash(name))
     n_joints = int(spec.attributes["n_joints"])
     header, source = variable_table(root, name, n_joints, m.defines)
     (dest / "vg_vars.h").write_text(header)
@@ -411,8 +442,14 @@ def write_sources(name: str, dest: Path) -> tuple[Element, list[str]]:
     return root, c_files
 
 
-def compile_binary(sources: Path, c_files: list[str], out: Path) -> Path:
-    """Compile the FMU's binary from its ``sources/`` folder alone."""
+def compile_binary(
+    sources: Path, c_files: list[str], out: Path, library: Path | None = None
+) -> Path:
+    """Compile the FMU's binary from its ``sources/`` folder alone.
+
+    ``library`` (the compiled plant core) is linked and found beside the binary
+    (``$ORIGIN``).
+    """
     try:
         cc = native.compiler()
     except native.ShimUnavailableError as exc:
@@ -428,6 +465,11 @@ def compile_binary(sources: Path, c_files: list[str], out: Path) -> Path:
             "-o",
             str(out),
             *[str(sources / f) for f in c_files],
+            *(
+                [f"-L{library.parent}", f"-l:{library.name}", "-Wl,-rpath,$ORIGIN"]
+                if library is not None
+                else []
+            ),
             "-lm",
         ]
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -446,11 +488,22 @@ def build_standalone_fmu(name: str, out_dir: Path) -> Path:
     dest_file = out_dir / f"{name}.fmu"
     with tempfile.TemporaryDirectory(prefix="vargain_standalone_") as tmp:
         stage = Path(tmp) / "fmu"
-        sources = stage / "sources"
+        plant = MODELS[name].plant
+        sources = Path(tmp) / "sources" if plant else stage / "sources"
         root, c_files = write_sources(name, sources)
         binary = stage / "binaries" / native.PLATFORM / f"{ident}.so"
         binary.parent.mkdir(parents=True)
-        compile_binary(sources, c_files, binary)
+        library = None
+        if plant:
+            try:
+                core = native.cached_core(PLANT_NATIVE / "plant_core.cpp")
+            except native.CoreUnavailableError as exc:
+                raise StandaloneBuildError(
+                    f"{name}: the plant core cannot be built: {exc}"
+                ) from exc
+            library = binary.parent / core.name
+            shutil.copy2(core, library)
+        compile_binary(sources, c_files, binary, library)
         (stage / "modelDescription.xml").write_bytes(_xml_text(root))
         resources = stage / "resources"
         resources.mkdir()
@@ -491,6 +544,8 @@ def build_all_standalone(
 ) -> list[Path]:
     """Build the named standalone FMUs (default: all) into ``fmu_dir/standalone/``."""
     todo = standalone_names() if not names else [n for n in names if n in MODELS]
+    if any(MODELS[n].plant for n in todo) and progress:
+        print("compiling the plant core once (if not in the native cache)", file=sys.stderr)
     out_dir = Path(fmu_dir) / SUBDIR
     paths = []
     for name in todo:

@@ -103,6 +103,7 @@ typedef struct {
     unsigned categories; /* bit per CAT_* enabled by fmi2SetDebugLogging */
     size_t size;
     unsigned char *data; /* header | values | ctx | committed */
+    void *live;          /* the model's object outside the block (vg_model.open), or NULL */
     char msg[VG_MSG_MAX];
 } vg_instance;
 
@@ -207,6 +208,13 @@ static void set_start_values(vg_instance *I)
     }
 }
 
+static void close_live(vg_instance *I)
+{
+    if (I->live && vg_model.close)
+        vg_model.close(I->live);
+    I->live = NULL;
+}
+
 static void reset_data(vg_instance *I)
 {
     memset(I->data, 0, I->size);
@@ -274,7 +282,7 @@ static vg_result compute(vg_instance *I)
     } else
         memcpy(CTX(I), COMMITTED(I), vg_model.ctx_size);
     I->msg[0] = '\0';
-    vg_result r = vg_model.evaluate(CTX(I), VALUES(I), h->time, I->msg, sizeof I->msg);
+    vg_result r = vg_model.evaluate(CTX(I), I->live, VALUES(I), h->time, 0.0, I->msg, sizeof I->msg);
     if (r != VG_OK) {
         memcpy(CTX(I), COMMITTED(I), vg_model.ctx_size);
         return r;
@@ -506,6 +514,7 @@ void fmi2FreeInstance(fmi2Component c)
     vg_instance *I = (vg_instance *)c;
     if (!I)
         return;
+    close_live(I);
     free(I->data);
     free(I->name);
     free(I);
@@ -577,6 +586,12 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
     }
     memset(CTX(I), 0, ctx_bytes());
     vg_result r = vg_model.init(CTX(I), VALUES(I), I->msg, sizeof I->msg);
+    if (r == VG_OK && vg_model.open) {
+        close_live(I);
+        I->live = vg_model.open(CTX(I), I->msg, sizeof I->msg);
+        if (!I->live)
+            r = VG_BAD_PARAMETER;
+    }
     if (r != VG_OK) {
         vg_log(I, fmi2Error, "initialization failed: %s", I->msg);
         h->mode = S_ERROR;
@@ -592,7 +607,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
     h->between = 0;
     h->pending = 0;
     if (!vg_model.sampled) {
-        r = vg_model.evaluate(CTX(I), VALUES(I), h->time, I->msg, sizeof I->msg);
+        r = vg_model.evaluate(CTX(I), I->live, VALUES(I), h->time, 0.0, I->msg, sizeof I->msg);
         if (r != VG_OK) {
             vg_log(I, fmi2Error, "initialization failed: %s", I->msg);
             h->mode = S_ERROR;
@@ -619,6 +634,7 @@ fmi2Status fmi2Terminate(fmi2Component c)
 fmi2Status fmi2Reset(fmi2Component c)
 {
     BEGIN(Reset)
+    close_live(I);
     reset_data(I);
     return fmi2OK;
 }
@@ -849,6 +865,8 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
         vg_log(I, fmi2Error, "fmi2GetFMUstate: out of memory");
         return fmi2Error;
     }
+    if (I->live && vg_model.store)
+        vg_model.store(CTX(I), I->live);
     memcpy(copy, I->data, I->size);
     *FMUstate = copy;
     return fmi2OK;
@@ -863,6 +881,20 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
         vg_log(I, fmi2Error, "fmi2SetFMUstate: FMUstate is not a state of this FMU");
         return fmi2Error;
     }
+    const vg_header *saved = (const vg_header *)FMUstate;
+    if (vg_model.open && saved->initialized) { /* the core outside the block follows */
+        void *live = I->live ? I->live : vg_model.open((const unsigned char *)FMUstate + ctx_offset(),
+                                                        I->msg, sizeof I->msg);
+        if (!live || !vg_model.load((const unsigned char *)FMUstate + ctx_offset(), live, I->msg,
+                                    sizeof I->msg)) {
+            if (live && live != I->live)
+                vg_model.close(live);
+            vg_log(I, fmi2Error, "fmi2SetFMUstate: the state cannot be restored: %s", I->msg);
+            return fmi2Error;
+        }
+        I->live = live;
+    } else if (vg_model.open)
+        close_live(I);
     memcpy(I->data, FMUstate, I->size);
     return fmi2OK;
 }
@@ -1020,7 +1052,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     } else {
         h->time = t + step;
         I->msg[0] = '\0';
-        vg_result r = vg_model.evaluate(CTX(I), VALUES(I), h->time, I->msg, sizeof I->msg);
+        vg_result r = vg_model.evaluate(CTX(I), I->live, VALUES(I), h->time, step, I->msg, sizeof I->msg);
         status = r == VG_OK ? fmi2OK : step_failed(I, r, t);
     }
     if (status == fmi2OK)

@@ -70,13 +70,26 @@ typedef struct {
      * ("k_pl must be < k_pu; got k_pl=1200, k_pu=1100"). */
     vg_result (*init)(void *ctx, const vg_value *values, char *msg, size_t len);
     /* Sampled models: one sample on the inputs in `values`, outputs written back.
-     * References: the outputs at time t.  On VG_BAD_INPUT the context is untouched. */
-    vg_result (*evaluate)(void *ctx, vg_value *values, double t, char *msg, size_t len);
+     * Others: the outputs at time t, after a step of h from t - h (h = 0: at
+     * initialization).  `live` is the object of `open` (NULL without one).  On
+     * VG_BAD_INPUT the context is untouched. */
+    vg_result (*evaluate)(void *ctx, void *live, vg_value *values, double t, double h, char *msg,
+                          size_t len);
     /* 1 if a context (from deserialized bytes) can be used without out-of-bounds
      * access; 0 if not. */
     int (*ctx_ok)(const void *ctx);
     /* Optional: an fmi2OK (logInfo) message after a successful init; "" for none. */
     void (*info)(const void *ctx, char *msg, size_t len);
+    /* Optional (NULL for models of plain data): a core that lives outside the
+     * context (the plant).  The shell keeps the object out of the copied block:
+     * open creates it after init (NULL: failed, reason in msg), close frees it,
+     * store writes its state into the context before the shell copies the block
+     * (fmi2GetFMUstate), load sets it from a context after fmi2SetFMUstate
+     * (0: refused, reason in msg). */
+    void *(*open)(const void *ctx, char *msg, size_t len);
+    void (*close)(void *live);
+    void (*store)(void *ctx, const void *live);
+    int (*load)(const void *ctx, void *live, char *msg, size_t len);
 } vg_model_impl;
 
 extern const vg_model_vars vg_vars;

@@ -68,8 +68,11 @@ static vg_result law_shared_init(vg_law_ctx *ctx, int law, const vg_value *v, in
 }
 
 /* One law step on the inputs of the store; outputs written back. */
-static vg_result law_evaluate(void *c, vg_value *v, double t, char *msg, size_t len)
+static vg_result law_evaluate(void *c, void *live, vg_value *v, double t, double h, char *msg,
+                              size_t len)
 {
+    (void)live;
+    (void)h;
     vg_law_ctx *ctx = (vg_law_ctx *)c;
     static const char *const inputs[] = {"q", "dq", "qd", "dqd"};
     static const int input_vr[] = {VR_q, VR_dq, VR_qd, VR_dqd};

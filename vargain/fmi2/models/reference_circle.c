@@ -65,8 +65,11 @@ static vg_result circle_model_init(void *c, const vg_value *v, char *msg, size_t
     return VG_OK;
 }
 
-static vg_result circle_model_eval(void *c, vg_value *v, double t, char *msg, size_t len)
+static vg_result circle_model_eval(void *c, void *live, vg_value *v, double t, double h, char *msg,
+                                   size_t len)
 {
+    (void)live;
+    (void)h;
     const circle_ctx *ctx = (const circle_ctx *)c;
     double qd[3], dqd[3], ddqd[3];
     if (!vg_check_finite(msg, len, "t", t))

@@ -111,8 +111,11 @@ static vg_result table3_init(void *c, const vg_value *v, char *msg, size_t len)
     return VG_OK;
 }
 
-static vg_result table3_eval(void *c, vg_value *v, double t, char *msg, size_t len)
+static vg_result table3_eval(void *c, void *live, vg_value *v, double t, double h, char *msg,
+                             size_t len)
 {
+    (void)live;
+    (void)h;
     model_ctx *ctx = (model_ctx *)c;
     if (!vg_check_finite(msg, len, "t", t))
         return VG_BAD_OUTPUT;

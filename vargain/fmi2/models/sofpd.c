@@ -172,8 +172,11 @@ static vg_result sofpd_init(void *c, const vg_value *v, char *msg, size_t len)
     return VG_OK;
 }
 
-static vg_result sofpd_evaluate(void *c, vg_value *v, double t, char *msg, size_t len)
+static vg_result sofpd_evaluate(void *c, void *live, vg_value *v, double t, double h, char *msg,
+                                size_t len)
 {
+    (void)live;
+    (void)h;
     model_ctx *ctx = (model_ctx *)c;
     static const char *const inputs[] = {"q", "dq", "qd", "dqd"};
     static const int input_vr[] = {VR_q, VR_dq, VR_qd, VR_dqd};
