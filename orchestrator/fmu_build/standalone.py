@@ -435,7 +435,12 @@ def write_sources(name: str, dest: Path) -> tuple[Element, list[str]]:
         c_files.append("vg_plant_model.c")
     listed = [] if m.plant else c_files  # a plant's core is C++ and pinocchio: no sources
     root = standalone_model_description(name, listed, standalone_hash(name))
-    n_joints = int(spec.attributes["n_joints"])
+    if m.plant:
+        from robot_models.model import robot_dof
+
+        n_joints = robot_dof(m.plant)
+    else:
+        n_joints = int(spec.attributes["n_joints"])
     header, source = variable_table(root, name, n_joints, m.defines)
     (dest / "vg_vars.h").write_text(header)
     (dest / "vg_vars.c").write_text(source)

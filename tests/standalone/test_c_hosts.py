@@ -26,6 +26,8 @@ pytestmark = pytest.mark.fmu
 
 NAMES = standalone_names()
 HOST_SOURCE = Path(__file__).resolve().parent / "standalone_host.c"
+#: ld.so's own over-read of an $ORIGIN RPATH (the plants'), not FMU code
+SUPPRESSIONS = Path(__file__).resolve().parent / "ld_so.supp"
 FMI_HOSTS = Path(os.environ.get("FMI_HOSTS", "/work/fmi-hosts/bin"))
 
 
@@ -66,14 +68,20 @@ def test_a_c_host_without_python_runs_every_fmu(
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "libpython mapped: no" in proc.stdout
     assert proc.stdout.rstrip().endswith("done")
-    # nothing but libc and libm
+    # nothing but libc and libm (and, for a plant, its core with libstdc++)
     deps = subprocess.run(["ldd", str(binary)], capture_output=True, text=True, check=True).stdout
     libs = {line.split()[0] for line in deps.splitlines() if "=>" in line}
+    if name.startswith("plant_"):
+        cores = {lib for lib in libs if lib.startswith("plant_core.")}
+        assert len(cores) == 1, libs
+        libs -= cores | {"libstdc++.so.6", "libgcc_s.so.1"}
     assert libs <= {"libc.so.6", "libm.so.6"}, libs
 
 
 @pytest.mark.parametrize(
-    "name", ["sofpd2", "pid3", "sinhv3", "reference_circle", "reference_table3"]
+    "name",
+    ["sofpd2", "pid3", "sinhv3", "reference_circle", "reference_table3"]
+    + [n for n in NAMES if n.startswith("plant_")],
 )
 def test_valgrind_sees_no_invalid_access_and_no_leak_over_500_cycles(
     name: str, host: Path, standalone_dir: Path, tmp_path: Path
@@ -83,7 +91,8 @@ def test_valgrind_sees_no_invalid_access_and_no_leak_over_500_cycles(
     binary, guid = _unpack(standalone_dir / f"{name}.fmu", tmp_path / "fmu")
     proc = _run_clean(
         [shutil.which("valgrind"), "--leak-check=full", "--errors-for-leak-kinds=definite",
-         "--error-exitcode=9", str(host), str(binary), guid, "10", "0.0025", "500"],
+         "--error-exitcode=9", f"--suppressions={SUPPRESSIONS}", str(host), str(binary), guid,
+         "10", "0.0025", "500"],
         tmp_path, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]

@@ -21,6 +21,7 @@ from fmu_helpers import free, get_reals, initialize, names, open_slave, set_real
 
 from controller_fmu.laws import LAWS, make_law
 from controller_fmu.slave import fmi_name
+from orchestrator.fmu_build.standalone import standalone_names
 from vargain.records import flat_to_record, record_to_flat
 
 pytestmark = pytest.mark.fmu
@@ -190,3 +191,63 @@ def test_gravity_equals_pinocchio(
     finally:
         free(slave)
     assert worst <= TAU_TOL
+
+
+PLANTS = [n for n in standalone_names() if n.startswith("plant_")]
+
+
+def _plant_run(path: Path, n: int, params: dict[str, Any], seed: int) -> np.ndarray:
+    """Random torques (stretches of zero: sticking and break-away) over steps of
+    T, T/2 and 2T; q, dq, tau_applied after every step."""
+    rng = np.random.default_rng(seed)
+    limit = np.array([150.0, 15.0] if n == 2 else [50.0, 150.0, 15.0])
+    slave = open_slave(path, "plant")
+    rows, t = [], 0.0
+    outs = [name for base in ("q", "dq", "tau_applied") for name in names(base, n)]
+    try:
+        initialize(slave, params)
+        for k in range(1200):
+            tau = rng.uniform(-0.4, 0.4, n) * limit if (k // 100) % 3 else np.zeros(n)
+            h = (T, T / 2, 2 * T)[k % 3]
+            set_reals(slave, names("tau", n), tau)
+            slave.doStep(t, h)
+            t += h
+            rows.append(get_reals(slave, outs))
+        state = slave.getFMUstate()
+        blob = slave.serializeFMUstate(state)
+        tail = [get_reals(slave, outs)]
+        for k in range(50):
+            set_reals(slave, names("tau", n), limit * 0.2)
+            slave.doStep(t + k * T, T)
+            tail.append(get_reals(slave, outs))
+        restored = slave.deSerializeFMUstate(blob)
+        slave.setFMUstate(restored)
+        again = [get_reals(slave, outs)]
+        for k in range(50):
+            set_reals(slave, names("tau", n), limit * 0.2)
+            slave.doStep(t + k * T, T)
+            again.append(get_reals(slave, outs))
+        assert np.array_equal(np.array(again), np.array(tail))  # the state continues exactly
+        slave.freeFMUstate(state)
+        slave.freeFMUstate(restored)
+    finally:
+        free(slave)
+    return np.array(rows)
+
+
+@pytest.mark.skipif(not PLANTS, reason="the plant core has no C API (plant_core.h) in this tree")
+@pytest.mark.parametrize("name", PLANTS or ["plant"])
+@pytest.mark.parametrize(
+    "params",
+    [{}, {"payload": 1.0, "quantization": True, "substeps": 2}, {"friction": False}],
+)
+def test_the_plant_equals_its_pythonfmu_twin(
+    name: str, params: dict, fmu_dir: Path, standalone_dir: Path
+) -> None:
+    from robot_models.model import robot_dof
+
+    n = robot_dof(name.removeprefix("plant_"))
+    twin = _plant_run(fmu_dir / f"{name}.fmu", n, params, seed=4)
+    alone = _plant_run(standalone_dir / f"{name}.fmu", n, params, seed=4)
+    q, rest = np.abs(alone - twin)[:, : 2 * n], np.abs(alone - twin)[:, 2 * n :]
+    assert q.max() <= RAD_TOL and rest.max() <= TAU_TOL

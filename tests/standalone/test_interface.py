@@ -57,12 +57,16 @@ def test_the_interface_is_the_twins(name: str, fmu_dir: Path, standalone_dir: Pa
     assert cs_a.get("canGetAndSetFMUstate") == cs_a.get("canSerializeFMUstate") == "true"
     for attr in ("canHandleVariableCommunicationStepSize", "canInterpolateInputs"):
         assert cs_a.get(attr) == cs_t.get(attr)
-    sources = [f.get("name") for f in cs_a.find("SourceFiles")]
-    assert "fmi2_shell.c" in sources and "vg_vars.c" in sources
     with zipfile.ZipFile(standalone_dir / f"{name}.fmu") as zf:
         members = set(zf.namelist())
-    assert all(f"sources/{s}" in members for s in sources)
     assert f"binaries/linux64/{cs_a.get('modelIdentifier')}.so" in members
+    if name.startswith("plant_"):  # C++ with pinocchio: the compiled core is shipped, no sources
+        assert cs_a.find("SourceFiles") is None
+        assert any(m.startswith("binaries/linux64/plant_core.") for m in members)
+    else:
+        sources = [f.get("name") for f in cs_a.find("SourceFiles")]
+        assert "fmi2_shell.c" in sources and "vg_vars.c" in sources
+        assert all(f"sources/{s}" in members for s in sources)
     assert not any("python" in m.lower() for m in members)
     assert "Host: Python" not in alone.get("description")
 
