@@ -85,6 +85,16 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return bench_cli(args)
 
 
+def _fmu_kind_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--fmu-kind",
+        choices=("pythonfmu", "standalone"),
+        default="pythonfmu",
+        help="which FMUs: pythonfmu (default) or standalone (compiled C, fmus/standalone/; "
+        "pythonfmu where a component has no standalone FMU)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     parser = argparse.ArgumentParser(
@@ -117,13 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-time", type=float, default=None, help="override the stop time (s)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress output")
-    p.add_argument(
-        "--fmu-kind",
-        choices=("pythonfmu", "standalone"),
-        default="pythonfmu",
-        help="which FMUs to run: pythonfmu (default) or standalone (compiled C; pythonfmu "
-        "where a component has no standalone FMU)",
-    )
+    _fmu_kind_option(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser(
@@ -182,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output .ssp file")
     p.add_argument("--controller", default=None, help="which controller run of the experiment")
     p.add_argument("--fmus", default=str(DEFAULT_FMU_DIR))
+    _fmu_kind_option(p)
     p.set_defaults(func=_cmd_export_ssp)
 
     p = sub.add_parser("bench", help="benchmarks (real-time factor, overhead, memory)")

@@ -19,6 +19,7 @@ def export_ssp(
     *,
     stop_time: float | None = None,
     mode: str | None = None,
+    fmu_kind: str = "pythonfmu",
 ) -> Path:
     """Write one controller run of an experiment as an SSP 1.0 archive.
 
@@ -37,6 +38,9 @@ def export_ssp(
     mode : str, optional
         Stepping mode recorded in the vargain annotation (default: the
         experiment's); other tools ignore it.
+    fmu_kind : {"pythonfmu", "standalone"}
+        Which FMUs the package holds (standalone: compiled C where a component
+        has one, docs/standalone.md).
 
     Returns
     -------
@@ -48,7 +52,7 @@ def export_ssp(
     ConfigurationError
         Unknown run, unknown parameter, or an ``.ssd`` that would not validate.
     """
-    spec = system_spec(exp, run_name, Path(fmu_dir), mode=mode)
+    spec = system_spec(exp, run_name, Path(fmu_dir), mode=mode, fmu_kind=fmu_kind)
     return write_ssp(
         spec,
         out_file,
@@ -74,6 +78,8 @@ def export_ssp_cli(args: Any) -> int:
                 f"with --controller ({', '.join(exp.run_names())})"
             )
         run = exp.controllers[0].name
-    path = export_ssp(exp, run, Path(args.out), Path(args.fmus))
+    path = export_ssp(
+        exp, run, Path(args.out), Path(args.fmus), fmu_kind=getattr(args, "fmu_kind", "pythonfmu")
+    )
     print(path)
     return 0
