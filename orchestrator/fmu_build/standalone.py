@@ -70,6 +70,7 @@ CFLAGS = (
 )
 
 _LAW_FILES = (MODELS_DIR / "law_model.h", LAWS_NATIVE / "laws_core.c", LAWS_NATIVE / "laws_core.h")
+_LAW_BINDING = ROOT / "controller_fmu" / "laws" / "laws_native.py"  # writes vg_robots.h
 
 
 @dataclass(frozen=True)
@@ -156,6 +157,7 @@ def standalone_hash(name: str) -> str:
     h = hashlib.sha256()
     h.update(source_hash(spec_by_name(name)).encode())
     extra = [PLANT_NATIVE / "plant_core.cpp"] if MODELS[name].plant else []
+    extra += [_LAW_BINDING] if MODELS[name].robots else []
     for path in [*_files(name), *extra, Path(__file__)]:
         h.update(path.name.encode())
         h.update(path.read_bytes())
@@ -345,44 +347,30 @@ def robots_header() -> str:
     """``vg_robots.h``: g(q) data of every robot, from its URDF through pinocchio.
 
     Per joint: parent, placement (rotation, translation), axis, body mass and
-    mass times centre of mass; the tip frame (where ``gravity_payload`` sits).
+    mass times centre of mass; the tip frame (where ``gravity_payload`` sits)
+    (:func:`controller_fmu.laws.laws_native.gravity_numbers`).
     """
-    from robot_models.model import _TIP_FRAME, ROBOTS, load_robot
+    from controller_fmu.laws.laws_native import gravity_numbers
+    from robot_models.model import ROBOTS
 
-    def vec(values: object) -> str:
-        return "{" + ", ".join(float(v).hex() for v in values) + "}"  # type: ignore[attr-defined]
+    def vec(values: list[float]) -> str:
+        return "{" + ", ".join(float(v).hex() for v in values) + "}"
+
+    def rows(joints: list[dict], key: str) -> str:
+        return "{" + ", ".join(vec(j[key]) for j in joints) + "}"
 
     entries = []
     for robot in ROBOTS:
-        m = load_robot(robot).pin_model
-        n = m.njoints - 1
-        parents, rots, poss, axes, masses, mcs = [], [], [], [], [], []
-        for i in range(1, m.njoints):
-            joint = m.joints[i]
-            short = joint.shortname()
-            if short in ("JointModelRX", "JointModelRY", "JointModelRZ"):
-                axis = [1.0 if short.endswith(a) else 0.0 for a in "XYZ"]
-            elif short == "JointModelRevoluteUnaligned":
-                axis = [float(a) for a in joint.extract().axis]
-            else:
-                raise StandaloneBuildError(f"robot {robot}: joint type {short} is not supported")
-            place = m.jointPlacements[i]
-            inertia = m.inertias[i]
-            parents.append(str(m.parents[i] - 1))
-            rots.append(vec(place.rotation.reshape(-1)))
-            poss.append(vec(place.translation))
-            axes.append(vec(axis))
-            masses.append(float(inertia.mass).hex())
-            mcs.append(vec(inertia.mass * inertia.lever))
-        frame = m.frames[m.getFrameId(_TIP_FRAME)]
+        num = gravity_numbers(robot)
+        joints = num["joints"]
+        parents = ", ".join(str(j["parent"]) for j in joints)
+        masses = ", ".join(float(j["mass"]).hex() for j in joints)
         model = (
-            f"{{{n}, {{{', '.join(parents)}}}, {{{', '.join(rots)}}}, {{{', '.join(poss)}}}, "
-            f"{{{', '.join(axes)}}}, {{{', '.join(masses)}}}, {{{', '.join(mcs)}}}, "
-            f"{vec(m.gravity.linear)}}}"
+            f"{{{len(joints)}, {{{parents}}}, {rows(joints, 'rot')}, {rows(joints, 'pos')}, "
+            f"{rows(joints, 'axis')}, {{{masses}}}, {rows(joints, 'mc')}, {vec(num['gravity'])}}}"
         )
         entries.append(
-            f"    {{{_c_string(robot)}, {model}, {frame.parentJoint - 1}, "
-            f"{vec(frame.placement.translation)}}},"
+            f"    {{{_c_string(robot)}, {model}, {num['tip_joint']}, {vec(num['tip'])}}},"
         )
     names = ", ".join(f"'{r}'" for r in ROBOTS)
     return "\n".join(

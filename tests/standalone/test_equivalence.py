@@ -251,3 +251,39 @@ def test_the_plant_equals_its_pythonfmu_twin(
     alone = _plant_run(standalone_dir / f"{name}.fmu", n, params, seed=4)
     q, rest = np.abs(alone - twin)[:, : 2 * n], np.abs(alone - twin)[:, 2 * n :]
     assert q.max() <= RAD_TOL and rest.max() <= TAU_TOL
+
+
+@pytest.mark.parametrize(
+    ("law", "n", "overrides"), [(law, n, ov) for _, law, n, ov in LAW_CASES if law != "sofpd"]
+)
+def test_the_law_core_binding_equals_the_python_law(
+    law: str, n: int, overrides: dict, native_cores, monkeypatch
+) -> None:
+    """controller_fmu.laws.laws_native drives the standalone FMUs' core from Python."""
+    from controller_fmu.laws import laws_native
+
+    assert laws_native.available()
+    params_cls, _ = LAWS[law]
+    template = params_cls.default(n)
+    params = flat_to_record(template, {**record_to_flat(template), **overrides})
+    core = laws_native.LawCore(law, params, T)
+    monkeypatch.setenv("VARGAIN_NATIVE", "0")
+    oracle = make_law(law, params)
+    worst = 0.0
+    for k, u in enumerate(_inputs(n, 400, seed=k_seed(law, n))):
+        if k == 200:
+            snap = core.snapshot()
+        got = np.array(core.step(*u))
+        if k == 200:
+            at_200 = got
+        want = oracle.step(u[0], u[1], u[2], u[3], T)
+        worst = max(worst, float(np.max(np.abs(got - np.array([want.tau, want.kp, want.kv])))))
+    core.restore(snap)  # the same sample again from the same state
+    assert np.array_equal(np.array(core.step(*_inputs(n, 400, seed=k_seed(law, n))[200])), at_200)
+    assert core.step([math.nan] * n, [0.0] * n, [0.0] * n, [0.0] * n) is None
+    assert worst <= TAU_TOL
+
+
+def k_seed(law: str, n: int) -> int:
+    """A seed per law (the inputs differ between laws)."""
+    return sum(map(ord, law)) + n

@@ -8,6 +8,7 @@
  * -ffast-math.
  */
 #include <math.h>
+#include <stddef.h>
 
 #include "laws_core.h"
 
@@ -15,6 +16,9 @@
 #define VG_API __attribute__((visibility("default")))
 
 VG_API int laws_core_abi(void) { return LAWS_CORE_ABI; }
+
+/* sizeof(vg_law_ctx): a binding checks its copy of the layout against it. */
+VG_API size_t vg_law_ctx_size(void) { return sizeof(vg_law_ctx); }
 
 /* r = a b (3x3, row-major) */
 static void mat_mul(const double *a, const double *b, double *r)
