@@ -37,82 +37,219 @@ import hashlib
 import itertools
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import AfterValidator, BeforeValidator, Field, Strict, ValidationInfo, model_validator
+from pydantic.dataclasses import dataclass
 
 from orchestrator.studies.experiments import Experiment, experiment_to_dict, load_experiment
-from orchestrator.tomlcheck import check_keys, number, parameter_tables, read_toml
-from orchestrator.tomlcheck import where as _where
+from orchestrator.tomlcheck import (
+    RECORD,
+    Integer,
+    Number,
+    Text,
+    context_source,
+    fail,
+    load_record,
+    read_toml,
+)
 from vargain.errors import ConfigurationError
 
 #: Shipped sweep specs (package data of ``orchestrator``).
 SWEEP_DIR = Path(__file__).resolve().parents[1] / "sweeps"
-MODES = ("grid", "list", "random")
-DISTRIBUTIONS = ("uniform", "normal")
+Mode = Literal["grid", "list", "random"]
+Distribution = Literal["uniform", "normal"]
+MODES: tuple[str, ...] = Mode.__args__  # type: ignore[attr-defined]
+DISTRIBUTIONS: tuple[str, ...] = Distribution.__args__  # type: ignore[attr-defined]
 COMPONENTS = ("reference", "plant", "controller")
 
-_TOP_KEYS = {
-    "name",
-    "description",
-    "experiment",
-    "runs",
-    "stop_time",
-    "mode",
-    "samples",
-    "seed",
-    "parameters",
-    "claim",
-}
-_PARAM_KEYS = {
-    "target",
-    "values",
-    "range",
-    "distribution",
-    "low",
-    "high",
-    "mean",
-    "std",
-}
-_RANGE_KEYS = {"start", "stop", "num"}
+
+# ---------------------------------------------------------------------- field types
+def _target(v: str) -> str:
+    comp, dot, var = v.partition(".")
+    if not dot:
+        raise fail(f"must read 'component.variable' (e.g. 'plant.payload'); got {v!r}")
+    if comp not in COMPONENTS or not var:
+        raise fail(f"{v!r}: component must be one of {', '.join(COMPONENTS)}")
+    return v
+
+
+def _spec_name(v: str) -> str:
+    if not v or "/" in v:
+        raise fail(f"must be a non-empty string without '/'; got {v!r}")
+    return v
+
+
+def _scalar(v: Any) -> Any:
+    if not isinstance(v, (bool, int, float, str)) or (
+        isinstance(v, float) and not math.isfinite(v)
+    ):
+        raise fail(f"must be a finite number, boolean or string; got {v!r}")
+    return v
+
+
+def _experiment_ref(v: Any, info: ValidationInfo) -> Any:
+    """A shipped experiment name or a TOML path (relative: next to the spec file first)."""
+    if isinstance(v, Experiment):
+        return v
+    if not isinstance(v, str) or not v:
+        raise fail(f"must name a shipped experiment or a TOML path; got {v!r}")
+    path = Path(v)
+    source = context_source(info)
+    if path.suffix and not path.is_absolute() and source:
+        candidate = Path(source).parent / path
+        if candidate.is_file():
+            path = candidate
+    return load_experiment(path if path.suffix else v)
+
+
+#: ``component.variable`` of an FMU parameter, ``component`` one of :data:`COMPONENTS`.
+Target = Annotated[str, Strict(), AfterValidator(_target)]
+#: A spec name (the default output folder): non-empty, no ``/``.
+SpecName = Annotated[str, Strict(), AfterValidator(_spec_name)]
+#: A shipped experiment name or a TOML path, loaded.
+ExperimentRef = Annotated[Experiment, BeforeValidator(_experiment_ref)]
+
+
+def check_batch(
+    experiment: Experiment, parameters: tuple[Any, ...], stop_time: float | None, verb: str
+) -> None:
+    """The rules that sweeps and tuning specs share (raise :func:`fail`).
+
+    The experiment must run controllers itself (not only include others), at
+    least one ``[[parameters]]`` is given and no target repeats, and a
+    ``stop_time`` override is at least one step.
+    """
+    if experiment.include:
+        raise fail(
+            f"{experiment.name} only includes other experiments "
+            f"({', '.join(experiment.include)}); {verb} one of those",
+            at=("experiment",),
+            sep=": ",
+        )
+    if not parameters:
+        raise fail("need at least one [[parameters]]", at=("parameters",), sep=": ")
+    seen: set[str] = set()
+    for p in parameters:
+        if p.target in seen:
+            raise fail(f"target {p.target!r} is given twice", at=("parameters",), sep=": ")
+        seen.add(p.target)
+    if stop_time is not None and stop_time < experiment.step_size:
+        raise fail(
+            f"must be >= the step size {experiment.step_size} s; got stop_time={stop_time}",
+            at=("stop_time",),
+        )
 
 
 # ---------------------------------------------------------------------- spec
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RECORD)
+class Range:
+    """``range = {start, stop, num}``: ``numpy.linspace(start, stop, num)``."""
+
+    start: Number
+    stop: Number
+    num: Integer
+
+    @model_validator(mode="after")
+    def _rules(self) -> Range:
+        if self.num < 1:
+            raise fail(f"must be >= 1; got num={self.num}", at=("num",))
+        if self.num > 1 and self.start == self.stop:
+            raise fail(f"is empty: start == stop == {self.start} with num={self.num}")
+        return self
+
+
+@dataclass(frozen=True, config=RECORD)
 class ParameterSpec:
-    """One varied parameter of a sweep.
+    """One varied parameter of a sweep (one ``[[parameters]]`` table).
 
     Attributes
     ----------
     target : str
         ``component.variable``, e.g. ``"plant.payload"``.
-    kind : {"values", "range", "distribution"}
-        How the values are given.
     values : tuple or None
-        The explicit values (``kind == "values"``).
-    start, stop : float or None
-        Range end points (``kind == "range"``).
-    num : int or None
-        Number of range points.
+        The explicit values.
+    range : Range or None
+        ``{start, stop, num}`` (``numpy.linspace``).
     distribution : {"uniform", "normal"} or None
-        Random distribution (``kind == "distribution"``).
+        Random distribution (mode ``random`` only).
     low, high, mean, std : float or None
-        Distribution parameters.
+        Distribution parameters (``low``/``high`` uniform, ``mean``/``std`` normal).
     """
 
-    target: str
-    kind: str
-    values: tuple[Any, ...] | None = None
-    start: float | None = None
-    stop: float | None = None
-    num: int | None = None
-    distribution: str | None = None
-    low: float | None = None
-    high: float | None = None
-    mean: float | None = None
-    std: float | None = None
+    target: Target
+    values: (
+        Annotated[tuple[Annotated[Any, AfterValidator(_scalar)], ...], Field(min_length=1)] | None
+    ) = None
+    range: Range | None = None
+    distribution: Distribution | None = None
+    low: Number | None = None
+    high: Number | None = None
+    mean: Number | None = None
+    std: Number | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_kind(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            given = [k for k in ("values", "range", "distribution") if data.get(k) is not None]
+            if len(given) != 1:
+                raise fail(
+                    "give exactly one of 'values', 'range' or 'distribution'; got "
+                    f"{', '.join(given) or 'none'}",
+                    sep=": ",
+                )
+        return data
+
+    @model_validator(mode="after")
+    def _rules(self) -> ParameterSpec:
+        dist_keys = sorted(
+            k for k in ("low", "high", "mean", "std") if getattr(self, k) is not None
+        )
+        if self.distribution is None:
+            if dist_keys:
+                raise fail(f"key(s) {', '.join(dist_keys)} only go with 'distribution'", sep=": ")
+            return self
+        dist = self.distribution
+        need = ("low", "high") if dist == "uniform" else ("mean", "std")
+        wrong = sorted(set(dist_keys) - set(need))
+        if wrong:
+            raise fail(
+                f"a {dist} distribution takes {' and '.join(need)}; got {', '.join(wrong)}",
+                sep=": ",
+            )
+        for k in need:
+            if getattr(self, k) is None:
+                raise fail(f"a {dist} distribution needs key {k!r}", sep=": ")
+        if dist == "uniform" and not self.low < self.high:  # type: ignore[operator]
+            raise fail(f"low must be < high; got low={self.low}, high={self.high}", sep=": ")
+        if dist == "normal" and not self.std > 0:  # type: ignore[operator]
+            raise fail(f"std must be > 0; got std={self.std}", sep=": ")
+        return self
+
+    @property
+    def kind(self) -> str:
+        """How the values are given: ``"values"``, ``"range"`` or ``"distribution"``."""
+        if self.values is not None:
+            return "values"
+        return "range" if self.range is not None else "distribution"
+
+    @property
+    def start(self) -> float | None:
+        """Range start point."""
+        return None if self.range is None else self.range.start
+
+    @property
+    def stop(self) -> float | None:
+        """Range end point."""
+        return None if self.range is None else self.range.stop
+
+    @property
+    def num(self) -> int | None:
+        """Number of range points."""
+        return None if self.range is None else self.range.num
 
     @property
     def component(self) -> str:
@@ -126,22 +263,20 @@ class ParameterSpec:
 
     def grid_values(self) -> list[Any]:
         """The deterministic value list (``values`` or ``range``)."""
-        if self.kind == "values":
-            assert self.values is not None
+        if self.values is not None:
             return list(self.values)
-        if self.kind == "range":
-            assert self.start is not None and self.stop is not None and self.num is not None
-            return [float(x) for x in np.linspace(self.start, self.stop, self.num)]
+        if self.range is not None:
+            r = self.range
+            return [float(x) for x in np.linspace(r.start, r.stop, r.num)]
         raise ConfigurationError(f"parameter {self.target}: a distribution needs mode = 'random'")
 
     def sample(self, rng: np.random.Generator, n: int) -> list[Any]:
         """``n`` random values (mode ``random``)."""
-        if self.kind == "values":
-            assert self.values is not None
+        if self.values is not None:
             idx = rng.integers(0, len(self.values), size=n)
             return [self.values[int(i)] for i in idx]
-        if self.kind == "range":
-            return [float(x) for x in rng.uniform(self.start, self.stop, size=n)]
+        if self.range is not None:
+            return [float(x) for x in rng.uniform(self.range.start, self.range.stop, size=n)]
         if self.distribution == "uniform":
             return [float(x) for x in rng.uniform(self.low, self.high, size=n)]
         return [float(x) for x in rng.normal(self.mean, self.std, size=n)]
@@ -149,10 +284,10 @@ class ParameterSpec:
     def to_dict(self) -> dict[str, Any]:
         """The TOML table of this parameter (only the keys that are set)."""
         out: dict[str, Any] = {"target": self.target}
-        if self.kind == "values":
-            out["values"] = list(self.values or ())
-        elif self.kind == "range":
-            out["range"] = {"start": self.start, "stop": self.stop, "num": self.num}
+        if self.values is not None:
+            out["values"] = list(self.values)
+        elif self.range is not None:
+            out["range"] = dataclasses.asdict(self.range)
         else:
             out["distribution"] = self.distribution
             if self.distribution == "uniform":
@@ -162,7 +297,7 @@ class ParameterSpec:
         return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RECORD)
 class SweepSpec:
     """A validated sweep file.
 
@@ -173,38 +308,90 @@ class SweepSpec:
     experiment : Experiment
         The loaded experiment (by shipped name or path).
     runs : tuple of str
-        Selected controller runs of the experiment.
+        Selected controller runs of the experiment (default: every run).
     parameters : tuple of ParameterSpec
         The varied parameters, in file order.
     mode : {"grid", "list", "random"}
     stop_time : float
         Stop time of every run, s (the sweep's override or the experiment's).
     samples, seed : int or None
-        Random mode: number of points and seed.
+        Random mode: number of points and seed (default 0).
     description, claim : str
         Free text; ``claim`` is quoted in ``report.md``.
     source : str
         File the spec was read from.
     """
 
-    name: str
-    experiment: Experiment
-    runs: tuple[str, ...]
-    parameters: tuple[ParameterSpec, ...]
-    mode: str = "grid"
-    stop_time: float = 20.0
-    samples: int | None = None
-    seed: int | None = None
-    description: str = ""
-    claim: str = ""
+    name: SpecName
+    experiment: ExperimentRef
+    runs: tuple[Text, ...] | None = None
+    parameters: tuple[ParameterSpec, ...] = ()
+    mode: Mode = "grid"
+    stop_time: Number | None = None
+    samples: Integer | None = None
+    seed: Integer | None = None
+    description: Text = ""
+    claim: Text = ""
     source: str = ""
+
+    @model_validator(mode="after")
+    def _rules(self, info: ValidationInfo) -> SweepSpec:
+        exp = self.experiment
+        check_batch(exp, self.parameters, self.stop_time, "sweep")
+        if context_source(info):
+            object.__setattr__(self, "source", context_source(info))
+        if self.runs is None:
+            object.__setattr__(self, "runs", tuple(exp.run_names()))
+        if self.stop_time is None:
+            object.__setattr__(self, "stop_time", exp.stop_time)
+        runs = list(self.runs or ())
+        if not runs:
+            raise fail("must be a non-empty list of controller run names", at=("runs",))
+        for r in runs:
+            if r not in exp.run_names():
+                raise fail(
+                    f"experiment {exp.name} has no controller run {r!r}; "
+                    f"runs: {', '.join(exp.run_names())}",
+                    at=("runs",),
+                    sep=": ",
+                )
+        if len(set(runs)) != len(runs):
+            raise fail(f"lists a run twice: {runs}", at=("runs",))
+        if self.mode == "random":
+            if self.samples is None:
+                raise fail("mode 'random' needs samples = N", at=("samples",), sep=": ")
+            if self.samples < 1:
+                raise fail(f"must be >= 1; got {self.samples}", at=("samples",))
+            if self.seed is None:
+                object.__setattr__(self, "seed", 0)
+        else:
+            for k in ("samples", "seed"):
+                if getattr(self, k) is not None:
+                    raise fail(f"only applies to mode = 'random' (mode is {self.mode!r})", at=(k,))
+            for p in self.parameters:
+                if p.distribution is not None:
+                    raise fail(
+                        f"({p.target}): distribution {p.distribution!r} needs mode = 'random' "
+                        f"(mode is {self.mode!r})",
+                        at=("parameters",),
+                    )
+        if self.mode == "list":
+            lengths = {p.target: len(p.grid_values()) for p in self.parameters}
+            if len(set(lengths.values())) > 1:
+                raise fail(
+                    "mode 'list' zips the value lists, which must have equal lengths; got "
+                    + ", ".join(f"{t}: {n}" for t, n in lengths.items()),
+                    at=("parameters",),
+                    sep=": ",
+                )
+        return self
 
     def to_dict(self) -> dict[str, Any]:
         """Canonical JSON-able form (what the spec hash is computed from)."""
         return {
             "name": self.name,
             "experiment": experiment_to_dict(self.experiment),
-            "runs": list(self.runs),
+            "runs": list(self.runs or ()),
             "stop_time": self.stop_time,
             "mode": self.mode,
             "samples": self.samples,
@@ -222,136 +409,6 @@ class SweepSpec:
     def targets(self) -> list[str]:
         """The varied ``component.variable`` names, in file order."""
         return [p.target for p in self.parameters]
-
-
-def parameter_table(
-    data: Any, source: str, i: int, allowed: set[str], example: str
-) -> tuple[str, str]:
-    """Check the ``[[parameters]]`` table number ``i`` of a batch spec and its ``target``.
-
-    Returns the target (``component.variable``, ``component`` one of
-    :data:`COMPONENTS`) and the ``where`` prefix for the table's other keys;
-    ``example`` is the target shown in the error message.
-    """
-    where = _where(source, f"parameters[{i}]")
-    if not isinstance(data, dict):
-        raise ConfigurationError(f"{where} must be a table; got {data!r}")
-    check_keys(data, allowed, where)
-    target = data.get("target")
-    if not isinstance(target, str) or "." not in target:
-        raise ConfigurationError(
-            f"{where}.target must read 'component.variable' (e.g. '{example}'); got {target!r}"
-        )
-    comp, _, var = target.partition(".")
-    if comp not in COMPONENTS or not var:
-        raise ConfigurationError(
-            f"{where}.target {target!r}: component must be one of {', '.join(COMPONENTS)}"
-        )
-    return target, f"{where} ({target})"
-
-
-def _parameter(data: Any, source: str, i: int) -> ParameterSpec:
-    target, where = parameter_table(data, source, i, _PARAM_KEYS, "plant.payload")
-    given = [k for k in ("values", "range", "distribution") if k in data]
-    if len(given) != 1:
-        raise ConfigurationError(
-            f"{where}: give exactly one of 'values', 'range' or 'distribution'; got "
-            f"{', '.join(given) or 'none'}"
-        )
-    kind = given[0]
-    dist_keys = {"low", "high", "mean", "std"} & set(data)
-    if kind != "distribution" and dist_keys:
-        raise ConfigurationError(
-            f"{where}: key(s) {', '.join(sorted(dist_keys))} only go with 'distribution'"
-        )
-    if kind == "values":
-        values = data["values"]
-        if not isinstance(values, list) or not values:
-            raise ConfigurationError(f"{where}.values must be a non-empty list; got {values!r}")
-        for v in values:
-            if not isinstance(v, (bool, int, float, str)) or (
-                isinstance(v, float) and not math.isfinite(v)
-            ):
-                raise ConfigurationError(
-                    f"{where}.values: every value must be a finite number, boolean or string; "
-                    f"got {v!r}"
-                )
-        return ParameterSpec(target, "values", values=tuple(values))
-    if kind == "range":
-        rng = data["range"]
-        if not isinstance(rng, dict):
-            raise ConfigurationError(
-                f"{where}.range must be a table {{start, stop, num}}; got {rng!r}"
-            )
-        check_keys(rng, _RANGE_KEYS, f"{where}.range")
-        for k in sorted(_RANGE_KEYS):
-            if k not in rng:
-                raise ConfigurationError(f"{where}.range: missing key {k!r}")
-        start = number(rng["start"], f"{where}.range.start")
-        stop = number(rng["stop"], f"{where}.range.stop")
-        num = int(number(rng["num"], f"{where}.range.num", integer=True))
-        if num < 1:
-            raise ConfigurationError(f"{where}.range.num must be >= 1; got num={num}")
-        if num > 1 and start == stop:
-            raise ConfigurationError(
-                f"{where}.range is empty: start == stop == {start} with num={num}"
-            )
-        return ParameterSpec(target, "range", start=start, stop=stop, num=num)
-    dist = data["distribution"]
-    if dist not in DISTRIBUTIONS:
-        raise ConfigurationError(
-            f"{where}.distribution must be one of {', '.join(DISTRIBUTIONS)}; got {dist!r}"
-        )
-    need = ("low", "high") if dist == "uniform" else ("mean", "std")
-    wrong = sorted(dist_keys - set(need))
-    if wrong:
-        raise ConfigurationError(
-            f"{where}: a {dist} distribution takes {' and '.join(need)}; got {', '.join(wrong)}"
-        )
-    for k in need:
-        if k not in data:
-            raise ConfigurationError(f"{where}: a {dist} distribution needs key {k!r}")
-    a = number(data[need[0]], f"{where}.{need[0]}")
-    b = number(data[need[1]], f"{where}.{need[1]}")
-    if dist == "uniform":
-        if a >= b:
-            raise ConfigurationError(f"{where}: low must be < high; got low={a}, high={b}")
-        return ParameterSpec(target, "distribution", distribution=dist, low=a, high=b)
-    if b <= 0:
-        raise ConfigurationError(f"{where}: std must be > 0; got std={b}")
-    return ParameterSpec(target, "distribution", distribution=dist, mean=a, std=b)
-
-
-def named_experiment(data: dict[str, Any], source: str, *, verb: str) -> tuple[str, Experiment]:
-    """The ``name`` and the loaded ``experiment`` of a batch spec (sweep or tuning).
-
-    ``experiment`` names a shipped experiment or a TOML path (relative paths
-    are tried next to the spec file first); an experiment that only includes
-    others cannot be batch-run (``verb`` says what the spec would do with it).
-    """
-    name = data.get("name")
-    if not isinstance(name, str) or not name or "/" in name:
-        raise ConfigurationError(
-            f"{_where(source, 'name')} must be a non-empty string without '/'; got {name!r}"
-        )
-    exp_ref = data.get("experiment")
-    if not isinstance(exp_ref, str) or not exp_ref:
-        raise ConfigurationError(
-            f"{_where(source, 'experiment')} must name a shipped experiment or a TOML path; "
-            f"got {exp_ref!r}"
-        )
-    exp_path = Path(exp_ref)
-    if exp_path.suffix and not exp_path.is_absolute() and source:
-        candidate = Path(source).parent / exp_path
-        if candidate.is_file():
-            exp_path = candidate
-    exp = load_experiment(exp_path if exp_path.suffix else exp_ref)
-    if exp.include:
-        raise ConfigurationError(
-            f"{_where(source, 'experiment')}: {exp.name} only includes other experiments "
-            f"({', '.join(exp.include)}); {verb} one of those"
-        )
-    return name, exp
 
 
 def sweep_from_dict(data: dict[str, Any], source: str = "") -> SweepSpec:
@@ -376,80 +433,7 @@ def sweep_from_dict(data: dict[str, Any], source: str = "") -> SweepSpec:
         ``num < 1``, ``low >= high``, ``std <= 0``, list lengths that differ
         in list mode, distributions outside random mode.
     """
-    if not isinstance(data, dict):
-        raise ConfigurationError(f"{source or 'sweep'} must be a table")
-    check_keys(data, _TOP_KEYS, _where(source, "top level"))
-    name, exp = named_experiment(data, source, verb="sweep")
-    runs = data.get("runs", exp.run_names())
-    if not isinstance(runs, list) or not runs or not all(isinstance(r, str) for r in runs):
-        raise ConfigurationError(
-            f"{_where(source, 'runs')} must be a non-empty list of controller run names"
-        )
-    for r in runs:
-        if r not in exp.run_names():
-            raise ConfigurationError(
-                f"{_where(source, 'runs')}: experiment {exp.name} has no controller run {r!r}; "
-                f"runs: {', '.join(exp.run_names())}"
-            )
-    if len(set(runs)) != len(runs):
-        raise ConfigurationError(f"{_where(source, 'runs')} lists a run twice: {runs}")
-    stop_time = exp.stop_time
-    if "stop_time" in data:
-        stop_time = number(data["stop_time"], _where(source, "stop_time"))
-        if stop_time < exp.step_size:
-            raise ConfigurationError(
-                f"{_where(source, 'stop_time')} must be >= the step size {exp.step_size} s; "
-                f"got stop_time={stop_time}"
-            )
-    mode = data.get("mode", "grid")
-    if mode not in MODES:
-        raise ConfigurationError(
-            f"{_where(source, 'mode')} must be one of {', '.join(MODES)}; got {mode!r}"
-        )
-    samples = seed = None
-    if mode == "random":
-        if "samples" not in data:
-            raise ConfigurationError(
-                f"{_where(source, 'samples')}: mode 'random' needs samples = N"
-            )
-        samples = int(number(data["samples"], _where(source, "samples"), integer=True))
-        if samples < 1:
-            raise ConfigurationError(f"{_where(source, 'samples')} must be >= 1; got {samples}")
-        seed = int(number(data.get("seed", 0), _where(source, "seed"), integer=True))
-    else:
-        for k in ("samples", "seed"):
-            if k in data:
-                raise ConfigurationError(
-                    f"{_where(source, k)} only applies to mode = 'random' (mode is {mode!r})"
-                )
-    params = parameter_tables(data, source, _parameter)
-    if mode != "random":
-        for p in params:
-            if p.kind == "distribution":
-                raise ConfigurationError(
-                    f"{_where(source, 'parameters')} ({p.target}): distribution "
-                    f"{p.distribution!r} needs mode = 'random' (mode is {mode!r})"
-                )
-    if mode == "list":
-        lengths = {p.target: len(p.grid_values()) for p in params}
-        if len(set(lengths.values())) > 1:
-            raise ConfigurationError(
-                f"{_where(source, 'parameters')}: mode 'list' zips the value lists, which must "
-                "have equal lengths; got " + ", ".join(f"{t}: {n}" for t, n in lengths.items())
-            )
-    return SweepSpec(
-        name=name,
-        experiment=exp,
-        runs=tuple(runs),
-        parameters=params,
-        mode=mode,
-        stop_time=float(stop_time),
-        samples=samples,
-        seed=seed,
-        description=str(data.get("description", "")),
-        claim=str(data.get("claim", "")),
-        source=source,
-    )
+    return load_record(SweepSpec, data, source, what="sweep")
 
 
 def load_sweep(path: str | Path, *, fmu_dir: Path | None = None) -> SweepSpec:

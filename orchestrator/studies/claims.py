@@ -1,28 +1,29 @@
 """Paper claims: their TOML keys, load-time checks and verdicts.
 
 A claim is a ``[[claims]]`` table of an experiment file (``kind``, ``text`` and
-the arguments its kind reads).  :func:`claim_from_table` validates one while
-the experiment loads (:mod:`orchestrator.studies.experiments`);
+the arguments its kind reads), validated into a :class:`Claim` record while the
+experiment loads (:mod:`orchestrator.studies.experiments`);
 :func:`check_claims` evaluates every claim of an experiment against the run
 metrics of ``summary.json`` (:mod:`orchestrator.studies.runs`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from collections.abc import Collection
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+from pydantic import model_validator
+from pydantic.dataclasses import dataclass
 
-from orchestrator.tomlcheck import check_keys
-from orchestrator.tomlcheck import where as _where
-from vargain.errors import ConfigurationError
+from orchestrator.tomlcheck import RECORD, Bool, Name, Number, Text, fail
 
 if TYPE_CHECKING:
     from orchestrator.studies.experiments import Experiment
 
-CLAIM_KINDS = (
+Kind = Literal[
     "l2_less",
     "gains_within",
     "max_tau_within",
@@ -33,119 +34,92 @@ CLAIM_KINDS = (
     "l2_largest",
     "gain_max_above",
     "max_tau_exceeds",
-)
-
-CLAIM_KEYS = {
-    "kind",
-    "text",
-    "a",
-    "b",
-    "run",
-    "runs",
-    "window",
-    "kp",
-    "kv",
-    "limits",
-    "ratio",
-    "per_joint",
-    "quantity",
-    "printed",
-    "tol",
-    "gain",
-    "above",
-    "quantifier",
-    "tolerance",
-    "note",
-    "by_construction",
-}
-
-
-@dataclass(frozen=True)
-class Claim:
-    """A paper claim checked against ``summary.json``."""
-
-    kind: str
-    text: str
-    args: dict[str, Any] = field(default_factory=dict)
-
-
+]
+Quantity = Literal[
+    "kp_initial", "kp_final", "kv_initial", "kv_final", "kv_max", "max_abs_tau", "l2_ratio"
+]
+CLAIM_KINDS: tuple[str, ...] = typing.get_args(Kind)
 #: Quantities of a ``printed_values`` claim (see :func:`check_claims`).
-PRINTED_QUANTITIES = (
-    "kp_initial",
-    "kp_final",
-    "kv_initial",
-    "kv_final",
-    "kv_max",
-    "max_abs_tau",
-    "l2_ratio",
-)
+PRINTED_QUANTITIES: tuple[str, ...] = typing.get_args(Quantity)
 
 
-def check_claim_args(kind: str, args: dict[str, Any], source: str, where: str) -> None:
-    """Types of the claim keys that the verdict logic reads."""
-    for key in ("tolerance", "note", "by_construction"):
-        if key in args and not isinstance(args[key], str):
-            raise ConfigurationError(f"{_where(source, where)}.{key} must be a string")
-    if "quantifier" in args and args["quantifier"] not in ("all", "any"):
-        raise ConfigurationError(
-            f"{_where(source, where)}.quantifier must be 'all' or 'any'; got {args['quantifier']!r}"
-        )
-    if kind == "printed_values":
-        for key in ("run", "quantity", "printed", "tol"):
-            if key not in args:
-                raise ConfigurationError(f"{_where(source, where)}: printed_values needs {key!r}")
-        if args["quantity"] not in PRINTED_QUANTITIES:
-            raise ConfigurationError(
-                f"{_where(source, where)}.quantity must be one of {', '.join(PRINTED_QUANTITIES)}; "
-                f"got {args['quantity']!r}"
-            )
-        if args["quantity"] == "l2_ratio" and "b" not in args:
-            raise ConfigurationError(f"{_where(source, where)}: quantity 'l2_ratio' needs 'b'")
-        printed = args["printed"]
-        tol = args["tol"]
-        if not isinstance(printed, list) or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) for x in printed
-        ):
-            raise ConfigurationError(f"{_where(source, where)}.printed must be a list of numbers")
-        tols = tol if isinstance(tol, list) else [tol]
-        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and x >= 0 for x in tols):
-            raise ConfigurationError(
-                f"{_where(source, where)}.tol must be a number >= 0 or a list of them"
-            )
-        if isinstance(tol, list) and len(tol) != len(printed):
-            raise ConfigurationError(
-                f"{_where(source, where)}.tol must have as many entries as printed"
+@dataclass(frozen=True, config=RECORD)
+class Claim:
+    """A paper claim checked against ``summary.json`` (one ``[[claims]]`` table).
+
+    ``kind`` says which verdict logic reads it (:func:`check_claims`); the
+    other keys are that kind's arguments (:attr:`args`).
+    """
+
+    kind: Kind
+    text: Text = ""
+    a: Name | None = None
+    b: Name | None = None
+    run: Name | None = None
+    runs: tuple[Name, ...] | None = None
+    window: Name | None = None
+    kp: tuple[Number, Number] | None = None
+    kv: tuple[Number, Number] | None = None
+    limits: tuple[Number, ...] | None = None
+    ratio: Number | None = None
+    per_joint: Bool | None = None
+    quantity: Quantity | None = None
+    printed: tuple[Number, ...] | None = None
+    tol: Number | tuple[Number, ...] | None = None
+    gain: Literal["kp", "kv"] | None = None
+    above: Number | None = None
+    quantifier: Literal["all", "any"] | None = None
+    tolerance: Text | None = None
+    note: Text | None = None
+    by_construction: Text | None = None
+
+    @model_validator(mode="after")
+    def _rules(self) -> Claim:
+        if not self.text:
+            object.__setattr__(self, "text", self.kind)
+        if self.kind == "printed_values":
+            for key in ("run", "quantity", "printed", "tol"):
+                if getattr(self, key) is None:
+                    raise fail(f"printed_values needs {key!r}", sep=": ")
+            if self.quantity == "l2_ratio" and self.b is None:
+                raise fail("quantity 'l2_ratio' needs 'b'", sep=": ")
+            tols = self.tol if isinstance(self.tol, tuple) else (self.tol,)
+            if any(x < 0 for x in tols):  # type: ignore[operator]
+                raise fail("must be a number >= 0 or a list of them", at=("tol",))
+            if isinstance(self.tol, tuple) and len(self.tol) != len(self.printed or ()):
+                raise fail("must have as many entries as printed", at=("tol",))
+        return self
+
+    @property
+    def args(self) -> dict[str, Any]:
+        """The keys the TOML gives besides ``kind`` and ``text``."""
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name not in ("kind", "text") and getattr(self, f.name) is not None
+        }
+
+    def check_names(
+        self, runs: Collection[str], windows: Collection[str], at: tuple[str | int, ...] = ()
+    ) -> None:
+        """Run and window names must be the experiment's (raises :func:`fail` at ``at``)."""
+        for k in ("a", "b", "run"):
+            name = getattr(self, k)
+            if name is not None and name not in runs:
+                raise fail(f"names unknown controller run {name!r}", at=(*at, k))
+        for r in self.runs or ():
+            if r not in runs:
+                raise fail(f"names unknown run {r!r}", at=(*at, "runs"))
+        if self.window is not None and self.window not in windows and self.window != "whole":
+            raise fail(
+                f"must be 'whole' or one of {', '.join(windows) or '(none defined)'}; "
+                f"got {self.window!r}",
+                at=(*at, "window"),
             )
 
-
-def claim_from_table(
-    cl: Any, source: str, where: str, *, runs: Collection[str], windows: Collection[str]
-) -> Claim:
-    """Validate one ``[[claims]]`` table; ``runs`` and ``windows`` are the experiment's names."""
-    if not isinstance(cl, dict):
-        raise ConfigurationError(f"{_where(source, where)} must be a table")
-    check_keys(cl, CLAIM_KEYS, _where(source, where))
-    kind = cl.get("kind")
-    if kind not in CLAIM_KINDS:
-        raise ConfigurationError(
-            f"{_where(source, where)}.kind must be one of {', '.join(CLAIM_KINDS)}; got {kind!r}"
-        )
-    args = {k: v for k, v in cl.items() if k not in ("kind", "text")}
-    for k in ("a", "b", "run"):
-        if k in args and args[k] not in runs:
-            raise ConfigurationError(
-                f"{_where(source, where)}.{k} names unknown controller run {args[k]!r}"
-            )
-    for r in args.get("runs", []):
-        if r not in runs:
-            raise ConfigurationError(f"{_where(source, where)}.runs names unknown run {r!r}")
-    check_claim_args(kind, args, source, where)
-    if "window" in args and args["window"] not in windows and args["window"] != "whole":
-        raise ConfigurationError(
-            f"{_where(source, where)}.window must be 'whole' or one of "
-            f"{', '.join(windows) or '(none defined)'}; got {args['window']!r}"
-        )
-    return Claim(kind=kind, text=str(cl.get("text", kind)), args=args)
+    def to_dict(self) -> dict[str, Any]:
+        """The TOML table of this claim."""
+        return {"kind": self.kind, "text": self.text, **self.args}
 
 
 def _l2_of(metrics: dict[str, Any], window: str, per_joint: bool) -> Any:
@@ -163,9 +137,7 @@ def _quantity(runs: dict[str, dict[str, Any]], a: dict[str, Any]) -> np.ndarray:
         return np.array([r[1] for r in m["kv_range"]])
     if q == "l2_ratio":
         window = a.get("window", "whole")
-        return np.asarray(_l2_of(m, window, True)) / np.asarray(
-            _l2_of(runs[a["b"]], window, True)
-        )
+        return np.asarray(_l2_of(m, window, True)) / np.asarray(_l2_of(runs[a["b"]], window, True))
     if q not in PRINTED_QUANTITIES:
         raise ValueError(f"unknown quantity {q!r}")
     return np.asarray(m[q], dtype=float)
@@ -201,7 +173,9 @@ def _evaluate(kind: str, a: dict[str, Any], runs: dict[str, dict[str, Any]]) -> 
         ok = bool(np.all(ratio < float(a["ratio"])))
         value = ", ".join(f"{100 * r:.1f} %" for r in ratio)
         printed = f"< {100 * float(a['ratio']):.4g} %"
-        detail = f"{a['a']}/{a['b']} L2 ratio ({window}{', per joint' if per_joint else ''}) = {value}"
+        detail = (
+            f"{a['a']}/{a['b']} L2 ratio ({window}{', per joint' if per_joint else ''}) = {value}"
+        )
     elif kind == "l2_largest":
         window = a.get("window", "whole")
         la = _l2_of(runs[a["a"]], window, False)
@@ -220,7 +194,9 @@ def _evaluate(kind: str, a: dict[str, Any], runs: dict[str, dict[str, Any]]) -> 
         ok = bool(np.all(np.abs(dev) <= tol))
         printed = _fmt(want)
         value = _fmt(got)
-        rel = [f"{100 * d / w:+.1f} %" if w else f"{d:+.3g}" for d, w in zip(dev, want, strict=True)]
+        rel = [
+            f"{100 * d / w:+.1f} %" if w else f"{d:+.3g}" for d, w in zip(dev, want, strict=True)
+        ]
         detail = (
             f"{a['quantity']} of {a['run']}: {value} vs printed {printed} "
             f"(deviation {', '.join(rel)}; tolerance ±{_fmt(tol)})"
@@ -289,7 +265,12 @@ def check_claims(exp: Experiment, runs: dict[str, dict[str, Any]]) -> list[dict[
         try:
             v = _evaluate(claim.kind, a, runs)
         except (KeyError, TypeError, ValueError, IndexError) as exc:
-            v = {"ok": False, "detail": f"could not be evaluated: {exc!r}", "printed": "", "value": ""}
+            v = {
+                "ok": False,
+                "detail": f"could not be evaluated: {exc!r}",
+                "printed": "",
+                "value": "",
+            }
         ok = v["ok"]
         construction = a.get("by_construction", "")
         status = (
@@ -310,5 +291,3 @@ def check_claims(exp: Experiment, runs: dict[str, dict[str, Any]]) -> list[dict[
             }
         )
     return verdicts
-
-

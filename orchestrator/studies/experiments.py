@@ -34,84 +34,174 @@ experiment that runs others (``paper``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import AfterValidator, BeforeValidator, ValidationInfo, model_validator
+from pydantic.dataclasses import dataclass
 
 from orchestrator.studies.claims import (  # noqa: F401 - re-exported: part of an Experiment
     CLAIM_KINDS,
     PRINTED_QUANTITIES,
     Claim,
-    claim_from_table,
 )
 from orchestrator.studies.robots import joint_count, robot_names
-from orchestrator.tomlcheck import check_keys, number, params, read_toml, string
-from orchestrator.tomlcheck import where as _where
+from orchestrator.tomlcheck import (
+    RECORD,
+    Bool,
+    Name,
+    Number,
+    Params,
+    Text,
+    context_source,
+    fail,
+    load_record,
+    read_toml,
+)
 from vargain.errors import ConfigurationError
 
 #: Shipped experiment files (package data of ``orchestrator``).
 EXPERIMENT_DIR = Path(__file__).resolve().parents[1] / "experiments"
-
-_TOP_KEYS = {
-    "name",
-    "description",
-    "robot",
-    "stop_time",
-    "step_size",
-    "mode",
-    "connections",
-    "reference",
-    "plant",
-    "controllers",
-    "metrics",
-    "claims",
-    "include",
-    "record",
-}
-_COMPONENT_KEYS = {"fmu", "parameters"}
-_CONTROLLER_KEYS = {"name", "fmu", "label", "parameters", "plant_parameters"}
-_METRIC_KEYS = {"windows", "cartesian"}
+MODES = ("sampled", "jacobi")
 
 
-@dataclass(frozen=True)
+def _positive(v: float) -> float:
+    if v <= 0:
+        raise fail(f"must be finite and > 0; got {v!r}")
+    return v
+
+
+def _pair(v: Any) -> Any:
+    if not (isinstance(v, (list, tuple)) and len(v) == 2):
+        raise fail(f"must be [start, end] in s; got {v!r}")
+    return v
+
+
+Positive = Annotated[Number, AfterValidator(_positive)]
+#: ``[start, end]`` of a metric window, s.
+Window = Annotated[tuple[Number, Number], BeforeValidator(_pair)]
+
+
+@dataclass(frozen=True, config=RECORD)
 class ComponentSpec:
     """An FMU (by build name or path) and its parameter values."""
 
-    fmu: str
-    parameters: dict[str, Any] = field(default_factory=dict)
+    fmu: Name
+    parameters: Params = field(default_factory=dict)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RECORD)
 class ControllerRun:
     """One controller of an experiment: a co-simulation of its own."""
 
-    name: str
-    fmu: str
-    label: str = ""
-    parameters: dict[str, Any] = field(default_factory=dict)
-    plant_parameters: dict[str, Any] = field(default_factory=dict)
+    name: Name
+    fmu: Name
+    label: Text = ""
+    parameters: Params = field(default_factory=dict)
+    plant_parameters: Params = field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _label(self) -> ControllerRun:
+        if not self.label:
+            object.__setattr__(self, "label", self.name)
+        return self
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RECORD)
+class Metrics:
+    """``[metrics]``: named time windows of the L2 norms, and the Cartesian error."""
+
+    windows: dict[str, Window] = field(default_factory=dict)
+    cartesian: Bool = False
+
+
+@dataclass(frozen=True, config=RECORD)
 class Experiment:
     """A validated experiment file."""
 
-    name: str
-    description: str = ""
-    robot: str = "cicese2"
-    stop_time: float = 20.0
-    step_size: float = 0.0025
-    mode: str = "sampled"
-    connections: tuple[str, ...] = ()
+    name: Name
+    description: Text = ""
+    robot: Text = ""
+    stop_time: Positive = 20.0
+    step_size: Positive = 0.0025
+    mode: Text = "sampled"
+    connections: tuple[Text, ...] = ()
     reference: ComponentSpec | None = None
     plant: ComponentSpec | None = None
     controllers: tuple[ControllerRun, ...] = ()
-    windows: dict[str, tuple[float, float]] = field(default_factory=dict)
-    cartesian: bool = False
+    metrics: Metrics = field(default_factory=Metrics)
     claims: tuple[Claim, ...] = ()
-    include: tuple[str, ...] = ()
-    record: tuple[str, ...] = ()
+    include: tuple[Text, ...] = ()
+    record: tuple[Text, ...] = ()
     source: str = ""
+
+    @model_validator(mode="after")
+    def _rules(self, info: ValidationInfo) -> Experiment:
+        if context_source(info):
+            object.__setattr__(self, "source", context_source(info))
+        if self.include:
+            return self
+        if self.robot not in robot_names():
+            raise fail(
+                f"must be one of {', '.join(map(repr, robot_names()))}; got robot={self.robot!r}",
+                at=("robot",),
+            )
+        if self.step_size > self.stop_time:
+            raise fail(
+                f"must be <= stop_time; got step_size={self.step_size}, stop_time={self.stop_time}",
+                at=("step_size",),
+            )
+        if self.mode not in MODES:
+            raise fail(f"must be 'sampled' or 'jacobi'; got {self.mode!r}", at=("mode",))
+        if not self.connections:
+            raise fail("must be a non-empty list of strings", at=("connections",))
+        for key in ("reference", "plant"):
+            if getattr(self, key) is None:
+                raise fail(f"missing table [{key}]", sep=": ")
+        if not self.controllers:
+            raise fail("need at least one [[controllers]]", at=("controllers",), sep=": ")
+        seen: set[str] = set()
+        for i, c in enumerate(self.controllers):
+            if c.name in seen:
+                raise fail(
+                    f"controller name {c.name!r} used twice", at=("controllers", i), sep=": "
+                )
+            seen.add(c.name)
+        for wname, (a, b) in self.windows.items():
+            if not (0 <= a < b <= self.stop_time):
+                raise fail(
+                    f"must satisfy 0 <= start < end <= stop_time={self.stop_time}; got [{a}, {b}]",
+                    at=("metrics", "windows", wname),
+                )
+        for i, claim in enumerate(self.claims):
+            claim.check_names(seen, self.windows, at=("claims", i))
+        from orchestrator.engine.master import Connection
+
+        for text in self.expanded_connections():
+            try:
+                c = Connection.parse(text)
+            except ConfigurationError as exc:
+                raise fail(str(exc), at=("connections",), sep=": ") from None
+            for comp in (c.src, c.dst):
+                if comp not in ("reference", "plant", "controller"):
+                    raise fail(
+                        f"{text!r} names component {comp!r}; use reference, plant or controller",
+                        at=("connections",),
+                        sep=": ",
+                    )
+        return self
+
+    @property
+    def windows(self) -> dict[str, tuple[float, float]]:
+        """The metric windows, ``{name: (start, end)}`` in s."""
+        return self.metrics.windows
+
+    @property
+    def cartesian(self) -> bool:
+        """Whether the runs report the Cartesian tip error."""
+        return self.metrics.cartesian
 
     @property
     def n(self) -> int:
@@ -142,152 +232,9 @@ class Experiment:
         )
 
 
-# ---------------------------------------------------------------------- loading
-def _component(value: Any, source: str, key: str) -> ComponentSpec:
-    if not isinstance(value, dict):
-        raise ConfigurationError(f"{_where(source, key)} must be a table with 'fmu'; got {value!r}")
-    check_keys(value, _COMPONENT_KEYS, _where(source, key))
-    if "fmu" not in value:
-        raise ConfigurationError(f"{_where(source, key)}: missing key 'fmu'")
-    return ComponentSpec(
-        string(value["fmu"], _where(source, f"{key}.fmu")),
-        params(value.get("parameters", {}), _where(source, f"{key}.parameters")),
-    )
-
-
 def experiment_from_dict(data: dict[str, Any], source: str = "") -> Experiment:
     """Validate a parsed experiment table (errors name the key and ``source``)."""
-    if not isinstance(data, dict):
-        raise ConfigurationError(f"{source or 'experiment'} must be a table")
-    check_keys(data, _TOP_KEYS, _where(source, "top level"))
-    name = string(data.get("name", ""), _where(source, "name"))
-    include = data.get("include", [])
-    if not isinstance(include, list) or not all(isinstance(x, str) for x in include):
-        raise ConfigurationError(f"{_where(source, 'include')} must be a list of experiment names")
-    if include:
-        return Experiment(
-            name=name,
-            description=str(data.get("description", "")),
-            include=tuple(include),
-            source=source,
-        )
-    robot = data.get("robot", "")
-    if robot not in robot_names():
-        raise ConfigurationError(
-            f"{_where(source, 'robot')} must be one of {', '.join(map(repr, robot_names()))}; "
-            f"got robot={robot!r}"
-        )
-    stop_time = number(data.get("stop_time", 20.0), _where(source, "stop_time"), positive=True)
-    step_size = number(data.get("step_size", 0.0025), _where(source, "step_size"), positive=True)
-    if step_size > stop_time:
-        raise ConfigurationError(
-            f"{_where(source, 'step_size')} must be <= stop_time; got step_size={step_size}, "
-            f"stop_time={stop_time}"
-        )
-    mode = data.get("mode", "sampled")
-    if mode not in ("sampled", "jacobi"):
-        raise ConfigurationError(
-            f"{_where(source, 'mode')} must be 'sampled' or 'jacobi'; got {mode!r}"
-        )
-    conns = data.get("connections", [])
-    if not isinstance(conns, list) or not conns or not all(isinstance(c, str) for c in conns):
-        raise ConfigurationError(
-            f"{_where(source, 'connections')} must be a non-empty list of strings"
-        )
-    for key in ("reference", "plant"):
-        if key not in data:
-            raise ConfigurationError(f"{_where(source, key)}: missing table [{key}]")
-    reference = _component(data["reference"], source, "reference")
-    plant = _component(data["plant"], source, "plant")
-    ctrl_list = data.get("controllers", [])
-    if not isinstance(ctrl_list, list) or not ctrl_list:
-        raise ConfigurationError(
-            f"{_where(source, 'controllers')}: need at least one [[controllers]]"
-        )
-    controllers = []
-    seen: set[str] = set()
-    for i, c in enumerate(ctrl_list):
-        where = f"controllers[{i}]"
-        if not isinstance(c, dict):
-            raise ConfigurationError(f"{_where(source, where)} must be a table")
-        check_keys(c, _CONTROLLER_KEYS, _where(source, where))
-        for req in ("name", "fmu"):
-            if req not in c:
-                raise ConfigurationError(f"{_where(source, where)}: missing key {req!r}")
-        cname = string(c["name"], _where(source, f"{where}.name"))
-        if cname in seen:
-            raise ConfigurationError(
-                f"{_where(source, where)}: controller name {cname!r} used twice"
-            )
-        seen.add(cname)
-        controllers.append(
-            ControllerRun(
-                name=cname,
-                fmu=string(c["fmu"], _where(source, f"{where}.fmu")),
-                label=str(c.get("label", cname)),
-                parameters=params(c.get("parameters", {}), _where(source, f"{where}.parameters")),
-                plant_parameters=params(
-                    c.get("plant_parameters", {}), _where(source, f"{where}.plant_parameters")
-                ),
-            )
-        )
-    metrics = data.get("metrics", {})
-    if not isinstance(metrics, dict):
-        raise ConfigurationError(f"{_where(source, 'metrics')} must be a table")
-    check_keys(metrics, _METRIC_KEYS, _where(source, "metrics"))
-    windows: dict[str, tuple[float, float]] = {}
-    for wname, w in metrics.get("windows", {}).items():
-        key = f"metrics.windows.{wname}"
-        if not (isinstance(w, list) and len(w) == 2):
-            raise ConfigurationError(f"{_where(source, key)} must be [start, end] in s; got {w!r}")
-        a = number(w[0], _where(source, key))
-        b = number(w[1], _where(source, key))
-        if not (0 <= a < b <= stop_time):
-            raise ConfigurationError(
-                f"{_where(source, key)} must satisfy 0 <= start < end <= stop_time={stop_time}; "
-                f"got [{a}, {b}]"
-            )
-        windows[wname] = (a, b)
-    cartesian = metrics.get("cartesian", False)
-    if not isinstance(cartesian, bool):
-        raise ConfigurationError(f"{_where(source, 'metrics.cartesian')} must be true or false")
-    claims = [
-        claim_from_table(cl, source, f"claims[{i}]", runs=seen, windows=windows)
-        for i, cl in enumerate(data.get("claims", []))
-    ]
-    record = data.get("record", [])
-    if not isinstance(record, list) or not all(isinstance(r, str) for r in record):
-        raise ConfigurationError(
-            f"{_where(source, 'record')} must be a list of 'component.variable'"
-        )
-    exp = Experiment(
-        name=name,
-        description=str(data.get("description", "")),
-        robot=robot,
-        stop_time=stop_time,
-        step_size=step_size,
-        mode=mode,
-        connections=tuple(conns),
-        reference=reference,
-        plant=plant,
-        controllers=tuple(controllers),
-        windows=windows,
-        cartesian=cartesian,
-        claims=tuple(claims),
-        record=tuple(record),
-        source=source,
-    )
-    from orchestrator.engine.master import Connection
-
-    for text in exp.expanded_connections():
-        c = Connection.parse(text)
-        for comp in (c.src, c.dst):
-            if comp not in ("reference", "plant", "controller"):
-                raise ConfigurationError(
-                    f"{_where(source, 'connections')}: {text!r} names component {comp!r}; "
-                    "use reference, plant or controller"
-                )
-    return exp
+    return load_record(Experiment, data, source, what="experiment")
 
 
 def load_experiment(name_or_path: str | Path) -> Experiment:
@@ -311,34 +258,13 @@ def experiment_to_dict(exp: Experiment) -> dict[str, Any]:
     """The TOML table of an experiment (inverse of :func:`experiment_from_dict`)."""
     if exp.include:
         return {"name": exp.name, "description": exp.description, "include": list(exp.include)}
-    assert exp.reference is not None and exp.plant is not None
-    data: dict[str, Any] = {
-        "name": exp.name,
-        "description": exp.description,
-        "robot": exp.robot,
-        "stop_time": exp.stop_time,
-        "step_size": exp.step_size,
-        "mode": exp.mode,
-        "connections": list(exp.connections),
-        "reference": {"fmu": exp.reference.fmu, "parameters": dict(exp.reference.parameters)},
-        "plant": {"fmu": exp.plant.fmu, "parameters": dict(exp.plant.parameters)},
-        "controllers": [
-            {
-                "name": c.name,
-                "fmu": c.fmu,
-                "label": c.label,
-                "parameters": dict(c.parameters),
-                "plant_parameters": dict(c.plant_parameters),
-            }
-            for c in exp.controllers
-        ],
-        "metrics": {
-            "windows": {k: [a, b] for k, (a, b) in exp.windows.items()},
-            "cartesian": exp.cartesian,
-        },
-        "claims": [{"kind": c.kind, "text": c.text, **c.args} for c in exp.claims],
-        "record": list(exp.record),
-    }
+    data = dataclasses.asdict(exp)
+    data.pop("source")
+    data.pop("include")
+    data["claims"] = [c.to_dict() for c in exp.claims]
+    data["metrics"]["windows"] = {k: list(w) for k, w in exp.windows.items()}
+    for key in ("connections", "controllers", "record"):
+        data[key] = list(data[key])
     return data
 
 

@@ -75,13 +75,13 @@ def tune_cli(args: Any) -> int:
     if best is None:
         print(f"vargain: no feasible trial in {out}", file=sys.stderr)
         return 1
-    print(f"  best trial #{best['trial']}: {spec.objective} = {best['value']:.6g}")
+    print(f"  best trial #{best['trial']}: {spec.metric} = {best['value']:.6g}")
     for k, v in best["params"].items():
         print(f"    {k} = {v:.6g}" if isinstance(v, float) else f"    {k} = {v}")
     d = summary.get("default")
     if d is not None:
         print(
-            f"  current defaults: {spec.objective} = {d['value']:.6g}"
+            f"  current defaults: {spec.metric} = {d['value']:.6g}"
             + ("" if d.get("feasible", True) else " (infeasible)")
         )
     print(f"  fragment: {out}/best.toml")

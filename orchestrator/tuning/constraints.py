@@ -102,7 +102,7 @@ def objective_value(spec: TuneSpec, row: dict[str, Any]) -> float:
     from orchestrator.tuning.spec import _operand
 
     exp = spec.experiment
-    op = _operand(spec.objective, "objective")
+    op = _operand(spec.metric, "objective")
     idx = None if op.index is None else int(op.index)
     v = row.get(column_of(exp, op.name, idx, gains=has_gains(exp)))
     return math.nan if v is None else float(v)

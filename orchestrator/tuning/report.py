@@ -138,7 +138,7 @@ def plot_history(spec: TuneSpec, table: list[dict[str, Any]], path: Path) -> Non
     for t in failed:
         ax.axvline(t, color="0.8", lw=0.8, zorder=0)
     ax.set_xlabel("trial")
-    ax.set_ylabel(spec.objective)
+    ax.set_ylabel(spec.metric)
     title = f"tune {spec.name}: {len(table)} trials"
     if failed:
         title += f" ({len(failed)} failed: grey lines)"
@@ -260,7 +260,7 @@ def write_outputs(
         "name": spec.name,
         "experiment": spec.experiment.name,
         "run": spec.run,
-        "objective": spec.objective,
+        "objective": spec.metric,
         "direction": spec.direction,
         "trials": len(table),
         "counts": counts,
@@ -295,7 +295,7 @@ def write_outputs(
         }
         header = (
             f"vargain tune {spec.name}: best feasible trial #{best.number} of {len(table)}\n"
-            f"{spec.objective} = {best.value:.6g} ({spec.direction}); experiment "
+            f"{spec.metric} = {best.value:.6g} ({spec.direction}); experiment "
             f"{spec.experiment.name}, run {spec.run}, stop time {spec.stop_time:g} s\n"
             "paste into the experiment in place of its [[controllers]] entry (or rename it)"
         )
@@ -324,7 +324,7 @@ def _write_report(
         lines += [spec.description, ""]
     lines += [
         f"Experiment `{spec.experiment.name}` ({spec.experiment.robot}), run `{spec.run}`, stop "
-        f"time {spec.stop_time:g} s; objective: {spec.direction} `{spec.objective}`; sampler "
+        f"time {spec.stop_time:g} s; objective: {spec.direction} `{spec.metric}`; sampler "
         f"`{spec.sampler}` (seed {spec.seed}).",
         "",
         f"{len(table)} trials: {c['feasible']} feasible, {c['infeasible']} infeasible, "
@@ -360,14 +360,14 @@ def _write_report(
         rel = ""
         if dv and isinstance(dv, float) and math.isfinite(dv) and dv != 0:
             rel = f" ({100 * (best['value'] - dv) / abs(dv):+.1f} %)"
-        lines.append(f"| `{spec.objective}` | {_fmt(dv)} | {_fmt(best['value'])}{rel} |")
+        lines.append(f"| `{spec.metric}` | {_fmt(dv)} | {_fmt(best['value'])}{rel} |")
         for label, v in best["constraints"].items():
             dvc = default["constraints"].get(label) if default else None
             lines.append(f"| constraint `{label}` | {_fmt(dvc)} | {_fmt(v)} |")
         m = best["metrics"]
         dm = default["metrics"] if default else {}
         for k in ("l2", "l2_transient", "l2_steady", "saturated"):
-            if k in m and f"`{k}`" != f"`{spec.objective}`":
+            if k in m and f"`{k}`" != f"`{spec.metric}`":
                 lines.append(f"| `{k}` | {_fmt(dm.get(k))} | {_fmt(m.get(k))} |")
         for k in sorted(m):
             if k.startswith(("max_abs_tau_", "kp_final_", "kv_final_")):

@@ -36,62 +36,82 @@ numbers, a robot constant (``tau_max``) or a parameter target.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import re
-import sys
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from orchestrator.batch.spec import COMPONENTS, named_experiment, parameter_table
+from pydantic import BeforeValidator, Field, Strict, ValidationInfo, model_validator
+from pydantic.dataclasses import dataclass
+
+from orchestrator.batch.spec import COMPONENTS, ExperimentRef, SpecName, Target, check_batch
 from orchestrator.studies.experiments import Experiment, experiment_to_dict
-from orchestrator.tomlcheck import check_keys, number, parameter_tables, where
+from orchestrator.tomlcheck import (
+    RECORD,
+    Bool,
+    Integer,
+    Number,
+    Text,
+    context_source,
+    fail,
+    load_record,
+    read_toml,
+)
 from vargain.errors import ConfigurationError
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
 TUNE_DIR = Path(__file__).resolve().parent.parent / "tunes"
-SAMPLERS = ("tpe", "random", "cmaes", "nsga2")
+Sampler = Literal["tpe", "random", "cmaes", "nsga2"]
+Direction = Literal["minimize", "maximize"]
+SAMPLERS: tuple[str, ...] = Sampler.__args__  # type: ignore[attr-defined]
 #: Samplers that take Optuna's ``constraints_func``.
 CONSTRAINED_SAMPLERS = ("tpe", "nsga2")
-DIRECTIONS = ("minimize", "maximize")
+DIRECTIONS: tuple[str, ...] = Direction.__args__  # type: ignore[attr-defined]
 OPS = ("<=", ">=", "<", ">", "==")
-
-_TOP_KEYS = {
-    "name",
-    "description",
-    "experiment",
-    "run",
-    "stop_time",
-    "seed",
-    "sampler",
-    "trials",
-    "n_startup_trials",
-    "objective",
-    "parameters",
-    "constraints",
-    "start",
-}
-_PARAM_KEYS = {"target", "low", "high", "log", "integer", "step"}
-_OBJ_KEYS = {"metric", "direction"}
-_CONSTRAINT_KEYS = {"expr", "text"}
 
 
 # ---------------------------------------------------------------------- records
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RECORD)
 class SearchParameter:
     """One searched FMU parameter: ``low <= x <= high`` (log scale, integer, step)."""
 
-    target: str
-    low: float
-    high: float
-    log: bool = False
-    integer: bool = False
-    step: float | None = None
+    target: Target
+    low: Number
+    high: Number
+    log: Bool = False
+    integer: Bool = False
+    step: Number | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _integers(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("integer") is True:
+            for k in ("low", "high", "step"):
+                v = data.get(k)
+                if isinstance(v, float):
+                    raise fail(f"must be an integer; got {v!r}", at=(k,))
+        return data
+
+    @model_validator(mode="after")
+    def _rules(self) -> SearchParameter:
+        var, low, high, step = self.variable, self.low, self.high, self.step
+        if not low < high:
+            raise fail(
+                f"range for {var} must have low < high; got low={low:g}, high={high:g}", sep=": "
+            )
+        if self.log and low <= 0:
+            raise fail(f"a log-scale range for {var} must have low > 0; got low={low:g}", sep=": ")
+        if step is not None:
+            if step <= 0:
+                raise fail(f"must be > 0; got step={step:g}", at=("step",))
+            if self.log:
+                raise fail("step and log = true cannot be combined (Optuna)", sep=": ")
+            if step > high - low:
+                raise fail(
+                    f"={step:g} is larger than the range {low:g}..{high:g}", at=("step",), sep=""
+                )
+        return self
 
     @property
     def component(self) -> str:
@@ -115,7 +135,7 @@ class SearchParameter:
         return out
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Operand:
     """One side of a constraint.
 
@@ -142,36 +162,171 @@ class Operand:
         return f"{self.name}{idx}{self.suffix}"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RECORD)
 class Constraint:
-    """``lhs OP rhs``, elementwise over the joints when a side has ``[*]``."""
+    """``lhs OP rhs``, elementwise over the joints when a side has ``[*]``.
 
-    expr: str
-    lhs: Operand
-    op: str
-    rhs: Operand
-    text: str = ""
+    A ``[[constraints]]`` table (``expr``, optional ``text``) or a string (the
+    ``expr``); ``lhs``, ``op`` and ``rhs`` are parsed from ``expr``.
+    """
+
+    expr: Text
+    text: Text = ""
+    lhs: Operand = dataclasses.field(init=False, default=Operand("number"))
+    op: str = dataclasses.field(init=False, default="")
+    rhs: Operand = dataclasses.field(init=False, default=Operand("number"))
+
+    @model_validator(mode="after")
+    def _parse(self) -> Constraint:
+        try:
+            lhs, op, rhs = parse_constraint(self.expr, "")
+        except ConfigurationError as exc:
+            raise fail(str(exc), sep=": ") from None
+        object.__setattr__(self, "expr", self.expr.strip())
+        object.__setattr__(self, "lhs", lhs)
+        object.__setattr__(self, "op", op)
+        object.__setattr__(self, "rhs", rhs)
+        return self
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, config=RECORD)
+class Objective:
+    """``[objective]``: one scalar metric of ``summary.json`` and its direction."""
+
+    metric: Text
+    direction: Direction = "minimize"
+
+
+def _table(key: str) -> Any:
+    """``x = "..."`` as the table ``{key = "..."}``."""
+    return BeforeValidator(lambda v: {key: v} if isinstance(v, str) else v)
+
+
+@dataclass(frozen=True, config=RECORD)
 class TuneSpec:
-    """A validated tuning spec."""
+    """A validated tuning spec (the TOML keys of the module docstring)."""
 
-    name: str
-    experiment: Experiment
-    run: str
-    parameters: tuple[SearchParameter, ...]
-    objective: str
-    direction: str = "minimize"
-    constraints: tuple[Constraint, ...] = ()
-    stop_time: float = 20.0
-    seed: int = 0
-    sampler: str = "tpe"
-    trials: int = 50
-    n_startup_trials: int | None = None
-    start: tuple[dict[str, Any], ...] = ()
-    description: str = ""
+    name: SpecName
+    experiment: ExperimentRef
+    run: Text
+    objective: Annotated[Objective, _table("metric")]
+    parameters: tuple[SearchParameter, ...] = ()
+    constraints: tuple[Annotated[Constraint, _table("expr")], ...] = ()
+    stop_time: Number | None = None
+    seed: Integer = 0
+    sampler: Sampler = "tpe"
+    trials: Annotated[Integer, Field(ge=1)] = 50
+    n_startup_trials: Annotated[Integer, Field(ge=0)] | None = None
+    start: tuple[Annotated[dict[str, Any], Strict()], ...] = ()
+    description: Text = ""
     source: str = ""
+
+    @model_validator(mode="after")
+    def _rules(self, info: ValidationInfo) -> TuneSpec:
+        exp = self.experiment
+        if context_source(info):
+            object.__setattr__(self, "source", context_source(info))
+        if self.run not in exp.run_names():
+            raise fail(
+                f"experiment {exp.name} has no controller run {self.run!r}; "
+                f"runs: {', '.join(exp.run_names())}",
+                at=("run",),
+                sep=": ",
+            )
+        check_batch(exp, self.parameters, self.stop_time, "tune")
+        if self.stop_time is None:
+            object.__setattr__(self, "stop_time", exp.stop_time)
+        targets = self.targets
+        gains = has_gains(exp)
+        metric = self.objective.metric
+        op = _rule(_operand, metric, at=("objective", "metric"))
+        if op.kind != "metric":
+            raise fail(
+                f"must name a metric of summary.json; got {metric!r}", at=("objective", "metric")
+            )
+        _rule(check_operand, op, exp, targets, gains, at=("objective", "metric"))
+        if op.index == "*":
+            raise fail(
+                f"the objective must be one number; {metric!r} is every joint "
+                "(name one joint, e.g. [1], or a scalar such as l2)",
+                at=("objective", "metric"),
+                sep=": ",
+            )
+        for i, c in enumerate(self.constraints):
+            for side in (c.lhs, c.rhs):
+                _rule(
+                    check_operand,
+                    side,
+                    exp,
+                    targets,
+                    gains,
+                    at=("constraints", i),
+                    sep=f" ({c.expr}): ",
+                )
+        for side in [op] + [side for c in self.constraints for side in (c.lhs, c.rhs)]:
+            if side.kind == "metric" and side.name.startswith(
+                ("l2_windows.", "cartesian_l2_windows.")
+            ):
+                w = side.name.split(".")[1]
+                a, b = exp.windows[w]
+                if b > self.stop_time + 1e-12:  # type: ignore[operator]
+                    raise fail(
+                        f"metric {side.text()!r} needs the window {w} = [{a:g}, {b:g}] s, which "
+                        f"ends after stop_time={self.stop_time:g} s",
+                        at=("stop_time",),
+                        sep=": ",
+                    )
+        exprs = [c.expr for c in self.constraints]
+        dup = sorted({e for e in exprs if exprs.count(e) > 1})
+        if dup:
+            raise fail(f"constraint {dup[0]!r} is given twice", at=("constraints",), sep=": ")
+        if self.constraints and self.sampler not in CONSTRAINED_SAMPLERS:
+            raise fail(
+                f"{self.sampler!r} does not take constraints in Optuna; use one of "
+                f"{', '.join(CONSTRAINED_SAMPLERS)} or drop the [[constraints]]",
+                at=("sampler",),
+                sep=": ",
+            )
+        object.__setattr__(self, "start", self._start_points())
+        return self
+
+    def _start_points(self) -> tuple[dict[str, Any], ...]:
+        """``start = [{target = value, ...}, ...]``: points enqueued as the first trials."""
+        by_target = {p.target: p for p in self.parameters}
+        out = []
+        for i, point in enumerate(self.start):
+            clean: dict[str, Any] = {}
+            for target, value in point.items():
+                p = by_target.get(target)
+                if p is None:
+                    raise fail(
+                        f"{target!r} is not a searched parameter; searched: {', '.join(by_target)}",
+                        at=("start", i),
+                        sep=": ",
+                    )
+                ok = isinstance(value, int) if p.integer else isinstance(value, (int, float))
+                if isinstance(value, bool) or not ok:
+                    what = "an integer" if p.integer else "a number"
+                    raise fail(f"must be {what}; got {value!r}", at=("start", i, target))
+                if not p.low <= value <= p.high:
+                    raise fail(
+                        f"{target} = {value:g} is outside its range [{p.low:g}, {p.high:g}]",
+                        at=("start", i),
+                        sep=": ",
+                    )
+                clean[target] = int(value) if p.integer else float(value)
+            out.append(clean)
+        return tuple(out)
+
+    @property
+    def metric(self) -> str:
+        """The objective metric (a ``summary.json`` path)."""
+        return self.objective.metric
+
+    @property
+    def direction(self) -> str:
+        """``"minimize"`` or ``"maximize"``."""
+        return self.objective.direction
 
     def to_dict(self) -> dict[str, Any]:
         """Canonical JSON-able form (what the spec hash covers; not ``trials`` or text)."""
@@ -183,7 +338,7 @@ class TuneSpec:
             "seed": self.seed,
             "sampler": self.sampler,
             "n_startup_trials": self.n_startup_trials,
-            "objective": {"metric": self.objective, "direction": self.direction},
+            "objective": dataclasses.asdict(self.objective),
             "parameters": [p.to_dict() for p in self.parameters],
             "constraints": [c.expr for c in self.constraints],
         }
@@ -269,50 +424,16 @@ def column_of(exp: Experiment, name: str, index: int | None, *, gains: bool = Tr
 
 
 # ---------------------------------------------------------------------- parsing
-_where = where
-_check_keys = check_keys
+def _err(where: str, text: str) -> ConfigurationError:
+    return ConfigurationError(f"{where}: {text}" if where else text)
 
 
-def _num(value: Any, where: str, *, integer: bool = False) -> float:
-    return number(value, where, integer=integer)
-
-
-def _bool(value: Any, where: str) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigurationError(f"{where} must be true or false; got {value!r}")
-    return value
-
-
-def _parameter(data: Any, source: str, i: int) -> SearchParameter:
-    target, where = parameter_table(data, source, i, _PARAM_KEYS, "controller.Kp[1]")
-    var = target.partition(".")[2]
-    for k in ("low", "high"):
-        if k not in data:
-            raise ConfigurationError(f"{where}: missing key {k!r} (the range is low..high)")
-    integer = _bool(data.get("integer", False), f"{where}.integer")
-    log = _bool(data.get("log", False), f"{where}.log")
-    low = _num(data["low"], f"{where}.low", integer=integer)
-    high = _num(data["high"], f"{where}.high", integer=integer)
-    if not low < high:
-        raise ConfigurationError(
-            f"{where}: range for {var} must have low < high; got low={low:g}, high={high:g}"
-        )
-    if log and low <= 0:
-        raise ConfigurationError(
-            f"{where}: a log-scale range for {var} must have low > 0; got low={low:g}"
-        )
-    step = None
-    if "step" in data:
-        step = _num(data["step"], f"{where}.step", integer=integer)
-        if step <= 0:
-            raise ConfigurationError(f"{where}.step must be > 0; got step={step:g}")
-        if log:
-            raise ConfigurationError(f"{where}: step and log = true cannot be combined (Optuna)")
-        if step > high - low:
-            raise ConfigurationError(
-                f"{where}.step={step:g} is larger than the range {low:g}..{high:g}"
-            )
-    return SearchParameter(target, low, high, log=log, integer=integer, step=step)
+def _rule(check: Any, *args: Any, at: tuple[str | int, ...], sep: str = ": ") -> Any:
+    """``check(*args, "")``, its :class:`ConfigurationError` as a record error at ``at``."""
+    try:
+        return check(*args, "")
+    except ConfigurationError as exc:
+        raise fail(str(exc), at=at, sep=sep) from None
 
 
 def _operand(text: str, where: str) -> Operand:
@@ -327,87 +448,86 @@ def _operand(text: str, where: str) -> Operand:
         try:
             vals = tuple(float(x) for x in text[1:-1].split(",") if x.strip())
         except ValueError:
-            raise ConfigurationError(f"{where}: {text!r} is not a list of numbers") from None
+            raise _err(where, f"{text!r} is not a list of numbers") from None
         if not vals:
-            raise ConfigurationError(f"{where}: empty list {text!r}")
+            raise _err(where, f"empty list {text!r}")
         return Operand("number", values=vals)
     comp = text.partition(".")[0]
     if comp in COMPONENTS:
         return Operand("param", name=text)
     m = _TERM.match(text)
     if not m:
-        raise ConfigurationError(
-            f"{where}: cannot read {text!r}; write a metric (e.g. max_abs_tau[*], "
-            "l2_windows.steady), a number, a list [a, b], tau_max[*] or a parameter target"
+        raise _err(
+            where,
+            f"cannot read {text!r}; write a metric (e.g. max_abs_tau[*], "
+            "l2_windows.steady), a number, a list [a, b], tau_max[*] or a parameter target",
         )
     index: int | str | None = m["index"]
     if index is not None and index != "*":
         index = int(index)
         if index < 1:
-            raise ConfigurationError(f"{where}: joints are numbered from 1; got {text!r}")
+            raise _err(where, f"joints are numbered from 1; got {text!r}")
     name = m["name"] + (m["suffix"] or "")
     if m["name"] in CONSTANTS:
         return Operand("const", name=m["name"], index=index)
     return Operand("metric", name=name, index=index)
 
 
-def parse_constraint(expr: str, where: str = "constraint") -> Constraint:
-    """Parse ``"lhs OP rhs"`` (syntax only; names are checked by :func:`check_constraint`)."""
-    if not isinstance(expr, str) or not expr.strip():
-        raise ConfigurationError(f"{where}.expr must be a string 'lhs <= rhs'; got {expr!r}")
+def parse_constraint(expr: str, where: str = "constraint") -> tuple[Operand, str, Operand]:
+    """Parse ``"lhs OP rhs"`` into ``(lhs, OP, rhs)`` (names: :func:`check_operand`)."""
+    if not expr.strip():
+        raise _err(where, f"{expr!r} must read 'lhs OP rhs' (e.g. 'max_abs_tau[*] <= tau_max[*]')")
     m = re.match(r"^(.*?)\s*(<=|>=|==|<|>)\s*(.*)$", expr.strip())
     if not m or not m[1] or not m[3]:
-        raise ConfigurationError(
-            f"{where}: {expr!r} must read 'lhs OP rhs' with OP one of {', '.join(OPS)} "
-            "(e.g. 'max_abs_tau[*] <= tau_max[*]')"
+        raise _err(
+            where,
+            f"{expr!r} must read 'lhs OP rhs' with OP one of {', '.join(OPS)} "
+            "(e.g. 'max_abs_tau[*] <= tau_max[*]')",
         )
     lhs = _operand(m[1], where)
     rhs = _operand(m[3], where)
     if lhs.kind == "number" and rhs.kind == "number":
-        raise ConfigurationError(f"{where}: {expr!r} compares two numbers")
-    return Constraint(expr=expr.strip(), lhs=lhs, op=m[2], rhs=rhs)
+        raise _err(where, f"{expr!r} compares two numbers")
+    return lhs, m[2], rhs
 
 
 def check_operand(
-    op: Operand, exp: Experiment, targets: list[str], where: str, gains: bool
+    op: Operand, exp: Experiment, targets: list[str], gains: bool, where: str
 ) -> None:
     """Unknown metric / parameter / constant, or a bad joint index: ConfigurationError."""
     n = exp.n
     if op.kind == "number":
         if len(op.values) not in (1, n):
-            raise ConfigurationError(
-                f"{where}: a list needs 1 or {n} numbers (one per joint); got {len(op.values)}"
+            raise _err(
+                where, f"a list needs 1 or {n} numbers (one per joint); got {len(op.values)}"
             )
         return
     if op.kind == "param":
         if op.name not in targets:
-            raise ConfigurationError(
-                f"{where}: {op.name!r} is not a searched parameter; searched: {', '.join(targets)}"
+            raise _err(
+                where, f"{op.name!r} is not a searched parameter; searched: {', '.join(targets)}"
             )
         return
     if op.kind == "const":
         if op.index is None:
-            raise ConfigurationError(f"{where}: {op.name} is per joint; write {op.name}[*] or [i]")
+            raise _err(where, f"{op.name} is per joint; write {op.name}[*] or [i]")
         if op.index != "*" and int(op.index) > n:
-            raise ConfigurationError(
-                f"{where}: {op.name}[{op.index}]: robot {exp.robot} has joints 1..{n}"
-            )
+            raise _err(where, f"{op.name}[{op.index}]: robot {exp.robot} has joints 1..{n}")
         return
     cols = _metric_columns(exp, gains)
     if op.name not in cols:
-        raise ConfigurationError(
-            f"{where}: unknown metric {op.text()!r}; metrics of run {exp.name}: "
-            f"{', '.join(metric_names(exp, gains))}"
+        raise _err(
+            where,
+            f"unknown metric {op.text()!r}; metrics of run {exp.name}: "
+            f"{', '.join(metric_names(exp, gains))}",
         )
     per_joint = cols[op.name][1]
     if per_joint and op.index is None:
-        raise ConfigurationError(
-            f"{where}: metric {op.name!r} is per joint; write {op.name}[*] or {op.name}[i]"
-        )
+        raise _err(where, f"metric {op.name!r} is per joint; write {op.name}[*] or {op.name}[i]")
     if not per_joint and op.index is not None:
-        raise ConfigurationError(f"{where}: metric {op.name!r} is a scalar; drop [{op.index}]")
+        raise _err(where, f"metric {op.name!r} is a scalar; drop [{op.index}]")
     if per_joint and op.index != "*" and int(op.index) > n:  # type: ignore[arg-type]
-        raise ConfigurationError(f"{where}: {op.text()}: robot {exp.robot} has joints 1..{n}")
+        raise _err(where, f"{op.text()}: robot {exp.robot} has joints 1..{n}")
 
 
 def tune_from_dict(data: dict[str, Any], source: str = "") -> TuneSpec:
@@ -421,160 +541,7 @@ def tune_from_dict(data: dict[str, Any], source: str = "") -> TuneSpec:
     ConfigurationError
         Naming the key, the value and what is allowed.
     """
-    if not isinstance(data, dict):
-        raise ConfigurationError(f"{source or 'tune spec'} must be a table")
-    _check_keys(data, _TOP_KEYS, _where(source, "top level"))
-    name, exp = named_experiment(data, source, verb="tune")
-    run = data.get("run")
-    if not isinstance(run, str) or run not in exp.run_names():
-        raise ConfigurationError(
-            f"{_where(source, 'run')}: experiment {exp.name} has no controller run {run!r}; "
-            f"runs: {', '.join(exp.run_names())}"
-        )
-    stop_time = exp.stop_time
-    if "stop_time" in data:
-        stop_time = _num(data["stop_time"], _where(source, "stop_time"))
-        if stop_time < exp.step_size:
-            raise ConfigurationError(
-                f"{_where(source, 'stop_time')} must be >= the step size {exp.step_size} s; "
-                f"got stop_time={stop_time}"
-            )
-    seed = int(_num(data.get("seed", 0), _where(source, "seed"), integer=True))
-    sampler = data.get("sampler", "tpe")
-    if sampler not in SAMPLERS:
-        raise ConfigurationError(
-            f"{_where(source, 'sampler')} must be one of {', '.join(SAMPLERS)}; got {sampler!r}"
-        )
-    trials = int(_num(data.get("trials", 50), _where(source, "trials"), integer=True))
-    if trials < 1:
-        raise ConfigurationError(f"{_where(source, 'trials')} must be >= 1; got {trials}")
-    n_startup = None
-    if "n_startup_trials" in data:
-        n_startup = int(
-            _num(data["n_startup_trials"], _where(source, "n_startup_trials"), integer=True)
-        )
-        if n_startup < 0:
-            raise ConfigurationError(
-                f"{_where(source, 'n_startup_trials')} must be >= 0; got {n_startup}"
-            )
-    obj = data.get("objective")
-    if isinstance(obj, str):
-        obj = {"metric": obj}
-    if not isinstance(obj, dict) or "metric" not in obj:
-        raise ConfigurationError(
-            f"{_where(source, 'objective')} must be a table with 'metric' (e.g. metric = 'l2'); "
-            f"got {obj!r}"
-        )
-    _check_keys(obj, _OBJ_KEYS, _where(source, "objective"))
-    direction = obj.get("direction", "minimize")
-    if direction not in DIRECTIONS:
-        raise ConfigurationError(
-            f"{_where(source, 'objective.direction')} must be one of {', '.join(DIRECTIONS)}; "
-            f"got {direction!r}"
-        )
-    params = parameter_tables(data, source, _parameter)
-    targets = [p.target for p in params]
-    gains = has_gains(exp)
-    # The objective: one scalar metric (a per-joint metric needs its joint).
-    obj_where = _where(source, "objective.metric")
-    metric = obj["metric"]
-    if not isinstance(metric, str):
-        raise ConfigurationError(f"{obj_where} must be a string; got {metric!r}")
-    op = _operand(metric, obj_where)
-    if op.kind != "metric":
-        raise ConfigurationError(f"{obj_where} must name a metric of summary.json; got {metric!r}")
-    check_operand(op, exp, targets, obj_where, gains=gains)
-    if op.index == "*":
-        raise ConfigurationError(
-            f"{obj_where}: the objective must be one number; {metric!r} is every joint "
-            "(name one joint, e.g. [1], or a scalar such as l2)"
-        )
-    clist = data.get("constraints", [])
-    if not isinstance(clist, list):
-        raise ConfigurationError(f"{_where(source, 'constraints')} must be [[constraints]] tables")
-    constraints = []
-    for i, c in enumerate(clist):
-        where = _where(source, f"constraints[{i}]")
-        if isinstance(c, str):
-            c = {"expr": c}
-        if not isinstance(c, dict):
-            raise ConfigurationError(f"{where} must be a table with 'expr'; got {c!r}")
-        _check_keys(c, _CONSTRAINT_KEYS, where)
-        con = parse_constraint(c.get("expr"), where)
-        for side in (con.lhs, con.rhs):
-            check_operand(side, exp, targets, f"{where} ({con.expr})", gains=gains)
-        constraints.append(
-            Constraint(con.expr, con.lhs, con.op, con.rhs, text=str(c.get("text", "")))
-        )
-    used = [op] + [side for c in constraints for side in (c.lhs, c.rhs)]
-    for side in used:
-        if side.kind == "metric" and side.name.startswith(("l2_windows.", "cartesian_l2_windows.")):
-            w = side.name.split(".")[1]
-            a, b = exp.windows[w]
-            if b > stop_time + 1e-12:
-                raise ConfigurationError(
-                    f"{_where(source, 'stop_time')}: metric {side.text()!r} needs the window "
-                    f"{w} = [{a:g}, {b:g}] s, which ends after stop_time={stop_time:g} s"
-                )
-    exprs = [c.expr for c in constraints]
-    dup = sorted({e for e in exprs if exprs.count(e) > 1})
-    if dup:
-        raise ConfigurationError(
-            f"{_where(source, 'constraints')}: constraint {dup[0]!r} is given twice"
-        )
-    if constraints and sampler not in CONSTRAINED_SAMPLERS:
-        raise ConfigurationError(
-            f"{_where(source, 'sampler')}: {sampler!r} does not take constraints in Optuna; "
-            f"use one of {', '.join(CONSTRAINED_SAMPLERS)} or drop the [[constraints]]"
-        )
-    start = _start_points(data.get("start", []), params, source)
-    return TuneSpec(
-        name=name,
-        experiment=exp,
-        run=run,
-        parameters=params,
-        objective=metric,
-        direction=direction,
-        constraints=tuple(constraints),
-        stop_time=float(stop_time),
-        seed=seed,
-        sampler=sampler,
-        trials=trials,
-        n_startup_trials=n_startup,
-        start=start,
-        description=str(data.get("description", "")),
-        source=source,
-    )
-
-
-def _start_points(
-    data: Any, params: tuple[SearchParameter, ...], source: str
-) -> tuple[dict[str, Any], ...]:
-    """``start = [{target = value, ...}, ...]``: points enqueued as the first trials."""
-    where = _where(source, "start")
-    if not isinstance(data, list) or not all(isinstance(p, dict) for p in data):
-        raise ConfigurationError(
-            f"{where} must be a list of tables {{target = value}}; got {data!r}"
-        )
-    by_target = {p.target: p for p in params}
-    out = []
-    for i, point in enumerate(data):
-        clean: dict[str, Any] = {}
-        for target, value in point.items():
-            p = by_target.get(target)
-            if p is None:
-                raise ConfigurationError(
-                    f"{where}[{i}]: {target!r} is not a searched parameter; searched: "
-                    f"{', '.join(by_target)}"
-                )
-            v = _num(value, f"{where}[{i}].{target}", integer=p.integer)
-            if not p.low <= v <= p.high:
-                raise ConfigurationError(
-                    f"{where}[{i}]: {target} = {v:g} is outside its range [{p.low:g}, {p.high:g}]"
-                )
-            clean[target] = int(v) if p.integer else v
-        out.append(clean)
-    return tuple(out)
+    return load_record(TuneSpec, data, source, what="tune spec")
 
 
 def load_tune(path: str | Path) -> TuneSpec:
@@ -588,8 +555,4 @@ def load_tune(path: str | Path) -> TuneSpec:
         p = candidate
     if not p.is_file():
         raise ConfigurationError(f"tuning spec {p} does not exist")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError(f"{p}: invalid TOML: {exc}") from None
-    return tune_from_dict(data, source=str(p))
+    return tune_from_dict(read_toml(p), source=str(p))

@@ -75,9 +75,7 @@ def _as_sweep(spec: TuneSpec, params: tuple[Any, ...] | None = None) -> SweepSpe
         runs=(spec.run,),
         parameters=tuple(
             ParameterSpec(
-                p.target,
-                "values",
-                values=(int(p.low), int(p.high)) if p.integer else (p.low, p.high),
+                p.target, values=(int(p.low), int(p.high)) if p.integer else (p.low, p.high)
             )
             for p in params
         ),
@@ -571,7 +569,7 @@ def _tell(study: Any, spec: TuneSpec, trial: Any, row: dict[str, Any]) -> Any:
     ok = row.get("status") == "ok"
     value = objective_value(spec, row) if ok else math.nan
     if not ok or not math.isfinite(value):
-        err = row.get("error") or f"objective {spec.objective} is not finite ({value})"
+        err = row.get("error") or f"objective {spec.metric} is not finite ({value})"
         result["error"] = str(err)
         trial.set_user_attr("result", result)
         study.tell(trial, state=optuna.trial.TrialState.FAIL)

@@ -171,7 +171,8 @@ def _variant(name, runs, claims, stop_time, tmp_path, fmu_dir, **params):
     picked = tuple(c for c in exp.claims if any(k in c.text for k in claims))
     assert picked, claims
     windows = {k: w for k, w in exp.windows.items() if w[1] <= stop_time}
-    exp = dataclasses.replace(exp, controllers=tuple(ctrls), claims=picked, windows=windows)
+    metrics = dataclasses.replace(exp.metrics, windows=windows)
+    exp = dataclasses.replace(exp, controllers=tuple(ctrls), claims=picked, metrics=metrics)
     s = run_experiment(exp, tmp_path, fmu_dir=fmu_dir, stop_time=stop_time, plots=False)
     return [c["reproduced"] for c in s["claims"]], s
 
@@ -234,9 +235,12 @@ def test_gains_within_flips_with_the_wrong_bounds(tmp_path, fmu_dir):
     """gains_within on a real run: the Table 7 run checked against Table 4's range."""
     exp = load_experiment("sofpd-table7")
     claim = next(c for c in exp.claims if c.kind == "gains_within")
-    wrong = dataclasses.replace(claim, args={**claim.args, "kp": [150.0, 1100.0]})
+    wrong = dataclasses.replace(claim, kp=(150.0, 1100.0))
     exp = dataclasses.replace(
-        exp, controllers=(exp.controller("sofpd_t7"),), claims=(claim, wrong), windows={}
+        exp,
+        controllers=(exp.controller("sofpd_t7"),),
+        claims=(claim, wrong),
+        metrics=dataclasses.replace(exp.metrics, windows={}),
     )
     s = run_experiment(exp, tmp_path, fmu_dir=fmu_dir, stop_time=20.0, plots=False)
     assert [c["reproduced"] for c in s["claims"]] == [True, False], s["claims"]
