@@ -68,12 +68,13 @@ Table 3 trajectory on the CICESE arm, T = 2.5 ms):
     Table 4.  ``kp0 = (150, 150)``, ``kv0 = (10, 10)``: Table 5.
 ``performance_index_p``, ``performance_index_d``
     Tables 1 and 2.
-``scale_e = (7.64, 68.8)`` 1/rad
-    ``6 / a_i``: the largest error of the Table 3 task is the initial one,
+``scale_e = 6 / a_i`` = (7.63942, 68.8073) 1/rad (:func:`error_scaling`)
+    The largest error of the Table 3 task is the initial one,
     ``q~(0) = a_i`` = 0.7854 / 0.0872 rad (robot at rest at 0), which then maps
-    to the end of S_F; larger errors saturate at +-6.
-``scale_de_f = scale_de_i = (6000, 6000)`` 1/rad
-    ``6 / (||dq_d||_M T)`` = 6 / (0.3985 rad/s * 2.5 ms), rounded: a per-sample
+    to the end of S_F; larger errors saturate at +-6.  Evaluated in double
+    precision, not rounded.
+``scale_de_f = scale_de_i = 6 / (||dq_d||_M T)`` = 6022.58 1/rad (:func:`rate_scaling`)
+    With the printed ``||dq_d||_M`` = 0.3985 rad/s and T = 2.5 ms: a per-sample
     change of error as large as the fastest desired motion maps to the end of
     S_F.  The paper gives no reason for the two factors to differ, so both
     default to the same value; they remain separate parameters.
@@ -96,8 +97,10 @@ Table 3 trajectory on the CICESE arm, T = 2.5 ms):
     (the Z column of both tables is 0).  (The paper says only that the tuned
     gains "are kept within the established range" (§4.4); Figures 8-9 are not
     in the text, so no gain shape is quoted from them.)  The rule holds for any
-    bounds only with ``scale_kp = 2 / k_pu``: an experiment that changes
-    ``k_pu`` must change ``scale_kp`` with it (``sofpd-table7`` does).
+    bounds only with ``scale_kp = 2 / k_pu``: the host derives ``scale_kp`` and
+    ``scale_kv`` from a run's ``k_pu``/``k_vu`` (:func:`derived_parameters`)
+    unless the experiment sets them, and reports whether a value it sets
+    disagrees.
 ``membership_width = 12`` (half-width at the base, S_F units)
     The span of S_F.  Rules lie in [-2, 6] and quantized inputs in [-6, 6], so
     every rule gets a non-zero grade for every input except the extreme corner:
@@ -167,10 +170,48 @@ N_RULES = 4
 QI_SIGNS: tuple[str, ...] = ("magnitude", "signed")
 RULE_INITS: tuple[str, ...] = ("gain", "zero")
 
-#: Table 3 initial errors (a_i) and max desired speed (§4.2) behind the default scalings.
+#: Table 3 initial errors (a_i, rad) and the printed ``||dq_d||_M`` (§4.2, rad/s)
+#: behind the default input scalings; T (s) is the paper's sample period (§4.3).
 TABLE3_A: tuple[float, float] = (0.7854, 0.0872)
 DQD_MAX = 0.3985
 T_PAPER = 0.0025
+#: Table 4 bounds (Assumption 3.1): the one place the SOF-PD defaults are written.
+K_PL, K_PU, K_VL, K_VU = 150.0, 1100.0, 10.0, 15.0
+
+
+def gain_scaling(k_u: float) -> float:
+    """Scaling of a gain before Q_F, ``2 / k_u`` (``scale_kp``, ``scale_kv``; module docs)."""
+    return 2.0 / float(k_u)
+
+
+def error_scaling(a: tuple[float, ...]) -> tuple[float, ...]:
+    """Scaling of e before Q_I/Q_F, ``6 / a_i`` (the initial error maps to the end of S_F)."""
+    return tuple(SF_MAX / float(x) for x in a)
+
+
+def rate_scaling(dqd_max: float, period: float) -> float:
+    """Scaling of de before Q_I/Q_F, ``6 / (||dq_d||_M T)``."""
+    return SF_MAX / (float(dqd_max) * float(period))
+
+
+#: Parameters the module docs define from others: name -> (source parameter, rule, formula).
+DERIVED: dict[str, tuple[str, Any, str]] = {
+    "scale_kp": ("k_pu", gain_scaling, "2/k_pu"),
+    "scale_kv": ("k_vu", gain_scaling, "2/k_vu"),
+}
+
+
+def derived_parameters(values: dict[str, Any]) -> dict[str, float]:
+    """The derived parameters for the given FMU parameter ``values`` (defaults elsewhere).
+
+    ``{"scale_kp": 2/k_pu, "scale_kv": 2/k_vu}`` with ``k_pu``/``k_vu`` from
+    ``values`` or the Table 4 defaults.
+    """
+    defaults = {"k_pu": K_PU, "k_vu": K_VU}
+    return {
+        name: rule(float(values.get(src, defaults[src])))
+        for name, (src, rule, _) in DERIVED.items()
+    }
 
 
 def quantize_f(x: float) -> float:
@@ -224,10 +265,10 @@ class SofpdParams(LawFields):
     scale_e: tuple[float, ...] = required("1/rad", "scaling factor of e before Q_I/Q_F (§2.1)")
     scale_de_i: tuple[float, ...] = required("1/rad", "scaling factor of de before Q_I (§2.1)")
     scale_de_f: tuple[float, ...] = required("1/rad", "scaling factor of de before Q_F (§2.1)")
-    k_pl: float = param(150.0, "N.m/rad", "lower bound of the P gains (Table 4, Assumption 3.1)")
-    k_pu: float = param(1100.0, "N.m/rad", "upper bound of the P gains (Table 4, Assumption 3.1)")
-    k_vl: float = param(10.0, "N.m.s/rad", "lower bound of the D gains (Table 4, Assumption 3.1)")
-    k_vu: float = param(15.0, "N.m.s/rad", "upper bound of the D gains (Table 4, Assumption 3.1)")
+    k_pl: float = param(K_PL, "N.m/rad", "lower bound of the P gains (Table 4, Assumption 3.1)")
+    k_pu: float = param(K_PU, "N.m/rad", "upper bound of the P gains (Table 4, Assumption 3.1)")
+    k_vl: float = param(K_VL, "N.m.s/rad", "lower bound of the D gains (Table 4, Assumption 3.1)")
+    k_vu: float = param(K_VU, "N.m.s/rad", "upper bound of the D gains (Table 4, Assumption 3.1)")
     performance_index_p: tuple[tuple[float, ...], ...] = param(
         TABLE1_P, "1", "performance index table for P gains, rows e_QI, cols de_QI (Table 1)"
     )
@@ -238,8 +279,12 @@ class SofpdParams(LawFields):
     qi_s: float = param(0.25, "1", "Q_I: scaled |x| below this (and >= qi_z) is S (§2.1)")
     qi_m: float = param(3.0, "1", "Q_I: scaled |x| below this (and >= qi_s) is M, else B (§2.1)")
     qi_sign: str = param("magnitude", "", "Q_I input: 'magnitude' (|x|) or 'signed' (x)")
-    scale_kp: float = param(2.0 / 1100.0, "rad/(N.m)", "scaling of the P gain before Q_F (k_Q)")
-    scale_kv: float = param(2.0 / 15.0, "rad/(N.m.s)", "scaling of the D gain before Q_F (k_Q)")
+    scale_kp: float = param(
+        gain_scaling(K_PU), "rad/(N.m)", "scaling of the P gain before Q_F (k_Q), 2/k_pu"
+    )
+    scale_kv: float = param(
+        gain_scaling(K_VU), "rad/(N.m.s)", "scaling of the D gain before Q_F (k_Q), 2/k_vu"
+    )
     membership_width: float = param(
         12.0, "1", "half-width of the 4 triangular membership functions (S_F units)"
     )
@@ -293,14 +338,14 @@ class SofpdParams(LawFields):
             raise ParameterError(
                 f"SofpdParams.default is documented for robot='cicese2'; got robot={robot!r}"
             )
-        scale_e = tuple(round(SF_MAX / a, 2) for a in TABLE3_A)
+        scale_e = error_scaling(TABLE3_A)
         if n != 2:
             scale_e = (scale_e[0],) * n
-        s_de = (6000.0,) * n
+        s_de = (rate_scaling(DQD_MAX, T_PAPER),) * n
         return cls(
             n=n,
-            kp0=(150.0,) * n,
-            kv0=(10.0,) * n,
+            kp0=(K_PL,) * n,
+            kv0=(K_VL,) * n,
             scale_e=scale_e,
             scale_de_i=s_de,
             scale_de_f=s_de,

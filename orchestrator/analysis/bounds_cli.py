@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+import controller_fmu.laws.sofpd as sofpd_law
 from vargain.errors import ConfigurationError, ParameterError
 
 __all__ = ["bound_sinh_main", "bound_sofpd_main"]
@@ -76,10 +77,10 @@ def bound_sofpd_main(argv: list[str] | None = None) -> int:
     src.add_argument(
         "--paper-constants", action="store_true", help="use the paper's section 4.2 constants"
     )
-    p.add_argument("--kpl", type=float, default=150.0)
-    p.add_argument("--kpu", type=float, default=1100.0)
-    p.add_argument("--kvl", type=float, default=10.0)
-    p.add_argument("--kvu", type=float, default=15.0)
+    p.add_argument("--kpl", type=float, default=sofpd_law.K_PL)
+    p.add_argument("--kpu", type=float, default=sofpd_law.K_PU)
+    p.add_argument("--kvl", type=float, default=sofpd_law.K_VL)
+    p.add_argument("--kvu", type=float, default=sofpd_law.K_VU)
     p.add_argument("--r", type=float, default=5e4)
     p.add_argument("--epsilon", type=float, default=0.9999)
     p.add_argument("--alpha", type=float, default=None, help="evaluate this alpha (no search)")
@@ -97,8 +98,14 @@ def bound_sofpd_main(argv: list[str] | None = None) -> int:
         from orchestrator.analysis import sofpd_certificate as cert_mod
         from orchestrator.analysis import sofpd_search as search_mod
 
-        gains = dict(k_pl=args.kpl, k_pu=args.kpu, k_vl=args.kvl, k_vu=args.kvu,
-                     r=args.r, epsilon=args.epsilon)
+        gains = dict(
+            k_pl=args.kpl,
+            k_pu=args.kpu,
+            k_vl=args.kvl,
+            k_vu=args.kvu,
+            r=args.r,
+            epsilon=args.epsilon,
+        )
         if args.robot is None or args.paper_constants:
             source = "paper"
             inp = replace(cert_mod.PAPER_SOFPD_INPUTS, **gains)
@@ -133,11 +140,20 @@ def bound_sofpd_main(argv: list[str] | None = None) -> int:
     else:
         c = cert
         rows += [
-            ("alpha", c.alpha), ("alpha_1 (10)", c.alpha_1), ("alpha_2 (19)", c.alpha_2),
-            ("d1 (12)", c.d1), ("d2 (12)", c.d2), ("k1 (9)", c.k1), ("k2 (9)", c.k2),
-            ("k3 (20)", c.k3), ("b (21)", c.b), ("mu (25)", c.mu),
-            ("sqrt(k1/k2) r (28)", c.mu_limit), ("ultimate bound (29)", c.ultimate_bound),
-            ("(27) alpha < min(alpha_1, alpha_2)", c.cond_27), ("(28) mu < sqrt(k1/k2) r", c.cond_28),
+            ("alpha", c.alpha),
+            ("alpha_1 (10)", c.alpha_1),
+            ("alpha_2 (19)", c.alpha_2),
+            ("d1 (12)", c.d1),
+            ("d2 (12)", c.d2),
+            ("k1 (9)", c.k1),
+            ("k2 (9)", c.k2),
+            ("k3 (20)", c.k3),
+            ("b (21)", c.b),
+            ("mu (25)", c.mu),
+            ("sqrt(k1/k2) r (28)", c.mu_limit),
+            ("ultimate bound (29)", c.ultimate_bound),
+            ("(27) alpha < min(alpha_1, alpha_2)", c.cond_27),
+            ("(28) mu < sqrt(k1/k2) r", c.cond_28),
             ("feasible", c.feasible),
         ]
     if "feasible_alpha_intervals" in out:
@@ -186,8 +202,14 @@ def bound_sinh_main(argv: list[str] | None = None) -> int:
 
         q0 = args.q0[0] if len(args.q0) == 1 else args.q0
         rep = sinh_designed_gains_check(
-            args.shape, robot=args.robot, qd=args.qd, q0=q0, k_pu=args.kpu,
-            fraction=args.fraction, dq_max=args.dq_max, eps0=args.eps0,
+            args.shape,
+            robot=args.robot,
+            qd=args.qd,
+            q0=q0,
+            k_pu=args.kpu,
+            fraction=args.fraction,
+            dq_max=args.dq_max,
+            eps0=args.eps0,
         )
     except (ParameterError, ConfigurationError, ValueError, OSError) as exc:
         return _fail(prog, exc)
@@ -205,9 +227,14 @@ def bound_sinh_main(argv: list[str] | None = None) -> int:
     ]
     rows += [(k, v) for k, v in c.inputs.to_dict().items() if v is not None]
     rows += [
-        ("eps bound of (11)", c.eps_max_11), ("D1 (24)", c.D1), ("D2 (24)", c.D2),
-        ("eps0 bound of (23)", c.eps0_max_23), ("eps0 checked", c.eps0),
-        ("(11) holds", c.cond_11), ("(23) holds", c.cond_23), ("satisfied", c.satisfied),
+        ("eps bound of (11)", c.eps_max_11),
+        ("D1 (24)", c.D1),
+        ("D2 (24)", c.D2),
+        ("eps0 bound of (23)", c.eps0_max_23),
+        ("eps0 checked", c.eps0),
+        ("(11) holds", c.cond_11),
+        ("(23) holds", c.cond_23),
+        ("satisfied", c.satisfied),
         ("error bound (29)", c.error_bound_29),
         ("(29) inside design error range", rep.range_consistent),
     ]

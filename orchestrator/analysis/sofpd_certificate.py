@@ -25,7 +25,6 @@ The search over alpha (section 4.1/4.2: best alpha, feasible intervals, tuning)
 is :mod:`orchestrator.analysis.sofpd_search`.
 """
 
-
 from __future__ import annotations
 
 import math
@@ -34,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from controller_fmu.laws.sofpd import DQD_MAX, K_PL, K_PU, K_VL, K_VU
 from orchestrator.analysis._json import jsonable as _json
 from vargain.validation import check_less, check_positive, check_range
 
@@ -89,9 +89,13 @@ class SofpdBoundInputs:
         object.__setattr__(
             self,
             "epsilon",
-            check_range("epsilon", self.epsilon, 0.0, 1.0, low_inclusive=False, high_inclusive=False),
+            check_range(
+                "epsilon", self.epsilon, 0.0, 1.0, low_inclusive=False, high_inclusive=False
+            ),
         )
-        check_less("lambda_min_M", self.lambda_min_M, "lambda_max_M", self.lambda_max_M * (1 + 1e-15))
+        check_less(
+            "lambda_min_M", self.lambda_min_M, "lambda_max_M", self.lambda_max_M * (1 + 1e-15)
+        )
         check_less("k_pl", self.k_pl, "k_pu", self.k_pu)
         check_less("k_vl", self.k_vl, "k_vu", self.k_vu)
 
@@ -107,12 +111,12 @@ PAPER_SOFPD_INPUTS = SofpdBoundInputs(
     k_g=40.334,
     lambda_min_M=0.102,
     lambda_max_M=2.533,
-    dqd_M=0.3985,
+    dqd_M=DQD_MAX,
     ddqd_M=0.6012,
-    k_pl=150.0,
-    k_pu=1100.0,
-    k_vl=10.0,
-    k_vu=15.0,
+    k_pl=K_PL,
+    k_pu=K_PU,
+    k_vl=K_VL,
+    k_vu=K_VU,
     r=5e4,
     epsilon=0.9999,
 )
@@ -121,10 +125,10 @@ PAPER_SOFPD_INPUTS = SofpdBoundInputs(
 def sofpd_inputs_from_robot(
     robot: str = "cicese2",
     *,
-    k_pl: float = 150.0,
-    k_pu: float = 1100.0,
-    k_vl: float = 10.0,
-    k_vu: float = 15.0,
+    k_pl: float = K_PL,
+    k_pu: float = K_PU,
+    k_vl: float = K_VL,
+    k_vu: float = K_VU,
     r: float = 5e4,
     epsilon: float = 0.9999,
     maxima_definition: str = "sup",

@@ -32,7 +32,6 @@ the true lambda_min or sup ||q̈d|| alone would make r = 5e4 infeasible (see
 ``docs/stability.md``).
 """
 
-
 from __future__ import annotations
 
 import math
@@ -120,7 +119,9 @@ def sofpd_best_alpha(inp: SofpdBoundInputs) -> SofpdCertificate | None:
     k = int(np.argmin(vals))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
     res = minimize_scalar(
-        lambda a: _bound_of_alpha(inp, a), bounds=(lo, hi), method="bounded",
+        lambda a: _bound_of_alpha(inp, a),
+        bounds=(lo, hi),
+        method="bounded",
         options={"xatol": lo * 1e-10},
     )
     best = float(res.x) if res.fun < vals[k] else float(grid[k])
@@ -193,8 +194,11 @@ def sofpd_alpha_for_bound(inp: SofpdBoundInputs, target: float) -> list[float]:
     for i in range(grid.size - 1):
         if np.isfinite(f[i]) and np.isfinite(f[i + 1]) and f[i] * f[i + 1] < 0:
             roots.append(
-                float(brentq(lambda a: _bound_of_alpha(inp, a) - target, grid[i], grid[i + 1],
-                             xtol=1e-18))
+                float(
+                    brentq(
+                        lambda a: _bound_of_alpha(inp, a) - target, grid[i], grid[i + 1], xtol=1e-18
+                    )
+                )
             )
     return roots
 
@@ -272,7 +276,11 @@ def sofpd_tune(
                 "feasible_alpha_intervals": sofpd_feasible_alpha_intervals(sub),
             }
         )
-        if c is not None and c.feasible and (best is None or c.ultimate_bound < best.ultimate_bound):
+        if (
+            c is not None
+            and c.feasible
+            and (best is None or c.ultimate_bound < best.ultimate_bound)
+        ):
             best = c
     feas = np.array([row["feasible"] for row in per_r])
     r_min = math.nan
@@ -288,15 +296,18 @@ def sofpd_tune(
                 return c.ultimate_bound / 10.0**logr - 1.0
 
             try:
-                r_min = float(10.0 ** brentq(g, math.log10(rs[k - 1]), math.log10(rs[k]),
-                                             xtol=1e-10))
+                r_min = float(
+                    10.0 ** brentq(g, math.log10(rs[k - 1]), math.log10(rs[k]), xtol=1e-10)
+                )
             except ValueError:
                 pass
             else:
                 # the bound tends to r_min from above: certify just above it
                 c = sofpd_best_alpha(replace(inp, r=r_min * (1.0 + 1e-7)))
-                if c is not None and c.feasible and (
-                    best is None or c.ultimate_bound < best.ultimate_bound
+                if (
+                    c is not None
+                    and c.feasible
+                    and (best is None or c.ultimate_bound < best.ultimate_bound)
                 ):
                     best = c
     return SofpdTuning(bool(feas.any()), best, r_min, per_r)

@@ -45,6 +45,7 @@ from pydantic import AfterValidator, BeforeValidator, Field, Strict, ValidationI
 from pydantic.dataclasses import dataclass
 
 from orchestrator.studies.experiments import Experiment, experiment_to_dict, load_experiment
+from orchestrator.studies.parameters import complete
 from orchestrator.tomlcheck import (
     RECORD,
     Integer,
@@ -641,14 +642,26 @@ def expand(spec: SweepSpec) -> list[dict[str, Any]]:
         for target, value in values.items():
             comp, _, var = target.partition(".")
             overrides.setdefault(comp, {})[var] = value
-        for run in spec.runs:
+        for run in spec.runs or ():
+            over = copy.deepcopy(overrides)
+            if "controller" in over:  # a varied k_pu carries its derived scale_kp along
+                ctrl = spec.experiment.controller(run)
+                given = {**ctrl.parameters, **over["controller"]}
+                base = complete(ctrl.fmu, dict(ctrl.parameters))
+                over["controller"].update(
+                    {
+                        k: v
+                        for k, v in complete(ctrl.fmu, given).items()
+                        if k not in given and v != base.get(k)
+                    }
+                )
             out.append(
                 {
                     "run_id": f"r{i:0{width}d}-{run}",
                     "point": i,
                     "run": run,
                     "values": dict(values),
-                    "overrides": copy.deepcopy(overrides),
+                    "overrides": over,
                 }
             )
     return out

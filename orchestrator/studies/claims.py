@@ -68,6 +68,7 @@ class Claim:
     tol: Number | tuple[Number, ...] | None = None
     gain: Literal["kp", "kv"] | None = None
     above: Number | None = None
+    bound_of: Name | None = None
     quantifier: Literal["all", "any"] | None = None
     tolerance: Text | None = None
     note: Text | None = None
@@ -77,6 +78,8 @@ class Claim:
     def _rules(self) -> Claim:
         if not self.text:
             object.__setattr__(self, "text", self.kind)
+        if self.kind == "gain_max_above" and (self.above is None) == (self.bound_of is None):
+            raise fail("gain_max_above needs exactly one of 'above' or 'bound_of'", sep=": ")
         if self.kind == "printed_values":
             for key in ("run", "quantity", "printed", "tol"):
                 if getattr(self, key) is None:
@@ -103,7 +106,7 @@ class Claim:
         self, runs: Collection[str], windows: Collection[str], at: tuple[str | int, ...] = ()
     ) -> None:
         """Run and window names must be the experiment's (raises :func:`fail` at ``at``)."""
-        for k in ("a", "b", "run"):
+        for k in ("a", "b", "run", "bound_of"):
             name = getattr(self, k)
             if name is not None and name not in runs:
                 raise fail(f"names unknown controller run {name!r}", at=(*at, k))
@@ -147,7 +150,21 @@ def _fmt(v: Any) -> str:
     return ", ".join(f"{x:.4g}" for x in np.atleast_1d(v))
 
 
-def _evaluate(kind: str, a: dict[str, Any], runs: dict[str, dict[str, Any]]) -> dict[str, Any]:
+def _bounds(exp: Experiment, run: str) -> dict[str, tuple[float, float]]:
+    """``{"kp": (k_pl, k_pu), "kv": (k_vl, k_vu)}`` of a run's controller (empty: no bounds)."""
+    from orchestrator.studies.parameters import run_parameters
+
+    p = run_parameters(exp, run)
+    out = {}
+    for gain, lo, hi in (("kp", "k_pl", "k_pu"), ("kv", "k_vl", "k_vu")):
+        if lo in p and hi in p:
+            out[gain] = (float(p[lo]), float(p[hi]))
+    return out
+
+
+def _evaluate(
+    kind: str, a: dict[str, Any], runs: dict[str, dict[str, Any]], exp: Experiment
+) -> dict[str, Any]:
     """Verdict of one claim: ``ok``, ``detail`` and, where they exist, ``printed``/``value``."""
     printed = value = ""
     if kind == "l2_less":
@@ -205,9 +222,10 @@ def _evaluate(kind: str, a: dict[str, Any], runs: dict[str, dict[str, Any]]) -> 
         m = runs[a["run"]]
         ok = True
         parts = []
+        bounds = _bounds(exp, a["run"])
         for gain in ("kp", "kv"):
-            if gain in a:
-                lo, hi = a[gain]
+            if gain in a or gain in bounds:
+                lo, hi = a.get(gain, bounds.get(gain))
                 rng = m[f"{gain}_range"]
                 inside = all(lo - 1e-9 <= r[0] and r[1] <= hi + 1e-9 for r in rng)
                 ok = ok and inside
@@ -219,10 +237,15 @@ def _evaluate(kind: str, a: dict[str, Any], runs: dict[str, dict[str, Any]]) -> 
         m = runs[a["run"]]
         gain = a.get("gain", "kp")
         highs = [r[1] for r in m[f"{gain}_range"]]
-        ok = any(h > float(a["above"]) for h in highs)
+        if "above" in a:
+            above, source = float(a["above"]), ""
+        else:  # the upper gain bound of another run, read from its parameters
+            above = _bounds(exp, a["bound_of"])[gain][1]
+            source = f", the {gain} upper bound of {a['bound_of']}"
+        ok = any(h > above for h in highs)
         value = _fmt(highs)
-        printed = f"> {a['above']:g} on some joint"
-        detail = f"max {gain} of {a['run']} per joint = {value} (threshold {a['above']:g})"
+        printed = f"> {above:g} on some joint"
+        detail = f"max {gain} of {a['run']} per joint = {value} (threshold {above:g}{source})"
     elif kind in ("max_tau_within", "max_tau_exceeds"):
         limits = np.asarray(a["limits"], dtype=float)
         worst = {r: runs[r]["max_abs_tau"] for r in a["runs"]}
@@ -263,7 +286,7 @@ def check_claims(exp: Experiment, runs: dict[str, dict[str, Any]]) -> list[dict[
     for claim in exp.claims:
         a = claim.args
         try:
-            v = _evaluate(claim.kind, a, runs)
+            v = _evaluate(claim.kind, a, runs, exp)
         except (KeyError, TypeError, ValueError, IndexError) as exc:
             v = {
                 "ok": False,

@@ -38,6 +38,7 @@ from orchestrator.engine.master import (
 from orchestrator.studies.claims import check_claims
 from orchestrator.studies.experiments import Experiment, load_experiment
 from orchestrator.studies.metrics import l2_norm, l2_per_joint, run_metrics, tracking_error
+from orchestrator.studies.parameters import complete
 from vargain.errors import ConfigurationError, OutputError
 
 
@@ -81,7 +82,8 @@ def system_spec(
     assert exp.reference is not None and exp.plant is not None
     ref_params = {**exp.reference.parameters, **overrides.get("reference", {})}
     plant_params = {**exp.plant.parameters, **run.plant_parameters, **overrides.get("plant", {})}
-    ctrl_params = {**run.parameters, **overrides.get("controller", {})}
+    # derived parameters (scale_kp = 2/k_pu, ...) unless set: orchestrator.studies.parameters
+    ctrl_params = complete(run.fmu, {**run.parameters, **overrides.get("controller", {})})
     components = (
         Component("reference", resolve_fmu(exp.reference.fmu, fmu_dir), ref_params),
         Component("plant", resolve_fmu(exp.plant.fmu, fmu_dir), plant_params),

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.studies.claims import _l2_of, _quantity, check_claims
+from orchestrator.studies.claims import _bounds, _l2_of, _quantity, check_claims
 from orchestrator.studies.experiments import ControllerRun, load_experiment
 from orchestrator.studies.runs import run_experiment
 
@@ -47,6 +47,16 @@ def _set_l2(m: dict, window: str, value: float) -> None:
         w = m["l2_windows"][window]
         w["l2"] = value
         w["l2_per_joint"] = [x * k for x in w["l2_per_joint"]]
+
+
+def _args(exp, claim) -> dict:
+    """The claim's arguments with the bounds it reads from the runs' parameters filled in."""
+    a = dict(claim.args)
+    if claim.kind == "gains_within":
+        a = {**_bounds(exp, a["run"]), **a}
+    if claim.kind == "gain_max_above" and "above" not in a:
+        a["above"] = _bounds(exp, a["bound_of"])[a.get("gain", "kp")][1]
+    return a
 
 
 def _perturb(kind: str, a: dict, runs: dict, holds: bool) -> dict:
@@ -135,7 +145,8 @@ def test_every_shipped_claim_flips_on_a_perturbed_result(name, index):
     runs = _recorded(name)
     before = check_claims(one, runs)[0]
     assert "could not be evaluated" not in before["detail"], before
-    after = check_claims(one, _perturb(claim.kind, claim.args, runs, before["reproduced"]))[0]
+    perturbed = _perturb(claim.kind, _args(exp, claim), runs, before["reproduced"])
+    after = check_claims(one, perturbed)[0]
     assert after["reproduced"] is not before["reproduced"], (before, after)
     assert "could not be evaluated" not in after["detail"], after
 
@@ -153,7 +164,7 @@ def test_by_construction_is_reported_as_such_and_still_checked():
     runs = _recorded("sofpd-vs-pd")
     v = check_claims(one, runs)[0]
     assert v["status"] == "holds by construction" and v["reproduced"]
-    v = check_claims(one, _perturb("gains_within", claim.args, runs, True))[0]
+    v = check_claims(one, _perturb("gains_within", _args(exp, claim), runs, True))[0]
     assert v["status"] == "not reproduced"
 
 
