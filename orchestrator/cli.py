@@ -53,6 +53,10 @@ def _cmd_bound(args: argparse.Namespace) -> int:
     from orchestrator import bounds_cli
 
     rest = list(args.rest)
+    if "--experiment" in rest or any(a.startswith("--experiment=") for a in rest):
+        from orchestrator.studies.certificates import bound_experiment_main
+
+        return bound_experiment_main(args.which, rest)
     if args.which == "sofpd":
         return bounds_cli.bound_sofpd_main(rest)
     return bounds_cli.bound_sinh_main(rest)

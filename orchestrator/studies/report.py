@@ -157,6 +157,61 @@ def write_figures_and_report(
     return figs
 
 
+def _fmt(x: Any) -> str:
+    return "—" if x is None else f"{x:.4g}"
+
+
+def certificate_lines(runs: dict[str, dict[str, Any]]) -> list[str]:
+    """The ``## Stability certificates`` section: per run, its conditions and bound vs measured."""
+    certs = {name: m["certificate"] for name, m in runs.items() if m.get("certificate")}
+    if not certs:
+        return []
+    lines = [
+        "",
+        "## Stability certificates",
+        "",
+        "The paper's conditions evaluated on the parameters each run simulated, and its "
+        "bound beside the error the run measured.",
+    ]
+    for name, c in certs.items():
+        verdict = {True: "**all conditions hold**", False: "**a condition fails**"}.get(
+            c.get("holds"), "not evaluated"
+        )
+        lines += ["", f"### `{name}`: {c['theory']}", ""]
+        if c.get("note"):
+            lines.append(f"{c['note']}.")
+            continue
+        if c.get("constants"):
+            lines.append(f"Constants: {c['constants']}.  Verdict: {verdict}.")
+        if c.get("alpha") is not None:
+            lines.append(f"Best alpha of (27): {c['alpha']:.6g}.")
+        lines += ["", "| condition | holds | values |", "|---|---|---|"]
+        for ch in c["checks"]:
+            mark = "yes" if ch["holds"] else "**no**"
+            lines.append(f"| {ch['name']} | {mark} | {ch['detail']} |".replace("||", "‖"))
+        bound, measured = c.get("ultimate_bound"), c.get("measured")
+        lines.append("")
+        if c.get("bound_of"):
+            lines.append(f"Bound on {c['bound_of']}: {_fmt(bound)}.".replace("||", "‖"))
+        if measured:
+            inside = {True: "inside the bound", False: "**outside the bound**"}.get(
+                c.get("inside"), "no bound to compare with"
+            )
+            extra = ""
+            if measured.get("max_error_norm") is not None:
+                extra = f"; of it, max ‖q~‖ = {_fmt(measured['max_error_norm'])} rad"
+            text = f"Measured {measured['quantity']}: {_fmt(measured['value'])}{extra} ({inside})."
+            lines.append(text.replace("||", "‖"))
+        for d in c.get("derived", []):
+            how = "set by the experiment" if d["set"] else "derived"
+            agree = "agrees" if d["agrees"] else "**disagrees**"
+            lines.append(
+                f"- `{d['parameter']}` = {d['value']:.6g} ({how}); {d['rule']} = "
+                f"{d['derived']:.6g}: {agree}."
+            )
+    return lines
+
+
 def _write_report(exp: Any, summary: dict[str, Any], figs: list[str], out: Path) -> None:
     lines = [
         f"# {exp.name}",
@@ -194,6 +249,7 @@ def _write_report(exp: Any, summary: dict[str, Any], figs: list[str], out: Path)
                 if "cartesian_l2" in m
             ),
         ]
+    lines += certificate_lines(summary["runs"])
     lines += ["", "## Paper claims", ""]
     claims = summary.get("claims", [])
     if claims:

@@ -35,6 +35,7 @@ from orchestrator.engine.master import (
     SystemSpec,
     connections_from,
 )
+from orchestrator.studies.certificates import measured_errors, run_certificate
 from orchestrator.studies.claims import check_claims
 from orchestrator.studies.experiments import Experiment, load_experiment
 from orchestrator.studies.metrics import l2_norm, l2_per_joint, run_metrics, tracking_error
@@ -194,6 +195,10 @@ def run_experiment(
             progress.close()
         metrics = run_metrics(exp, result)
         metrics["label"] = run.label
+        if metrics["completed"]:  # the theory of the parameters this run simulated
+            cert = run_certificate(exp, run.name, measured_errors(exp, result), metrics)
+            if cert is not None:
+                metrics["certificate"] = cert
         summary["runs"][run.name] = metrics
         with _writing(out_dir / f"{run.name}.csv", summary):
             write_csv(out_dir / f"{run.name}.csv", exp, result)

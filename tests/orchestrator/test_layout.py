@@ -1,5 +1,6 @@
 """Package layout (docs/architecture.md): the import graph of ``orchestrator.*``
-is acyclic and its dependencies point one way (batch -> studies -> engine;
+is acyclic and its dependencies point one way (batch -> studies -> engine,
+studies -> analysis;
 engine and build import no other orchestrator package; analysis -> robot/law
 cores only); the FMU packages never import host tooling.
 
@@ -169,8 +170,9 @@ def _imports_into(graph: dict[str, set[str]], src: str, prefixes: tuple[str, ...
     }
 
 
-def test_studies_import_neither_batch_nor_analysis(graph: dict[str, set[str]]) -> None:
-    banned = ("orchestrator.batch", "orchestrator.analysis", *SHIMS)
+def test_studies_do_not_import_batch(graph: dict[str, set[str]]) -> None:
+    """Studies build on the engine and use the analysis (each run's certificate), not batch."""
+    banned = ("orchestrator.batch", *SHIMS)
     assert _imports_into(graph, "orchestrator.studies", banned) == set()
 
 

@@ -69,7 +69,9 @@ def _perturb(kind: str, a: dict, runs: dict, holds: bool) -> dict:
         target = want + 2 * tol + 1e-3 if holds else want
         q = a["quantity"]
         if q == "kv_max":
-            r[a["run"]]["kv_range"] = [[lo, float(t)] for (lo, _), t in zip(r[a["run"]]["kv_range"], target, strict=True)]
+            r[a["run"]]["kv_range"] = [
+                [lo, float(t)] for (lo, _), t in zip(r[a["run"]]["kv_range"], target, strict=True)
+            ]
         elif q == "l2_ratio":
             m = r[a["run"]]
             b = np.asarray(_l2_of(r[a["b"]], window, True))
@@ -177,7 +179,9 @@ def _variant(name, runs, claims, stop_time, tmp_path, fmu_dir, **params):
     for run in runs:
         c = exp.controller(run)
         ctrls.append(
-            ControllerRun(c.name, c.fmu, c.label, {**c.parameters, **params.get(run, {})}, c.plant_parameters)
+            ControllerRun(
+                c.name, c.fmu, c.label, {**c.parameters, **params.get(run, {})}, c.plant_parameters
+            )
         )
     picked = tuple(c for c in exp.claims if any(k in c.text for k in claims))
     assert picked, claims
@@ -200,8 +204,13 @@ def _flip(name, runs, claims, stop_time, tmp_path, fmu_dir, wrong):
 def test_torque_claim_selects_the_eq33_reading(tmp_path, fmu_dir):
     """max_tau_within: the rad/s reading of eq. (33) drives the elbow to ~21 N m."""
     right, bad, s = _flip(
-        "regulation", ["pdv", "sinhv"], ["applied torques of PDv and SINHv"], 1.0, tmp_path,
-        fmu_dir, {"pdv": {"kv_speed_unit": "rad/s"}, "sinhv": {"kv_speed_unit": "rad/s"}},
+        "regulation",
+        ["pdv", "sinhv"],
+        ["applied torques of PDv and SINHv"],
+        1.0,
+        tmp_path,
+        fmu_dir,
+        {"pdv": {"kv_speed_unit": "rad/s"}, "sinhv": {"kv_speed_unit": "rad/s"}},
     )
     assert right == [True] and bad == [False]
     assert 20.0 < s["runs"]["pdv"]["max_abs_tau"][2] < 22.0  # 21.2 N m (issue 14)
@@ -212,7 +221,12 @@ def test_torque_claim_selects_the_eq33_reading(tmp_path, fmu_dir):
 def test_printed_initial_gains_flip_with_other_initial_gains(tmp_path, fmu_dir):
     """printed_values: kp0 = Table 6's 190 instead of Table 5's 150."""
     right, bad, _ = _flip(
-        "sofpd-vs-pd", ["sofpd"], ["Table 5 gains k_p"], 0.05, tmp_path, fmu_dir,
+        "sofpd-vs-pd",
+        ["sofpd"],
+        ["Table 5 gains k_p"],
+        0.05,
+        tmp_path,
+        fmu_dir,
         {"sofpd": {"kp0[1]": 190.0, "kp0[2]": 190.0}},
     )
     assert right == [True]
@@ -223,8 +237,13 @@ def test_printed_initial_gains_flip_with_other_initial_gains(tmp_path, fmu_dir):
 def test_much_smaller_flips_when_the_tuner_cannot_raise_the_gains(tmp_path, fmu_dir):
     """l2_ratio_below: SOF-PD with k_pu = 151 (gains pinned at ~150) is no better than PD."""
     right, bad, _ = _flip(
-        "sofpd-vs-pd", ["sofpd", "pd"], ["much smaller than those of the classic PD"], 20.0,
-        tmp_path, fmu_dir, {"sofpd": {"k_pu": 151.0, "scale_kp": 2.0 / 151.0}},
+        "sofpd-vs-pd",
+        ["sofpd", "pd"],
+        ["much smaller than those of the classic PD"],
+        20.0,
+        tmp_path,
+        fmu_dir,
+        {"sofpd": {"k_pu": 151.0, "scale_kp": 2.0 / 151.0}},
     )
     assert right == [True]
 
@@ -234,8 +253,13 @@ def test_much_smaller_flips_when_the_tuner_cannot_raise_the_gains(tmp_path, fmu_
 def test_table7_claims_flip_with_table4_bounds(tmp_path, fmu_dir):
     """l2_less and gain_max_above: the 'Table 7' run given the Table 4 bounds."""
     right, bad, _ = _flip(
-        "sofpd-table7", ["sofpd", "sofpd_t7"], ["than SOF-PD with Table 4", "beyond the Table 4"],
-        20.0, tmp_path, fmu_dir, {"sofpd_t7": {"k_pu": 1100.0, "scale_kp": 2.0 / 1100.0}},
+        "sofpd-table7",
+        ["sofpd", "sofpd_t7"],
+        ["than SOF-PD with Table 4", "beyond the Table 4"],
+        20.0,
+        tmp_path,
+        fmu_dir,
+        {"sofpd_t7": {"k_pu": 1100.0, "scale_kp": 2.0 / 1100.0}},
     )
     assert right == [True, True]
 
@@ -262,7 +286,12 @@ def test_gains_within_flips_with_the_wrong_bounds(tmp_path, fmu_dir):
 def test_torque_exceeds_flips_with_table6_gains(tmp_path, fmu_dir):
     """max_tau_exceeds: the 'PD at the upper bounds' slot given Table 6's gains."""
     right, bad, _ = _flip(
-        "sofpd-vs-pd", ["pd_at_bounds"], ["could not be increased"], 0.5, tmp_path, fmu_dir,
+        "sofpd-vs-pd",
+        ["pd_at_bounds"],
+        ["could not be increased"],
+        0.5,
+        tmp_path,
+        fmu_dir,
         {"pd_at_bounds": {"Kp[1]": 190.0, "Kp[2]": 170.0, "Kv[1]": 10.0, "Kv[2]": 10.0}},
     )
     assert right == [True]
@@ -274,8 +303,13 @@ def test_transient_ranking_flips_with_a_softer_tanh(tmp_path, fmu_dir):
     """l2_largest: not reproduced with the shipped Tanh; a Tanh with half the
     proportional gains is the slowest."""
     right, bad, _ = _flip(
-        "regulation", ["pd", "pid", "tanh", "pdv", "sinhv"], ["Tanh is the slowest"], 2.0,
-        tmp_path, fmu_dir, {"tanh": {"Kp[1]": 17.5, "Kp[2]": 42.5, "Kp[3]": 4.5}},
+        "regulation",
+        ["pd", "pid", "tanh", "pdv", "sinhv"],
+        ["Tanh is the slowest"],
+        2.0,
+        tmp_path,
+        fmu_dir,
+        {"tanh": {"Kp[1]": 17.5, "Kp[2]": 42.5, "Kp[3]": 4.5}},
     )
     assert right == [False]
 
@@ -286,7 +320,12 @@ def test_circle_claim_flips_with_a_stiff_manual_pd(tmp_path, fmu_dir):
     """cartesian_l2_less: a manual PD with ten times the proportional gains of the
     shoulder and elbow (same damping) tracks better than PDv."""
     right, bad, _ = _flip(
-        "circle", ["pd", "pid", "tanh", "pdv"], ["PDv tracks the circle"], 6.0, tmp_path,
-        fmu_dir, {"pd": {"Kp[2]": 1100.0, "Kp[3]": 110.0}},
+        "circle",
+        ["pd", "pid", "tanh", "pdv"],
+        ["PDv tracks the circle"],
+        6.0,
+        tmp_path,
+        fmu_dir,
+        {"pd": {"Kp[2]": 1100.0, "Kp[3]": 110.0}},
     )
     assert right == [True]

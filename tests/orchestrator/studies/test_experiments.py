@@ -169,12 +169,24 @@ def test_regulation_verdicts(tmp_path, fmu_dir):
     s = run_experiment(load_experiment("regulation"), tmp_path, fmu_dir=fmu_dir, plots=False)
     runs = s["runs"]
     assert _statuses(s) == [
-        NR, NR, NR, NR, NR, NR,  # printed initial/final gains and k_v maxima
-        R, R, BC,  # torques: PDv/SINHv, PD/PID, Tanh (by construction)
-        NR, NR,  # per-joint steady-state percentages at printed precision
-        NR, R,  # "much smaller": PDv shoulder 22.5 % > 16.3 %; SINHv below 31.5 %
+        NR,
+        NR,
+        NR,
+        NR,
+        NR,
+        NR,  # printed initial/final gains and k_v maxima
+        R,
+        R,
+        BC,  # torques: PDv/SINHv, PD/PID, Tanh (by construction)
+        NR,
+        NR,  # per-joint steady-state percentages at printed precision
+        NR,
+        R,  # "much smaller": PDv shoulder 22.5 % > 16.3 %; SINHv below 31.5 %
         NR,  # Tanh is not the slowest in the transient with our manual tuning
-        R, R, R, R,  # PID/Tanh better than PD in steady state; PDv/SINHv compete
+        R,
+        R,
+        R,
+        R,  # PID/Tanh better than PD in steady state; PDv/SINHv compete
     ], s["claims"]
     for v in ("pdv", "sinhv"):
         assert max(runs[v]["max_abs_tau"][i] / lim for i, lim in enumerate((50, 150, 15))) <= 1.0
