@@ -4,7 +4,7 @@
    with every joint sliding and one with the first joint stuck (stick–slip path),
    for cicese2 and rotradi3.
 2. Through the master (built FMUs in ``--fmus``): the plant FMU's doStep from
-   ``orchestrator.bench.bench_breakdown`` and the run's RTF, one fresh process per
+   ``orchestrator.benchmarks.harness.bench_breakdown`` and the run's RTF, one fresh process per
    setting (``VARGAIN_NATIVE=0`` / default), alternating.
 
 Usage: ``python benchmarks/bench_plant_core.py [--fmus fmus] [--rounds 3]``.  The
@@ -88,7 +88,7 @@ def micro(repeats: int = 41) -> list[dict[str, object]]:
 _CHILD = r"""
 import json, os, sys
 from pathlib import Path
-from orchestrator import bench
+from orchestrator.benchmarks import harness as bench
 fmus, exp, run = Path(sys.argv[1]), sys.argv[2], sys.argv[3]
 b = bench.bench_breakdown(exp, run, fmus, 5.0)
 r = bench.bench_rtf(exp, run, "sampled", fmus, 3, None)

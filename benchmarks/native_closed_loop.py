@@ -29,8 +29,8 @@ EXPERIMENTS = ("sofpd-vs-pd", "sofpd-table7")
 def _child(fmu_dir: Path, out: Path) -> None:
     """Run every run of :data:`EXPERIMENTS`; save the traces and what ran to ``out``."""
     from orchestrator.engine.master import System
-    from orchestrator.experiments import load_experiment
-    from orchestrator.runner import system_spec
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.runs import system_spec
 
     arrays: dict[str, np.ndarray] = {}
     walls: dict[str, float] = {}

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from orchestrator.bench import _spec, make_cores
+from orchestrator.benchmarks.harness import _spec, make_cores
 from orchestrator.engine.master import System
-from orchestrator.experiments import load_experiment
 from orchestrator.fmu_build import build_all
+from orchestrator.studies.experiments import load_experiment
 from plant_fmu.plant import PlantCore
 
 EXPERIMENTS = ("sofpd-vs-pd", "regulation", "circle", "sofpd-table7")

@@ -36,7 +36,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    from orchestrator.experiments import list_experiments
+    from orchestrator.studies.experiments import list_experiments
 
     for name, description in list_experiments():
         print(f"{name:16s} {description}")
@@ -44,13 +44,13 @@ def _cmd_list(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from orchestrator.runner import run_experiment_cli
+    from orchestrator.studies.runs import run_experiment_cli
 
     return run_experiment_cli(args)
 
 
 def _cmd_bound(args: argparse.Namespace) -> int:
-    from orchestrator import bounds_cli
+    from orchestrator.analysis import bounds_cli
 
     rest = list(args.rest)
     if "--experiment" in rest or any(a.startswith("--experiment=") for a in rest):
@@ -63,7 +63,7 @@ def _cmd_bound(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from orchestrator.sweep import sweep_cli
+    from orchestrator.batch.cli import sweep_cli
 
     return sweep_cli(args)
 
@@ -81,7 +81,7 @@ def _cmd_export_ssp(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from orchestrator.bench import bench_cli
+    from orchestrator.benchmarks.harness import bench_cli
 
     return bench_cli(args)
 

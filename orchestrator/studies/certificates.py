@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from orchestrator.studies.parameters import derivation_checks, law_of, run_parameters
+from vargain.errors import ParameterError
 
 if TYPE_CHECKING:
     from orchestrator.engine.master import SimulationResult
@@ -247,9 +248,24 @@ def run_certificate(
     law = law_of(c.fmu)
     if law is None or law[0] not in ("sofpd", "pdv", "sinhv"):
         return None
+    try:
+        return _certificate(exp, run, law[0], trace, metrics, constants)
+    except (ParameterError, ValueError, KeyError, ArithmeticError) as exc:
+        return {"theory": law[0], "holds": None, "checks": [], "note": f"not evaluated: {exc}"}
+
+
+def _certificate(
+    exp: Experiment,
+    run: str,
+    law: str,
+    trace: dict[str, Any] | None,
+    metrics: dict[str, Any] | None,
+    constants: str,
+) -> dict[str, Any]:
+    c = exp.controller(run)
     p = run_parameters(exp, run)
     metrics = metrics or {}
-    if law[0] == "sofpd":
+    if law == "sofpd":
         if exp.reference is None or "table3" not in exp.reference.fmu:
             return {
                 "theory": "SOF-PD, Proposition 3.1 (seed 000)",
@@ -259,7 +275,7 @@ def run_certificate(
             }
         out = _sofpd(exp, p, trace, metrics, constants)
     else:
-        out = _sinh(exp, law[0], p, trace, metrics)
+        out = _sinh(exp, law, p, trace, metrics)
     out["derived"] = derivation_checks(c.fmu, dict(c.parameters))
     return out
 

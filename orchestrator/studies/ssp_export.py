@@ -25,7 +25,7 @@ def export_ssp(
     Parameters
     ----------
     exp : Experiment
-        A loaded experiment (:func:`orchestrator.experiments.load_experiment`).
+        A loaded experiment (:func:`orchestrator.studies.experiments.load_experiment`).
     run_name : str
         Which controller run (``exp.run_names()``).
     out_file : path

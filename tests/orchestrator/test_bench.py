@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from orchestrator.bench import bench_boundary, bench_bridge_floor, format_table
+from orchestrator.benchmarks.harness import bench_boundary, bench_bridge_floor, format_table
 
 
 @pytest.mark.fmu

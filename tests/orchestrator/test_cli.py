@@ -114,7 +114,7 @@ def test_run_into_unwritable_folder_is_a_clear_error(tmp_path, fmu_dir, capsys):
 def _variant(tmp_path, mutate):
     import tomli_w
 
-    from orchestrator.experiments import experiment_to_dict, load_experiment
+    from orchestrator.studies.experiments import experiment_to_dict, load_experiment
 
     data = experiment_to_dict(load_experiment("sofpd-vs-pd"))
     data["stop_time"] = 0.05

@@ -27,21 +27,9 @@ ENGINE = {
     "orchestrator.engine.progress",
 }
 BUILD = {"orchestrator.fmu_build", "orchestrator.fmu_build.fmus", "orchestrator.fmu_build.native"}
-#: Re-export modules kept at the old paths; the new packages must not use them.
-SHIMS = {
-    "orchestrator.experiments",
-    "orchestrator.runner",
-    "orchestrator.metrics",
-    "orchestrator.report",
-    "orchestrator.sweep",
-    "orchestrator.bounds",
-    "orchestrator.robot_constants",
-    "orchestrator.bounds_cli",
-    "orchestrator.master",
-    "orchestrator.ssp",
-    "orchestrator.interop",
-}
-PHASE2_BACK_EDGES: set[tuple[str, str]] = set()  # none left
+#: The only modules at the top of ``orchestrator/``: the command and the record formatter
+#: (every other module lives in its package; no re-export modules at old paths).
+TOP_LEVEL = {"orchestrator", "orchestrator.cli", "orchestrator.tomlcheck"}
 FMU_PACKAGES = ("vargain", "robot_models", "plant_fmu", "controller_fmu", "reference_fmu")
 FMU_PACKAGE_HOST_TOOLING: set[str] = set()
 
@@ -114,10 +102,6 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
     return None
 
 
-def _without(graph: dict[str, set[str]], edges: set[tuple[str, str]]) -> dict[str, set[str]]:
-    return {a: {b for b in bs if (a, b) not in edges} for a, bs in graph.items()}
-
-
 @pytest.fixture(scope="module")
 def graph() -> dict[str, set[str]]:
     return import_graph()
@@ -130,7 +114,7 @@ def test_the_graph_sees_the_packages(graph: dict[str, set[str]]) -> None:
 
 
 def test_no_import_cycles(graph: dict[str, set[str]]) -> None:
-    assert find_cycle(_without(graph, PHASE2_BACK_EDGES)) is None
+    assert find_cycle(graph) is None
 
 
 @pytest.mark.parametrize("layer", ["engine", "build"])
@@ -151,10 +135,11 @@ def test_engine_and_build_import_no_other_orchestrator_package(
 def test_the_cycle_check_catches_runner_and_report_importing_each_other(
     graph: dict[str, set[str]],
 ) -> None:
-    # report taking TAU_MAX/tracking_error from the runner again (as before
-    # issue 16): runs -> report (lazy) and report -> runner -> runs
-    g = _without(graph, PHASE2_BACK_EDGES)
-    g["orchestrator.studies.report"] = g["orchestrator.studies.report"] | {"orchestrator.runner"}
+    # report taking tracking_error from the runs module: runs -> report (lazy), report -> runs
+    g = dict(graph)
+    g["orchestrator.studies.report"] = g["orchestrator.studies.report"] | {
+        "orchestrator.studies.runs"
+    }
     cycle = find_cycle(g)
     assert cycle is not None
     assert {"orchestrator.studies.report", "orchestrator.studies.runs"} <= set(cycle)
@@ -172,19 +157,19 @@ def _imports_into(graph: dict[str, set[str]], src: str, prefixes: tuple[str, ...
 
 def test_studies_do_not_import_batch(graph: dict[str, set[str]]) -> None:
     """Studies build on the engine and use the analysis (each run's certificate), not batch."""
-    banned = ("orchestrator.batch", *SHIMS)
+    banned = ("orchestrator.batch", "orchestrator.benchmarks")
     assert _imports_into(graph, "orchestrator.studies", banned) == set()
 
 
 def test_batch_does_not_import_analysis(graph: dict[str, set[str]]) -> None:
-    banned = ("orchestrator.analysis", *SHIMS)
+    banned = ("orchestrator.analysis", "orchestrator.benchmarks")
     assert _imports_into(graph, "orchestrator.batch", banned) == set()
 
 
 def test_tuning_builds_on_batch_and_imports_no_old_path_or_analysis(
     graph: dict[str, set[str]],
 ) -> None:
-    banned = ("orchestrator.analysis", *SHIMS)
+    banned = ("orchestrator.analysis", "orchestrator.benchmarks")
     assert _imports_into(graph, "orchestrator.tuning", banned) == set()
 
 
@@ -196,6 +181,14 @@ def test_analysis_imports_only_itself(graph: dict[str, set[str]]) -> None:
 
 def test_the_shared_toml_checks_import_no_orchestrator_module(graph: dict[str, set[str]]) -> None:
     assert graph["orchestrator.tomlcheck"] == set()
+
+
+def test_the_top_of_orchestrator_holds_only_the_command_and_the_formatter(
+    graph: dict[str, set[str]],
+) -> None:
+    top = {m for m in graph if m.count(".") <= 1 and not (ROOT / m.replace(".", "/")).is_dir()}
+    top |= {"orchestrator"} & set(graph)
+    assert top == TOP_LEVEL
 
 
 def test_fmu_packages_never_import_host_tooling() -> None:

@@ -210,8 +210,8 @@ _CLOSED_LOOP = r"""
 import sys
 from pathlib import Path
 import numpy as np
-from orchestrator.experiments import load_experiment
-from orchestrator.runner import system_spec
+from orchestrator.studies.experiments import load_experiment
+from orchestrator.studies.runs import system_spec
 from orchestrator.engine.master import simulate
 from plant_fmu import native_core
 out = {}

@@ -73,7 +73,7 @@ def test_exported_ssp_runs_in_fmpy_simulate_ssp_with_defaults(fmu_dir, tmp_path)
     import numpy as np
     from fmpy.ssp.simulation import simulate_ssp
 
-    from orchestrator.experiments import load_experiment
+    from orchestrator.studies.experiments import load_experiment
     from orchestrator.studies.ssp_export import export_ssp
 
     ssp = export_ssp(load_experiment("sofpd-vs-pd"), "sofpd", tmp_path / "s.ssp", fmu_dir)

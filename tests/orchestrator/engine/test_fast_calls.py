@@ -211,7 +211,7 @@ def test_record_only_outputs_are_read_at_recorded_points_only(c_fmu):
 
 @pytest.mark.fmu
 def test_pythonfmu_fmus_are_called_with_the_gil_held(fmu_dir):
-    from orchestrator.bench import _spec
+    from orchestrator.benchmarks.harness import _spec
 
     _, spec = _spec("sofpd-vs-pd", "sofpd", fmu_dir)
     with System(spec) as system:

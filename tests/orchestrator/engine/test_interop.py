@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator import interop
+from orchestrator.engine import interop
 from orchestrator.engine.master import simulate
 from orchestrator.studies.experiments import ComponentSpec, load_experiment
 from orchestrator.studies.runs import system_spec

@@ -194,8 +194,8 @@ def test_c_host_gets_fmi2error_and_the_reason_without_debug_logging(
 _PY_HOST = r"""
 import sys
 from pathlib import Path
-from orchestrator.experiments import load_experiment
-from orchestrator.runner import system_spec
+from orchestrator.studies.experiments import load_experiment
+from orchestrator.studies.runs import system_spec
 from orchestrator.engine.master import simulate
 spec = system_spec(load_experiment("sofpd-vs-pd"), "sofpd", Path(sys.argv[1]))
 r = simulate(spec, stop_time=0.05)

@@ -41,8 +41,8 @@ CASES = (("sofpd-vs-pd", "sofpd"), ("regulation", "sinhv"))
 
 # ---------------------------------------------------------------------- helpers
 def _spec(exp_name: str, run: str, fmu_dir: Path, mode: str | None = None) -> Any:
-    from orchestrator.experiments import load_experiment
-    from orchestrator.runner import system_spec
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.runs import system_spec
 
     exp = load_experiment(exp_name)
     return exp, system_spec(exp, run, fmu_dir, mode=mode)
@@ -382,7 +382,7 @@ import json, sys, time
 from pathlib import Path
 from libcosimpy.CosimExecution import CosimExecution
 from libcosimpy.CosimSlave import CosimLocalSlave
-from orchestrator.bench import _spec
+from orchestrator.benchmarks.harness import _spec
 exp_name, run, fmu_dir, stop, repeats = sys.argv[1:6]
 stop = float(stop)
 exp, spec = _spec(exp_name, run, Path(fmu_dir), "jacobi")
@@ -551,7 +551,7 @@ def bench_bridge_floor(calls: int = 20000) -> dict[str, Any]:
     a process that has not loaded one.
     """
     code = (
-        "import json, sys; from orchestrator.bench import _bridge_floor_child; "
+        "import json, sys; from orchestrator.benchmarks.harness import _bridge_floor_child; "
         "print(json.dumps(_bridge_floor_child(int(sys.argv[1]))))"
     )
     proc = subprocess.run(
