@@ -12,10 +12,10 @@ from __future__ import annotations
 import dataclasses
 import typing
 from collections.abc import Collection
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
-from pydantic import model_validator
+from pydantic import AfterValidator, model_validator
 from pydantic.dataclasses import dataclass
 
 from orchestrator.tomlcheck import RECORD, Bool, Name, Number, Text, fail
@@ -43,6 +43,16 @@ CLAIM_KINDS: tuple[str, ...] = typing.get_args(Kind)
 PRINTED_QUANTITIES: tuple[str, ...] = typing.get_args(Quantity)
 
 
+def _tolerance(v: Any) -> Any:
+    """``tol``: a number >= 0 or a list of them (one per printed value)."""
+    items = v if isinstance(v, (list, tuple)) else [v]
+    if v is not None and not all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and x >= 0 for x in items
+    ):
+        raise fail(f"must be a number >= 0 or a list of them; got {v!r}")
+    return tuple(float(x) for x in v) if isinstance(v, (list, tuple)) else v
+
+
 @dataclass(frozen=True, config=RECORD)
 class Claim:
     """A paper claim checked against ``summary.json`` (one ``[[claims]]`` table).
@@ -65,7 +75,7 @@ class Claim:
     per_joint: Bool | None = None
     quantity: Quantity | None = None
     printed: tuple[Number, ...] | None = None
-    tol: Number | tuple[Number, ...] | None = None
+    tol: Annotated[Any, AfterValidator(_tolerance)] = None
     gain: Literal["kp", "kv"] | None = None
     above: Number | None = None
     bound_of: Name | None = None
@@ -86,9 +96,6 @@ class Claim:
                     raise fail(f"printed_values needs {key!r}", sep=": ")
             if self.quantity == "l2_ratio" and self.b is None:
                 raise fail("quantity 'l2_ratio' needs 'b'", sep=": ")
-            tols = self.tol if isinstance(self.tol, tuple) else (self.tol,)
-            if any(x < 0 for x in tols):  # type: ignore[operator]
-                raise fail("must be a number >= 0 or a list of them", at=("tol",))
             if isinstance(self.tol, tuple) and len(self.tol) != len(self.printed or ()):
                 raise fail("must have as many entries as printed", at=("tol",))
         return self

@@ -67,6 +67,17 @@ def test_bound_json(capsys):
         assert key in text
 
 
+def test_bound_sofpd_of_an_experiments_run(capsys):
+    argv = ["bound", "sofpd", "--experiment", "sofpd-table7", "--run", "sofpd_t7"]
+    assert main([*argv, "--paper-constants"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("## Stability certificates")
+    assert "### `sofpd_t7`: SOF-PD, Proposition 3.1 (seed 000)" in out
+    assert "k_p in [150, 3500] N m/rad" in out and "(28) mu < sqrt(k1/k2) r" in out
+    assert main(["bound", "sofpd", "--experiment", "nope"]) == 2
+    assert "unknown experiment 'nope'" in capsys.readouterr().err
+
+
 @pytest.mark.fmu
 def test_run_writes_results(tmp_path, fmu_dir):
     out = tmp_path / "res"
