@@ -70,12 +70,14 @@ def tracking_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
 
 def cartesian_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
     """Tip position error in the shoulder/elbow plane (m), shape (N+1, 2)."""
+    from orchestrator.studies.robots import link_lengths
     from reference_fmu.references import planar_fk
 
     qd = result.signal("reference", "qd", exp.n)
     q = result.signal("plant", "q", exp.n)
-    pd = np.array([planar_fk(a[1], a[2]) for a in qd])
-    pa = np.array([planar_fk(a[1], a[2]) for a in q])
+    l1, l2 = link_lengths(exp.robot)
+    pd = np.array([planar_fk(a[1], a[2], l1, l2) for a in qd])
+    pa = np.array([planar_fk(a[1], a[2], l1, l2) for a in q])
     return pd - pa
 
 

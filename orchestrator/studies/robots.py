@@ -1,6 +1,6 @@
 """The robot facts a study needs, read from the robot models (one source).
 
-Robot names, joint counts and torque limits come from ``robot_models.model`` (the
+Robot names, joint counts, torque limits and link lengths come from ``robot_models.model`` (the
 URDF files the plant FMUs ship), never from a table kept here.  The robot
 module (which imports pinocchio) is loaded on first use, so loading an
 experiment list stays cheap.
@@ -32,3 +32,12 @@ def torque_limits(robot: str) -> tuple[float, ...]:
     from robot_models.model import load_robot
 
     return tuple(float(x) for x in load_robot(robot).tau_max)
+
+
+@functools.cache
+def link_lengths(robot: str) -> tuple[float, float]:
+    """Lengths (m) of the shoulder and elbow links of ``robot``'s vertical plane, from its URDF."""
+    from robot_models.model import load_robot
+
+    l1, l2 = load_robot(robot).link_lengths
+    return float(l1), float(l2)

@@ -13,7 +13,8 @@ from orchestrator.batch.spec import expand, sweep_from_dict
 from orchestrator.studies.claims import check_claims
 from orchestrator.studies.experiments import load_experiment
 from orchestrator.studies.parameters import complete, derivation_checks, law_of, run_parameters
-from reference_fmu.references import Table3Params, Table3Trajectory
+from orchestrator.studies.robots import link_lengths
+from reference_fmu.references import CircleParams, Table3Params, Table3Trajectory
 
 
 def test_the_default_scalings_are_the_documented_formulas_unrounded() -> None:
@@ -93,3 +94,11 @@ def test_gain_max_above_reads_the_other_runs_bound() -> None:
         assert (
             v["reproduced"] is ok and "threshold 1100, the kp upper bound of sofpd" in v["detail"]
         )
+
+
+def test_the_circle_references_link_lengths_are_the_urdfs() -> None:
+    """The reference FMU cannot read the URDF (its closure excludes robot_models):
+    its default link lengths must be those of the robot the circle runs on."""
+    exp = load_experiment("circle")
+    p = CircleParams()
+    assert (p.l1, p.l2) == link_lengths(exp.robot) == link_lengths("cicese2")
