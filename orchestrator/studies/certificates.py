@@ -319,11 +319,13 @@ def bound_experiment_main(which: str, argv: list[str]) -> int:
         exp = load_experiment(args.experiment)
         names = [args.run] if args.run else exp.run_names()
         runs: dict[str, Any] = {}
+        done: dict[str, Any] = {}
         if args.results:
             summary_path = Path(args.results) / "summary.json"
             if not summary_path.is_file():
                 raise ConfigurationError(f"{summary_path} does not exist (run `vargain run` first)")
-            runs = json.loads(summary_path.read_text())["runs"]
+            summary = json.loads(summary_path.read_text())
+            runs, done = summary["runs"], summary.get("certificates", {})
         out = {}
         for name in names:
             law = law_of(exp.controller(name).fmu)
@@ -331,7 +333,7 @@ def bound_experiment_main(which: str, argv: list[str]) -> int:
                 if args.run:
                     raise ConfigurationError(f"run {name!r} of {exp.name} is not a SOF-PD run")
                 continue
-            measured = runs.get(name, {}).get("certificate", {})
+            measured = done.get(name, {})
             cert = run_certificate(
                 exp,
                 name,
@@ -352,5 +354,5 @@ def bound_experiment_main(which: str, argv: list[str]) -> int:
     if args.json:
         print(json.dumps(out, indent=2))
     else:
-        print("\n".join(certificate_lines({k: {"certificate": v} for k, v in out.items()})).strip())
+        print("\n".join(certificate_lines(out)).strip())
     return 0

@@ -163,9 +163,8 @@ def _fmt(x: Any) -> str:
     return "—" if x is None else f"{x:.4g}"
 
 
-def certificate_lines(runs: dict[str, dict[str, Any]]) -> list[str]:
+def certificate_lines(certs: dict[str, dict[str, Any]]) -> list[str]:
     """The ``## Stability certificates`` section: per run, its conditions and bound vs measured."""
-    certs = {name: m["certificate"] for name, m in runs.items() if m.get("certificate")}
     if not certs:
         return []
     lines = [
@@ -251,7 +250,7 @@ def _write_report(exp: Any, summary: dict[str, Any], figs: list[str], out: Path)
                 if "cartesian_l2" in m
             ),
         ]
-    lines += certificate_lines(summary["runs"])
+    lines += certificate_lines(summary.get("certificates", {}))
     lines += ["", "## Paper claims", ""]
     claims = summary.get("claims", [])
     if claims:

@@ -198,7 +198,7 @@ def run_experiment(
         if metrics["completed"]:  # the theory of the parameters this run simulated
             cert = run_certificate(exp, run.name, measured_errors(exp, result), metrics)
             if cert is not None:
-                metrics["certificate"] = cert
+                summary.setdefault("certificates", {})[run.name] = cert
         summary["runs"][run.name] = metrics
         with _writing(out_dir / f"{run.name}.csv", summary):
             write_csv(out_dir / f"{run.name}.csv", exp, result)

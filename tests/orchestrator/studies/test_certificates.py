@@ -51,7 +51,7 @@ def test_a_bound_that_breaks_an_assumption_is_reported_as_failing() -> None:
     c = run_certificate(exp, "sofpd_t7", _trace(0.01), constants="paper")
     (kvl,) = [ch for ch in c["checks"] if ch["name"].startswith("k_vl > d2")]
     assert kvl["holds"] is False and c["holds"] is False and c["ultimate_bound"] is None
-    text = "\n".join(certificate_lines({"sofpd_t7": {"certificate": c}}))
+    text = "\n".join(certificate_lines({"sofpd_t7": c}))
     assert "Verdict: **a condition fails**" in text
     assert (
         "| k_vl > d2 = k_c ‖dqd‖_M (alpha_2 of (19) > 0) | **no** | k_vl = 0.1, d2 = 0.133896 |"
@@ -83,7 +83,7 @@ def test_vargain_run_reports_the_failing_assumption(tmp_path, fmu_dir) -> None:
     exp = _with_params(load_experiment("sofpd-table7"), "sofpd_t7", k_vl=0.05)
     exp = dataclasses.replace(exp, controllers=(exp.controller("sofpd_t7"),), claims=())
     s = run_experiment(exp, tmp_path, fmu_dir=fmu_dir, stop_time=2.5, plots=True)
-    cert = s["runs"]["sofpd_t7"]["certificate"]
+    cert = s["certificates"]["sofpd_t7"]
     assert cert["holds"] is False and cert["measured"]["value"] > 0
     report = (tmp_path / "report.md").read_text()
     assert "### `sofpd_t7`: SOF-PD, Proposition 3.1 (seed 000)" in report
