@@ -1,7 +1,11 @@
 """Studies: experiments, controller runs, metrics, paper claims and reports.
 
 * :mod:`~orchestrator.studies.experiments` -- experiment TOML files validated
-  into frozen records (``load_experiment``, ``experiment_from_dict``, ...);
+  into frozen pydantic records (``load_experiment``, ``experiment_from_dict``, ...);
+* :mod:`~orchestrator.studies.parameters` -- a run's parameters as its FMU sees
+  them: set, derived (``scale_kp = 2/k_pu``) or default (``run_parameters``);
+* :mod:`~orchestrator.studies.certificates` -- the stability certificate of a
+  run's parameters beside its measured error (``run_certificate``);
 * :mod:`~orchestrator.studies.claims` -- claim kinds, their load-time checks
   and verdicts (``check_claims``);
 * :mod:`~orchestrator.studies.metrics` -- L2 norms, tracking errors and the
@@ -13,7 +17,7 @@
 * :mod:`~orchestrator.studies.report` -- figures and ``report.md``.
 
 May import: the engine (``orchestrator.engine.master``, ``.ssp``, ``.progress``),
-``orchestrator.tomlcheck``, ``vargain`` and the robot/reference cores
-(``robot_models.model``, ``reference_fmu.references``).  Must not import
-``orchestrator.batch`` or ``orchestrator.analysis``.
+``orchestrator.tomlcheck``, ``orchestrator.analysis`` (the certificates),
+``vargain`` and the robot/law/reference cores.  Must not import
+``orchestrator.batch``.
 """
