@@ -33,7 +33,6 @@ No FMI code lives here.
 from __future__ import annotations
 
 import functools
-import math
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from pathlib import Path
@@ -380,66 +379,6 @@ class RobotModel:
         if self.n == 2:
             return np.array([p[0], p[2]])
         return np.array(p)
-
-    def inverse_kinematics_planar(
-        self, x: float | np.ndarray, z: float | np.ndarray, elbow: str = "down"
-    ) -> np.ndarray:
-        """Analytic inverse kinematics of the shoulder/elbow pair in its vertical plane.
-
-        Coordinates are measured from the shoulder axis: ``x`` along the arm's plane
-        direction, ``z`` vertical (``z < 0`` below the shoulder).  Solves
-        ``x = l1 sin a + l2 sin(a + b)``, ``z = -l1 cos a - l2 cos(a + b)`` where ``a``
-        is the shoulder angle from the downward vertical and ``b`` the elbow angle
-        relative to link 1 (``(q2, q3)`` of rotradi3, ``(q1, q2)`` of cicese2).
-
-        Parameters
-        ----------
-        x, z : float or numpy.ndarray
-            Tip coordinates, m (arrays are broadcast together).
-        elbow : {"down", "up"}
-            Branch. ``"down"`` gives ``b`` in ``[0, pi]``: for targets with ``x > 0`` the
-            elbow lies below the shoulder–tip line; ``"up"`` gives ``b`` in ``[-pi, 0]``.
-
-        Returns
-        -------
-        numpy.ndarray, shape (2,) or (2, ...)
-            ``(a, b)`` in rad, ``a`` in ``(-pi, pi]``.
-
-        Raises
-        ------
-        ParameterError
-            If ``elbow`` is not ``"down"``/``"up"``, a coordinate is not finite, or a
-            target is out of reach (``|l1 - l2| <= r <= l1 + l2`` with
-            ``r = sqrt(x² + z²)``).
-        """
-        if elbow not in ("down", "up"):
-            raise ParameterError(f"elbow must be one of 'down', 'up'; got elbow={elbow!r}")
-        xa = np.asarray(x, dtype=float)
-        za = np.asarray(z, dtype=float)
-        if not (np.all(np.isfinite(xa)) and np.all(np.isfinite(za))):
-            raise ParameterError(f"x and z must be finite; got x={x!r}, z={z!r}")
-        l1, l2 = self.link_lengths
-        r2 = xa * xa + za * za
-        c3 = (r2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-        tol = 1e-12
-        if np.any(np.abs(c3) > 1.0 + tol):
-            r = np.sqrt(r2)
-            bad = np.argmax(np.abs(c3).ravel())
-            raise ParameterError(
-                f"target must satisfy {abs(l1 - l2):g} <= sqrt(x**2 + z**2) <= {l1 + l2:g}; "
-                f"got x={xa.ravel()[bad]:g}, z={za.ravel()[bad]:g} "
-                f"(r={r.ravel()[bad]:g})"
-            )
-        c3 = np.clip(c3, -1.0, 1.0)
-        b = np.arccos(c3)
-        if elbow == "up":
-            b = -b
-        # With w = -z (downward) the pair is a standard planar 2R arm whose angles are
-        # measured from the w axis towards the x axis.
-        a = np.arctan2(xa, -za) - np.arctan2(l2 * np.sin(b), l1 + l2 * np.cos(b))
-        a = np.where(a <= -math.pi, a + 2.0 * math.pi, a)
-        a = np.where(a > math.pi, a - 2.0 * math.pi, a)
-        return np.array([a, b])
 
 
 def load_robot(name: str, *, payload: float = 0.0, friction_scale: float = 1.0) -> RobotModel:

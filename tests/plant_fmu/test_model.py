@@ -134,40 +134,6 @@ def test_rotradi3_attributes_from_urdf(rotradi3):
     np.testing.assert_array_equal(rotradi3.coulomb, o.FC3)
 
 
-@pytest.mark.parametrize("elbow", ["down", "up"])
-def test_inverse_kinematics_planar_circle(rotradi3, elbow):
-    # SINH paper section 7: circle of radius 0.2 m centred at (0.3, -0.3) m
-    s = np.linspace(0.0, 2 * np.pi, 73)
-    x, z = 0.3 + 0.2 * np.cos(s), -0.3 + 0.2 * np.sin(s)
-    qa, qb = rotradi3.inverse_kinematics_planar(x, z, elbow=elbow)
-    assert np.all(qb >= 0) if elbow == "down" else np.all(qb <= 0)
-    for i in range(s.size):
-        q = np.array([0.7, qa[i], qb[i]])
-        np.testing.assert_allclose(o.tip(q[1:]), [x[i], z[i]], atol=1e-12)
-        p = rotradi3.tip_position(q)
-        np.testing.assert_allclose(np.hypot(p[0], p[1]), x[i], atol=1e-12)
-        np.testing.assert_allclose(p[2] - o.BASE_HEIGHT, z[i], atol=1e-12)
-
-
-def test_inverse_kinematics_elbow_geometry(rotradi3):
-    # for x > 0 "down" puts the elbow below the shoulder-tip line, "up" above it
-    x, z = 0.3, -0.3
-    for elbow, sign in (("down", -1.0), ("up", 1.0)):
-        qa, _ = rotradi3.inverse_kinematics_planar(x, z, elbow=elbow)
-        ex, ez = o.L1 * np.sin(qa), -o.L1 * np.cos(qa)
-        # z of the line shoulder->(x, z) at ex, compared with the elbow height
-        assert sign * (ez - z / x * ex) > 0
-
-
-def test_inverse_kinematics_errors(rotradi3):
-    with pytest.raises(ParameterError, match=r"sqrt\(x\*\*2 \+ z\*\*2\) <= 0\.9; got x=1"):
-        rotradi3.inverse_kinematics_planar(1.0, 0.0)
-    with pytest.raises(ParameterError, match="elbow must be one of 'down', 'up'; got elbow='x'"):
-        rotradi3.inverse_kinematics_planar(0.3, -0.3, elbow="x")
-    with pytest.raises(ParameterError, match="must be finite"):
-        rotradi3.inverse_kinematics_planar(np.nan, -0.3)
-
-
 # ---------------------------------------------------------------------- payload
 @pytest.mark.parametrize("payload", [0.5, 2.0, 7.3])
 def test_payload_changes_gravity_by_tip_lever(payload):

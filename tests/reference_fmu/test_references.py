@@ -284,3 +284,20 @@ def test_table3_evaluate_equals_position_velocity_acceleration_to_the_bit():
         assert np.array_equal(qd, traj.position(t))
         assert np.array_equal(dqd, traj.velocity(t))
         assert np.array_equal(ddqd, traj.acceleration(t))
+
+
+@pytest.mark.parametrize("elbow", ["down", "up"])
+def test_planar_ik_with_the_urdf_links_reaches_the_pinocchio_tip(elbow: str) -> None:
+    """The one planar IK (the reference FMU's) against pinocchio's forward kinematics
+    of rotradi3 (SINH paper section 7 circle: radius 0.2 m, centre (0.3, -0.3) m)."""
+    from robot_models.model import load_robot
+
+    robot = load_robot("rotradi3")
+    l1, l2 = robot.link_lengths
+    rest = robot.tip_position(np.zeros(3))  # arm hanging down: tip at (0, -(l1 + l2))
+    for s in np.linspace(0.0, 2 * np.pi, 37):
+        x, z = 0.3 + 0.2 * np.cos(s), -0.3 + 0.2 * np.sin(s)
+        q2, q3 = planar_ik(x, z, l1, l2, elbow=elbow)  # type: ignore[arg-type]
+        assert (q3 >= 0) if elbow == "down" else (q3 <= 0)
+        p = robot.tip_position(np.array([0.0, q2, q3])) - rest
+        np.testing.assert_allclose([p[0], p[2]], [x, z + l1 + l2], atol=1e-12)
