@@ -35,9 +35,11 @@ from orchestrator.engine.master import (
     SystemSpec,
     connections_from,
 )
+from orchestrator.studies.certificates import measured_errors, run_certificate
 from orchestrator.studies.claims import check_claims
 from orchestrator.studies.experiments import Experiment, load_experiment
 from orchestrator.studies.metrics import l2_norm, l2_per_joint, run_metrics, tracking_error
+from orchestrator.studies.parameters import complete
 from vargain.errors import ConfigurationError, OutputError
 
 
@@ -81,7 +83,8 @@ def system_spec(
     assert exp.reference is not None and exp.plant is not None
     ref_params = {**exp.reference.parameters, **overrides.get("reference", {})}
     plant_params = {**exp.plant.parameters, **run.plant_parameters, **overrides.get("plant", {})}
-    ctrl_params = {**run.parameters, **overrides.get("controller", {})}
+    # derived parameters (scale_kp = 2/k_pu, ...) unless set: orchestrator.studies.parameters
+    ctrl_params = complete(run.fmu, {**run.parameters, **overrides.get("controller", {})})
     components = (
         Component("reference", resolve_fmu(exp.reference.fmu, fmu_dir), ref_params),
         Component("plant", resolve_fmu(exp.plant.fmu, fmu_dir), plant_params),
@@ -192,6 +195,10 @@ def run_experiment(
             progress.close()
         metrics = run_metrics(exp, result)
         metrics["label"] = run.label
+        if metrics["completed"]:  # the theory of the parameters this run simulated
+            cert = run_certificate(exp, run.name, measured_errors(exp, result), metrics)
+            if cert is not None:
+                summary.setdefault("certificates", {})[run.name] = cert
         summary["runs"][run.name] = metrics
         with _writing(out_dir / f"{run.name}.csv", summary):
             write_csv(out_dir / f"{run.name}.csv", exp, result)
