@@ -57,8 +57,12 @@ the sup norm is ``0.6931``).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -378,10 +382,46 @@ def compute_robot_constants(
 _CACHE: dict[str, RobotConstants] = {}
 
 
+def _disk_cache_path(name: str) -> Path:
+    """Where the constants of robot ``name`` are kept between processes.
+
+    The file name carries a digest of everything the numbers depend on (the
+    robot's URDF, this module and the robot model loader), so a changed robot or
+    analysis never reads old numbers.  Folder: ``$XDG_CACHE_HOME/vargain/robot_constants``
+    (default ``~/.cache``).
+    """
+    import robot_models.model as robots
+
+    digest = hashlib.sha256()
+    for source in (robots.urdf_path(name), Path(__file__), Path(robots.__file__)):
+        digest.update(Path(source).read_bytes())
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "vargain" / "robot_constants" / f"{name}-{digest.hexdigest()[:16]}.json"
+
+
+def _read_cached(path: Path) -> RobotConstants | None:
+    try:
+        d = json.loads(path.read_text())
+        return RobotConstants(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+    except (OSError, ValueError, TypeError):
+        return None
+
+
+def _write_cached(path: Path, constants: RobotConstants) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(constants.to_dict()))
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only home: the next process computes them again
+
+
 def robot_constants(name: str = "cicese2") -> RobotConstants:
     """Constants of a project robot, from its URDF via ``robot_models.model.load_robot``.
 
-    Results are cached per process.
+    Results are cached per process and on disk (:func:`_disk_cache_path`): the
+    grid search takes seconds, and every ``vargain run`` certificate needs it.
 
     Parameters
     ----------
@@ -397,7 +437,12 @@ def robot_constants(name: str = "cicese2") -> RobotConstants:
 
         if name not in ROBOTS:
             raise ParameterError(f"robot must be one of {', '.join(ROBOTS)}; got robot={name!r}")
-        _CACHE[name] = compute_robot_constants(load_robot(name), name)
+        path = _disk_cache_path(name)
+        constants = _read_cached(path)
+        if constants is None or constants.robot != name:
+            constants = compute_robot_constants(load_robot(name), name)
+            _write_cached(path, constants)
+        _CACHE[name] = constants
     return _CACHE[name]
 
 

@@ -139,3 +139,28 @@ def test_unknown_robot() -> None:
 
     with pytest.raises(ParameterError, match="robot must be one of"):
         robot_constants("puma560")
+
+
+def test_disk_cache_returns_the_computed_constants_and_survives_a_corrupt_file(
+    tmp_path, monkeypatch
+):
+    """A process reads what an earlier one computed; an unreadable file is recomputed."""
+    import orchestrator.analysis.robot_constants as rc
+    from robot_models.model import load_robot
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(rc, "_CACHE", {})
+    fresh = rc.compute_robot_constants(load_robot("cicese2"), "cicese2")
+    assert rc.robot_constants("cicese2") == fresh
+    path = rc._disk_cache_path("cicese2")
+    assert path.is_file() and path.parent.parent.parent == tmp_path
+
+    monkeypatch.setattr(rc, "_CACHE", {})
+    monkeypatch.setattr(rc, "compute_robot_constants", None)  # must not be needed
+    assert rc.robot_constants("cicese2") == fresh
+
+    path.write_text("{not json")
+    monkeypatch.undo()
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(rc, "_CACHE", {})
+    assert rc.robot_constants("cicese2") == fresh
