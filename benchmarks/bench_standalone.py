@@ -23,7 +23,7 @@ KINDS = ("pythonfmu", "standalone")
 def bench(fmu_dir: Path, repeats: int, stop: float) -> list[dict[str, Any]]:
     """Median µs per step of each case and kind, and standalone / pythonfmu."""
     from orchestrator.engine.master import System
-    from orchestrator.experiments import load_experiment
+    from orchestrator.studies.experiments import load_experiment
     from orchestrator.studies.runs import system_spec
 
     rows = []

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from orchestrator.engine.master import simulate
-from orchestrator.experiments import load_experiment
+from orchestrator.studies.experiments import load_experiment
 from orchestrator.studies.runs import system_spec
 
 pytestmark = [pytest.mark.fmu, pytest.mark.slow]
