@@ -40,6 +40,7 @@ import uuid
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 from xml.etree.ElementTree import Element, SubElement, tostring
 
 import orchestrator.fmu_build.native as native
@@ -70,7 +71,6 @@ CFLAGS = (
 )
 
 _LAW_FILES = (MODELS_DIR / "law_model.h", LAWS_NATIVE / "laws_core.c", LAWS_NATIVE / "laws_core.h")
-_LAW_BINDING = ROOT / "controller_fmu" / "laws" / "laws_native.py"  # writes vg_robots.h
 
 
 @dataclass(frozen=True)
@@ -157,7 +157,6 @@ def standalone_hash(name: str) -> str:
     h = hashlib.sha256()
     h.update(source_hash(spec_by_name(name)).encode())
     extra = [PLANT_NATIVE / "plant_core.cpp"] if MODELS[name].plant else []
-    extra += [_LAW_BINDING] if MODELS[name].robots else []
     for path in [*_files(name), *extra, Path(__file__)]:
         h.update(path.name.encode())
         h.update(path.read_bytes())
@@ -343,14 +342,60 @@ def variable_table(
     return "\n".join(header) + "\n", source
 
 
+def gravity_numbers(robot: str) -> dict[str, Any]:
+    """The numbers of g(q) of ``robot`` from its URDF, through pinocchio's model.
+
+    Per joint: parent (0-based, -1 for the base), placement rotation (row-major)
+    and translation in the parent's frame, unit axis, body mass and mass times
+    centre of mass; the tip frame's joint and position (where a payload sits);
+    the gravity vector.
+
+    Raises
+    ------
+    StandaloneBuildError
+        A joint that is not revolute about x, y, z or an unaligned axis.
+    """
+    from robot_models.model import _TIP_FRAME, load_robot
+
+    m = load_robot(robot).pin_model
+    joints = []
+    for i in range(1, m.njoints):
+        short = m.joints[i].shortname()
+        if short in ("JointModelRX", "JointModelRY", "JointModelRZ"):
+            axis = [1.0 if short.endswith(a) else 0.0 for a in "XYZ"]
+        elif short == "JointModelRevoluteUnaligned":
+            axis = [float(a) for a in m.joints[i].extract().axis]
+        else:
+            raise StandaloneBuildError(
+                f"robot {robot}: joint type {short} is not supported by g(q)"
+            )
+        place, inertia = m.jointPlacements[i], m.inertias[i]
+        joints.append(
+            {
+                "parent": int(m.parents[i]) - 1,
+                "rot": [float(v) for v in place.rotation.reshape(-1)],
+                "pos": [float(v) for v in place.translation],
+                "axis": axis,
+                "mass": float(inertia.mass),
+                "mc": [float(v) for v in inertia.mass * inertia.lever],
+            }
+        )
+    frame = m.frames[m.getFrameId(_TIP_FRAME)]
+    return {
+        "joints": joints,
+        "tip_joint": int(frame.parentJoint) - 1,
+        "tip": [float(v) for v in frame.placement.translation],
+        "gravity": [float(v) for v in m.gravity.linear],
+    }
+
+
 def robots_header() -> str:
     """``vg_robots.h``: g(q) data of every robot, from its URDF through pinocchio.
 
     Per joint: parent, placement (rotation, translation), axis, body mass and
     mass times centre of mass; the tip frame (where ``gravity_payload`` sits)
-    (:func:`controller_fmu.laws.laws_native.gravity_numbers`).
+    (:func:`gravity_numbers`).
     """
-    from controller_fmu.laws.laws_native import gravity_numbers
     from robot_models.model import ROBOTS
 
     def vec(values: list[float]) -> str:

@@ -256,11 +256,11 @@ def test_the_plant_equals_its_pythonfmu_twin(
 @pytest.mark.parametrize(
     ("law", "n", "overrides"), [(law, n, ov) for _, law, n, ov in LAW_CASES if law != "sofpd"]
 )
-def test_the_law_core_binding_equals_the_python_law(
+def test_the_compiled_law_core_equals_the_python_law(
     law: str, n: int, overrides: dict, native_cores, monkeypatch
 ) -> None:
-    """controller_fmu.laws.laws_native drives the standalone FMUs' core from Python."""
-    from controller_fmu.laws import laws_native
+    """The standalone FMUs' law core itself, driven through ctypes (no FMI shell)."""
+    import standalone_law_core as laws_native
 
     assert laws_native.available()
     params_cls, _ = LAWS[law]

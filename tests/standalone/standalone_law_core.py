@@ -1,14 +1,14 @@
-"""ctypes binding of the compiled PD, PID, Tanh, PDv and SINHv core (``native/laws_core.c``).
+"""A ctypes binding of the compiled PD, PID, Tanh, PDv and SINHv core
+(``controller_fmu/laws/native/laws_core.c``), for the tests.
 
-The standalone controller FMUs run the same core (``vargain/fmi2/models/``);
-this binding lets Python drive it: :class:`LawCore` holds one law's
-``vg_law_ctx`` (constants, state and the robot's g(q) numbers) and runs one
-:meth:`ControlLaw.step <controller_fmu.laws.base.ControlLaw.step>` per
-:meth:`LawCore.step`.  The laws' Python stays the readable reference and the
-test oracle (tests/standalone/test_laws_native.py: equal to ≤ 1e-9 N m).
-
-:func:`gravity_numbers` is also what the standalone build writes into
-``vg_robots.h`` (one extraction of the URDF's numbers, through pinocchio).
+The standalone controller FMUs run this core (``vargain/fmi2/models/``); the
+binding drives it from Python without the FMI shell, so that the core itself
+is compared with the Python laws (test_equivalence.py).  :class:`LawCore`
+holds one law's ``vg_law_ctx`` (constants, state and the robot's g(q)
+numbers) and runs one :meth:`ControlLaw.step
+<controller_fmu.laws.base.ControlLaw.step>` per :meth:`LawCore.step`.  It is
+written so that it can move into ``controller_fmu/laws/`` when the pythonfmu
+laws use the core too.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from typing import Any
 
 from vargain.native import load_library
 
-#: The C source; its library (``laws_core.<digest>.so``) is found beside it or in the native cache.
-SOURCE = Path(__file__).resolve().parent / "native" / "laws_core.c"
+#: The C source; its library (``laws_core.<digest>.so``) is found in the native cache.
+SOURCE = Path(__file__).resolve().parents[2] / "controller_fmu" / "laws" / "native" / "laws_core.c"
 
 #: Layout version the binding is written for (``LAWS_CORE_ABI`` in the C).
 ABI = 1
@@ -64,51 +64,6 @@ class LawContext(ctypes.Structure):
         ],
         ("gravity", GravityModel),
     ]
-
-
-def gravity_numbers(robot: str) -> dict[str, Any]:
-    """The numbers of g(q) of ``robot`` from its URDF, through pinocchio's model.
-
-    Per joint: parent (0-based, -1 for the base), placement rotation (row-major)
-    and translation in the parent's frame, unit axis, body mass and mass times
-    centre of mass; the tip frame's joint and position (where a payload sits);
-    the gravity vector.
-
-    Raises
-    ------
-    ValueError
-        A joint that is not revolute about x, y, z or an unaligned axis.
-    """
-    from robot_models.model import _TIP_FRAME, load_robot
-
-    m = load_robot(robot).pin_model
-    joints = []
-    for i in range(1, m.njoints):
-        short = m.joints[i].shortname()
-        if short in ("JointModelRX", "JointModelRY", "JointModelRZ"):
-            axis = [1.0 if short.endswith(a) else 0.0 for a in "XYZ"]
-        elif short == "JointModelRevoluteUnaligned":
-            axis = [float(a) for a in m.joints[i].extract().axis]
-        else:
-            raise ValueError(f"robot {robot}: joint type {short} is not supported by g(q)")
-        place, inertia = m.jointPlacements[i], m.inertias[i]
-        joints.append(
-            {
-                "parent": int(m.parents[i]) - 1,
-                "rot": [float(v) for v in place.rotation.reshape(-1)],
-                "pos": [float(v) for v in place.translation],
-                "axis": axis,
-                "mass": float(inertia.mass),
-                "mc": [float(v) for v in inertia.mass * inertia.lever],
-            }
-        )
-    frame = m.frames[m.getFrameId(_TIP_FRAME)]
-    return {
-        "joints": joints,
-        "tip_joint": int(frame.parentJoint) - 1,
-        "tip": [float(v) for v in frame.placement.translation],
-        "gravity": [float(v) for v in m.gravity.linear],
-    }
 
 
 def _library() -> Any:
@@ -182,6 +137,8 @@ class LawCore:
         self.n = n
 
     def _load_gravity(self, ctx: LawContext, robot: str, payload: float) -> None:
+        from orchestrator.fmu_build.standalone import gravity_numbers
+
         numbers = gravity_numbers(robot)
         g = ctx.gravity
         g.n = len(numbers["joints"])
