@@ -1,30 +1,47 @@
-"""Build every vargain FMU with pythonfmu (``vargain build``).
+"""Build every vargain FMU for pythonfmu's runtime (``vargain build``).
 
-Each FMU gets a generated entry script that defines exactly one
-:class:`pythonfmu.Fmi2Slave` subclass (the adapter classes of
-:mod:`plant_fmu.slave`, :mod:`controller_fmu.slave` and
-:mod:`reference_fmu.slave` do the mapping); the shared packages are
-shipped as modules in the FMU's ``resources/`` folder, never copied into the
-script.  ``resources/requirements.txt`` lists the third-party packages the FMU
-imports (install them with ``pythonfmu deploy``), and
-``resources/vargain_build.json`` records a hash of the sources so that the
-orchestrator rebuilds stale FMUs automatically.
+An FMU's ``resources/`` holds
+
+* ``vargain_fmu_<digest>/``: the project packages the FMU imports (whole packages)
+  and pythonfmu's Python modules, *vendored*: under one top-level package named
+  after the build's source hash, with every absolute import of one of them rewritten
+  as a relative import (:func:`vendor_source`, which finds the import statements
+  with :mod:`ast`);
+* ``vargain_fmu_<name>_<digest>.py``: the entry script that pythonfmu's binary
+  imports (named in ``slavemodule.txt``), i.e. the loader
+  :mod:`orchestrator.fmu_build.fmu_loader` and one call that makes the FMU's class,
+  one :class:`pythonfmu.Fmi2Slave` subclass of the shared adapter with the FMU's class
+  attributes, from the vendored packages of the extraction being instantiated;
+* ``requirements.txt`` (the third-party packages the FMU imports, for
+  ``pythonfmu deploy``) and ``vargain_build.json`` (the build record: source hash,
+  vendored package, Linux binary, compiled cores), by which stale FMUs are rebuilt.
+
+No other name is importable from ``resources/``, so the FMU can shadow no package
+of its host, and its code is its own whatever the host imported before
+(docs/fmus.md, "Packaging").
 """
 
 from __future__ import annotations
 
+import ast
+import gc
 import hashlib
 import json
 import os
+import re
 import shutil
 import sys
 import tempfile
 import warnings
 import zipfile
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
+from xml.dom.minidom import parseString
+from xml.etree.ElementTree import tostring
 
 import orchestrator.fmu_build.native as native
+from orchestrator.fmu_build import fmu_loader
 from vargain import __version__
 from vargain import native as runtime_native
 
@@ -55,9 +72,34 @@ class FmuSpec:
     options: dict[str, bool] = field(default_factory=dict)
 
     @property
-    def module_name(self) -> str:
-        """Name of the generated entry script (unique per process)."""
+    def label(self) -> str:
+        """``vargain_fmu_<name>``: the ``__module__`` of the FMU's class (names it in messages)."""
         return f"vargain_fmu_{self.name}"
+
+
+#: Packages an FMU can ship; an FMU vendors those it imports (``FmuSpec.packages``)
+#: and pythonfmu, and an import of one it does not ship fails the build.
+VENDORABLE = (
+    "vargain",
+    "robot_models",
+    "plant_fmu",
+    "controller_fmu",
+    "reference_fmu",
+    "pythonfmu",
+)
+
+#: Length of the source-hash prefix in the names of an FMU's vendored package and entry script.
+DIGEST_CHARS = 16
+
+
+def vendor_package(digest: str) -> str:
+    """The top-level package of an FMU's vendored code (``vargain_fmu_<digest>``)."""
+    return f"vargain_fmu_{digest[:DIGEST_CHARS]}"
+
+
+def entry_module(spec: FmuSpec, digest: str) -> str:
+    """The module name of an FMU's entry script (``vargain_fmu_<name>_<digest>``)."""
+    return f"{spec.label}_{digest[:DIGEST_CHARS]}"
 
 
 #: Laws whose torque always contains g(q), computed with pinocchio.  The classic
@@ -140,12 +182,10 @@ def _package_root(package: str) -> Path:
 
 
 def _package_files(package: str) -> list[Path]:
-    # Whole packages, never a subset: an FMU's resources/ folder is put first on
-    # the host's sys.path, so a partial copy of a package would shadow the
-    # host's own (a complete copy of the same build is harmless).  The host-only
-    # ``orchestrator`` package is never shipped.
-    # The compiled cores' sources and build declarations are shipped too (the
-    # run-time loader finds a library by its source's digest, vargain.native).
+    # Whole packages (the unit of the import closure, docs/architecture.md); the
+    # host-only ``orchestrator`` package is never shipped.  The compiled cores'
+    # sources and build declarations are shipped too (the run-time loader finds a
+    # library by its source's digest, vargain.native).
     root = _package_root(package)
     files = []
     for path in sorted(root.rglob("*")):
@@ -196,10 +236,120 @@ def native_cores(
     return cores
 
 
+def _pythonfmu_files() -> list[Path]:
+    """pythonfmu's Python modules (what its own builder ships in an FMU)."""
+    import pythonfmu
+
+    return sorted(Path(pythonfmu.__file__).resolve().parent.glob("*.py"))
+
+
+def _line_starts(data: bytes) -> list[int]:
+    starts = [0]
+    for i, byte in enumerate(data):
+        if byte == 0x0A:
+            starts.append(i + 1)
+    return starts
+
+
+def vendor_source(text: str, module: str, shipped: Collection[str]) -> str:
+    """``text`` of module ``module`` with its imports of vendored packages made relative.
+
+    ``from controller_fmu.laws.base import X`` in ``controller_fmu/laws/pd.py``
+    becomes ``from ...controller_fmu.laws.base import X``, ``import pythonfmu`` in a
+    top-level module ``from .. import pythonfmu``, ``import vargain.native as n``
+    ``from ..vargain import native as n``: the same names bound to the same modules,
+    of the copy the import is part of.  The statements are found with :mod:`ast`
+    (module level or not, ``TYPE_CHECKING`` blocks included), and only their module
+    part is replaced, so every line keeps its number.
+
+    Parameters
+    ----------
+    text : str
+        The module's source.
+    module : str
+        Its dotted name (``controller_fmu.laws.pd``; a package's ``__init__`` is
+        named after the package).
+    shipped : collection of str
+        The top-level packages vendored beside it.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    ValueError
+        For an import of a package of :data:`VENDORABLE` that is not shipped, and for
+        ``import a.b`` without ``as`` (it binds ``a``; write ``from a import b``).
+    """
+    data = text.encode()
+    starts = _line_starts(data)
+    is_package = module.split(".")[-1] == "__init__"
+    parts = module.split(".")[:-1]
+    dots = "." * (len(parts) + 1)
+    if is_package:
+        module = ".".join(parts)
+    edits: list[tuple[int, int, bytes]] = []
+
+    def offset(line: int, col: int) -> int:
+        return starts[line - 1] + col
+
+    def check(name: str, node: ast.stmt) -> bool:
+        top = name.split(".")[0]
+        if top not in VENDORABLE:
+            return False
+        if top not in shipped:
+            raise ValueError(
+                f"{module} line {node.lineno} imports {name}, which this FMU does not ship "
+                f"(it ships {', '.join(sorted(shipped))})"
+            )
+        return True
+
+    for node in ast.walk(ast.parse(text)):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            if not check(node.module, node):
+                continue
+            start = offset(node.lineno, node.col_offset)
+            found = re.match(rb"from\s+(" + re.escape(node.module.encode()) + rb")\b", data[start:])
+            if found is None:
+                raise ValueError(f"{module} line {node.lineno}: cannot locate {node.module}")
+            edits.append((start + found.start(1), start + found.end(1), dots.encode() + found[1]))
+        elif isinstance(node, ast.Import) and any(check(a.name, node) for a in node.names):
+            pieces = []
+            for alias in node.names:
+                bound = f" as {alias.asname}" if alias.asname else ""
+                head, _, tail = alias.name.rpartition(".")
+                if alias.name.split(".")[0] not in VENDORABLE:
+                    pieces.append(f"import {alias.name}{bound}")
+                elif head and not alias.asname:
+                    raise ValueError(
+                        f"{module} line {node.lineno}: 'import {alias.name}' binds "
+                        f"{alias.name.split('.')[0]!r}; write 'from {head} import {tail}'"
+                    )
+                else:
+                    pieces.append(f"from {dots}{head} import {tail}{bound}")
+            assert node.end_lineno is not None and node.end_col_offset is not None
+            edits.append(
+                (
+                    offset(node.lineno, node.col_offset),
+                    offset(node.end_lineno, node.end_col_offset),
+                    "; ".join(pieces).encode(),
+                )
+            )
+    for start, end, new in sorted(edits, reverse=True):
+        data = data[:start] + new + data[end:]
+    return data.decode()
+
+
 def source_hash(spec: FmuSpec) -> str:
     """SHA-256 over the spec, every file the FMU ships and the native front library."""
     h = hashlib.sha256()
     h.update(native.SHIM_SOURCE.read_bytes())
+    h.update(Path(fmu_loader.__file__).read_bytes())  # the entry script's loader
+    h.update(Path(__file__).read_bytes())  # the layout and the import rewriting
+    for path in _pythonfmu_files():
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
     stock = native.stock_library()
     if stock.is_file():  # the pythonfmu binary the FMU ships
         h.update(stock.read_bytes())
@@ -228,16 +378,54 @@ def model_identifier(spec: FmuSpec) -> str:
     return "".join(part.capitalize() for part in spec.name.split("_")) + "Fmu"
 
 
-def _entry_script(spec: FmuSpec) -> str:
-    class_name = model_identifier(spec)
-    attrs = "\n".join(f"    {k} = {v!r}" for k, v in spec.attributes.items())
+def _fmu_call(spec: FmuSpec, package_dir: str) -> dict[str, object]:
+    return {
+        "package_dir": package_dir,
+        "base_module": spec.base_module,
+        "base_class": spec.base_class,
+        "name": model_identifier(spec),
+        "label": spec.label,
+        "attributes": dict(spec.attributes),
+    }
+
+
+def _entry_script(spec: FmuSpec, package_dir: str) -> str:
+    """The entry script: the loader's source and the call that makes the FMU's class."""
+    call = _fmu_call(spec, package_dir)
+    args = "".join(f"    {k}={v!r},\n" for k, v in call.items())
     return (
-        f'"""FMU entry script generated by `vargain build`: {spec.description}."""\n\n'
-        f"from {spec.base_module} import {spec.base_class}\n\n\n"
-        f"class {class_name}({spec.base_class}):\n"
-        f'    """{spec.description} (vargain FMU {spec.name!r})."""\n\n'
-        f"{attrs}\n"
+        Path(fmu_loader.__file__).read_text()
+        + f"\n\n# ---- vargain build: {spec.description} (vargain FMU {spec.name!r})\n"
+        + f"{call['name']} = fmu_class(\n    globals(),\n    locals(),\n{args})\n"
     )
+
+
+def _stage_package(package: str, dest: Path, files: list[Path], root: Path, shipped) -> None:
+    for path in files:
+        rel = path.relative_to(root)
+        target = dest / package / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix == ".py":
+            module = ".".join((package, *rel.with_suffix("").parts))
+            target.write_text(vendor_source(path.read_text(), module, shipped))
+        else:
+            shutil.copy2(path, target)
+
+
+def _model_description(spec: FmuSpec, resources: Path, package_dir: str) -> bytes:
+    """modelDescription.xml from an instance of the staged FMU class (as pythonfmu's builder)."""
+    fmu = fmu_loader._Fmu(**_fmu_call(spec, package_dir), entry=None)  # type: ignore[arg-type]
+    cls = fmu_loader.extraction_class(str(resources), fmu)
+    instance = cls(instance_name="dummyInstance", resources=str(resources))
+    options = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True, **spec.options}
+    xml = instance.to_xml()
+    cosim = xml.find("CoSimulation")
+    assert cosim is not None
+    for option, value in options.items():
+        cosim.set(option, str(value).lower())
+    del instance, cls
+    gc.collect()  # the instance's reference cycles: its extraction is unloaded now
+    return parseString(tostring(xml, "UTF-8")).toprettyxml(encoding="UTF-8")
 
 
 def build_fmu(
@@ -256,34 +444,38 @@ def build_fmu(
     front library and the stock pythonfmu library sits beside it.  Each compiled core
     of the FMU's packages (:func:`native_cores`; ``cores`` is a
     :func:`~orchestrator.fmu_build.native.compile_tree` result to reuse) is put
-    beside its source in ``resources/``; one that cannot be compiled here is left
-    out with a warning (the FMU then runs its Python path).
+    beside its source in the vendored packages; one that cannot be compiled here is
+    left out with a warning (the FMU then runs its Python path).
     """
-    from pythonfmu.builder import FmuBuilder
+    import pythonfmu
 
     out_dir.mkdir(parents=True, exist_ok=True)
     dest_file = out_dir / f"{spec.name}.fmu"
+    digest = source_hash(spec)
+    package_dir = vendor_package(digest)
+    entry = entry_module(spec, digest)
     with tempfile.TemporaryDirectory(prefix="vargain_build_") as tmp:
         tmpdir = Path(tmp)
-        script = tmpdir / "script" / f"{spec.module_name}.py"
-        script.parent.mkdir()
-        script.write_text(_entry_script(spec))
-        stage = tmpdir / "stage"
-        project: list[Path] = []
+        resources = tmpdir / "resources"
+        vendored = resources / package_dir
+        vendored.mkdir(parents=True)
+        shipped_packages = (*spec.packages, "pythonfmu")
+        (vendored / "__init__.py").write_text(
+            f'"""The packages of the vargain FMU {spec.name!r}, vendored by `vargain build`."""\n'
+        )
         for package in spec.packages:
             root = _package_root(package)
-            dest = stage / package
-            for path in _package_files(package):
-                target = dest / path.relative_to(root)
-                target.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(path, target)
-            project.append(dest)
+            _stage_package(package, vendored, _package_files(package), root, shipped_packages)
+        pythonfmu_root = Path(pythonfmu.__file__).resolve().parent
+        _stage_package("pythonfmu", vendored, _pythonfmu_files(), pythonfmu_root, shipped_packages)
+        (resources / f"{entry}.py").write_text(_entry_script(spec, package_dir))
+        (resources / "slavemodule.txt").write_text(entry)
         # compiled cores, each beside its source (where vargain.native looks first)
         shipped_cores = native_cores(spec, cores)
         shipped: dict[str, str | None] = {}
         for rel, lib in sorted(shipped_cores.items()):
             if isinstance(lib, Path):
-                shutil.copy2(lib, stage / Path(rel).parent / lib.name)
+                shutil.copy2(lib, vendored / Path(rel).parent / lib.name)
                 shipped[rel] = lib.name
             else:
                 shipped[rel] = None
@@ -293,34 +485,36 @@ def build_fmu(
                     RuntimeWarning,
                     stacklevel=2,
                 )
-        extra = stage / "extra"
-        extra.mkdir()
-        (extra / "requirements.txt").write_text("\n".join(spec.requirements) + "\n")
-        (extra / "vargain_build.json").write_text(
+        (resources / "requirements.txt").write_text("\n".join(spec.requirements) + "\n")
+        (resources / "vargain_build.json").write_text(
             json.dumps(
                 {
                     "fmu": spec.name,
                     "vargain_version": __version__,
-                    "source_hash": source_hash(spec),
+                    "source_hash": digest,
+                    "package": package_dir,
+                    "entry_module": entry,
                     "linux64_binary": "vargain-front" if shim is not None else "pythonfmu-stock",
                     "native_cores": shipped,
                 },
                 indent=2,
             )
         )
-        project += [extra / "requirements.txt", extra / "vargain_build.json"]
-        options = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
-        options.update(spec.options)
-        built = tmpdir / "out" / f"{spec.name}.fmu"
-        built.parent.mkdir()
-        try:
-            FmuBuilder.build_FMU(script, dest=built, project_files=project, **options)
-        finally:
-            sys.modules.pop(spec.module_name, None)
-            if str(script.parent) in sys.path:
-                sys.path.remove(str(script.parent))
+        description = _model_description(spec, resources, package_dir)
+        built = tmpdir / f"{spec.name}.fmu"
+        identifier = model_identifier(spec)
+        with zipfile.ZipFile(built, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("modelDescription.xml", description)
+            for path in sorted(resources.rglob("*")):
+                if path.is_file() and "__pycache__" not in path.parts:
+                    zf.write(path, f"resources/{path.relative_to(resources).as_posix()}")
+            binaries = pythonfmu_root / "resources" / "binaries"
+            for lib in sorted(binaries.rglob("*")):
+                if lib.suffix in (".so", ".dll", ".dylib"):
+                    folder = lib.parent.relative_to(binaries).as_posix()
+                    zf.write(lib, f"binaries/{folder}/{identifier}{lib.suffix}")
         if shim is not None:
-            native.install_shim(built, shim, model_identifier(spec))
+            native.install_shim(built, shim, identifier)
         problem = fmu_problem(built, spec)
         if problem:
             raise RuntimeError(f"building {spec.name} produced a broken FMU: {problem}")
@@ -360,9 +554,12 @@ def fmu_problem(path: Path, spec: FmuSpec) -> str | None:
     needed = ["modelDescription.xml", binary]
     if info.get("linux64_binary") == "vargain-front":
         needed.append(f"binaries/{native.PLATFORM}/{native.STOCK_LIBRARY}")
+    package = info.get("package")
+    if not isinstance(package, str) or f"resources/{package}/__init__.py" not in names:
+        return "has no vendored package (an FMU of another vargain layout)"
     for rel, lib in (info.get("native_cores") or {}).items():
         if lib is not None:
-            needed.append(f"resources/{Path(rel).parent.as_posix()}/{lib}")
+            needed.append(f"resources/{package}/{Path(rel).parent.as_posix()}/{lib}")
     for name in needed:
         if name not in names:
             return f"lacks {name}"
@@ -413,10 +610,11 @@ def build_all(
         for root in roots:
             for source in native.core_sources(root):
                 if not (cache / runtime_native.library_name(source)).is_file():
-                    slow = " (C++ with pinocchio: about 2 minutes)" if source.suffix == ".cpp" else ""
+                    slow = (
+                        " (C++ with pinocchio: about 2 minutes)" if source.suffix == ".cpp" else ""
+                    )
                     print(
-                        f"compiling core {source.name} into {cache}, once per source "
-                        f"version{slow}",
+                        f"compiling core {source.name} into {cache}, once per source version{slow}",
                         file=sys.stderr,
                         flush=True,
                     )

@@ -1,0 +1,294 @@
+"""The loader at the head of every vargain FMU's entry script (standard library only).
+
+``vargain build`` copies this module's source text into each FMU's entry script
+``resources/vargain_fmu_<name>_<digest>.py`` and appends one call of
+:func:`fmu_class`; the build also calls :func:`extraction_class` itself to write the
+model description.  Nothing here imports a vargain package.
+
+How pythonfmu 0.7.0 loads a Python FMU (``PySlaveInstance.cpp``), at every
+``fmi2Instantiate``: it inserts the extraction's ``resources/`` folder at
+``sys.path[0]``, imports the module named in ``resources/slavemodule.txt`` (this
+script; a module already in ``sys.modules`` is reused), executes the script's text
+once more with that module's dictionary as globals and a fresh dictionary as locals,
+and takes the ``Fmi2Slave`` subclass named there *from the module*.  It never removes
+the ``sys.path`` entry, and it calls ``Py_DECREF`` on the module's borrowed dictionary.
+
+What this loader does with that:
+
+* **one copy of the code per extraction.**  The FMU's packages sit in
+  ``resources/vargain_fmu_<digest>/`` with every import between them written as a
+  relative import (the build rewrites them), so the folder can be imported under any
+  name.  Each extraction folder is imported under its own name,
+  ``vargain_fmu_<digest>_<hash of the folder's path>``: two FMUs of different builds,
+  two extractions of the same build and the host's own ``vargain`` never share a
+  module, and every ``__file__`` (URDF files, compiled cores) is that of the
+  extraction the instance was created from;
+* **nothing on ``sys.path``.**  The ``resources/`` entry pythonfmu inserted is removed
+  again as soon as the script has run (the vendored packages are found through their
+  own ``__path__``); ``resources/`` holds no importable name but this script's and
+  the vendored package's, so not even while it is on ``sys.path`` can it shadow a
+  host package;
+* **nothing left of a freed FMU.**  Instances are counted per extraction; when the
+  last one is deallocated (at ``fmi2FreeInstance``, or at the next garbage collection
+  when it is part of a reference cycle) the extraction's modules leave
+  ``sys.modules``, its folders leave ``sys.path_importer_cache`` and ``linecache``,
+  and once no extraction of the build is left, the entry script's module leaves
+  ``sys.modules`` too.  An instance that pythonfmu's error handling leaks (see
+  ``VargainSlave._fail``) is never deallocated, so its extraction stays loaded;
+* **the borrowed dictionary.**  The second execution of the script adds the one
+  reference pythonfmu's ``findClass`` takes away from the module's dictionary
+  (:func:`_balance_find_class`), so the dictionary is freed exactly when the module
+  and its functions are;
+* **which extraction.**  pythonfmu does not tell the script which ``resources/`` it
+  loads from; the script takes the entry it just inserted at ``sys.path[0]``.  The
+  instance itself is told (its ``resources`` argument): if a concurrent instantiation
+  in another thread made the script choose another extraction of the same build,
+  the instance is created from its own extraction instead (:func:`_subclass`).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import importlib
+import importlib.util
+import linecache
+import os
+import sys
+import threading
+import types
+import weakref
+from typing import Any
+
+_lock = threading.RLock()
+#: Loaded extractions of this build: real path of ``resources/`` -> :class:`_Extraction`.
+_extractions: dict[str, _Extraction] = {}
+
+
+class _Extraction:
+    """One extraction folder of this build, imported under its own package name."""
+
+    def __init__(self, resources: str, package: str, fmu: _Fmu) -> None:
+        self.resources = resources
+        self.package = package
+        self.fmu = fmu
+        self.live = 0
+        self.cls: type | None = None
+        self.modules: dict[str, types.ModuleType] = {}
+
+
+class _Fmu:
+    """What the entry script says about its FMU (the arguments of :func:`fmu_class`)."""
+
+    def __init__(
+        self,
+        package_dir: str,
+        base_module: str,
+        base_class: str,
+        name: str,
+        label: str,
+        attributes: dict[str, Any],
+        entry: str | None,
+    ) -> None:
+        self.package_dir = package_dir
+        self.base_module = base_module
+        self.base_class = base_class
+        self.name = name
+        self.label = label
+        self.attributes = dict(attributes)
+        self.entry = entry
+
+
+def fmu_class(
+    module_globals: dict[str, Any],
+    module_locals: dict[str, Any],
+    *,
+    package_dir: str,
+    base_module: str,
+    base_class: str,
+    name: str,
+    label: str,
+    attributes: dict[str, Any],
+) -> type:
+    """The FMU's slave class for the extraction pythonfmu is instantiating (entry script).
+
+    Parameters
+    ----------
+    module_globals, module_locals : dict
+        ``globals()`` and ``locals()`` of the entry script's top level: the same
+        dictionary when Python imports the script, two when pythonfmu re-executes it.
+    package_dir : str
+        Folder of the vendored packages in ``resources/`` (``vargain_fmu_<digest>``).
+    base_module, base_class : str
+        The adapter class, relative to the vendored packages (``controller_fmu.slave``,
+        ``ControllerSlave``).
+    name : str
+        The class name, which is the FMU's model identifier (``Pd2Fmu``).
+    label : str
+        The class's ``__module__``, ``vargain_fmu_<fmu name>``: the adapter names the
+        FMU in its messages after it.
+    attributes : dict
+        Class attributes of the FMU (law and joint count, robot, reference kind).
+
+    Returns
+    -------
+    type
+        The class, also bound in ``module_globals`` (where pythonfmu reads it).
+    """
+    if module_locals is not module_globals:
+        _balance_find_class(module_globals)
+    entry = module_globals["__name__"]
+    fmu = _Fmu(package_dir, base_module, base_class, name, label, attributes, entry)
+    with _lock:
+        resources = _current_resources(entry, module_globals.get("__file__"))
+        cls = _class_of(resources, fmu)
+        _forget_search_path(resources)
+    module_globals[name] = cls
+    return cls
+
+
+def extraction_class(resources: str, fmu: _Fmu) -> type:
+    """The slave class of the extraction at ``resources`` (loaded if needed)."""
+    with _lock:
+        return _class_of(os.path.realpath(resources), fmu)
+
+
+def loaded() -> dict[str, str]:
+    """Loaded extractions: real path of ``resources/`` -> package name (for tests)."""
+    with _lock:
+        return {key: ext.package for key, ext in _extractions.items()}
+
+
+def _balance_find_class(module_globals: dict[str, Any]) -> None:
+    # pythonfmu's findClass ends with Py_DECREF(PyModule_GetDict(module)), a reference
+    # it never owned, after every execution of this script in that dictionary; one
+    # reference more per execution keeps the count exact (docs/fmus.md, work-around 1).
+    _add_reference(module_globals)
+
+
+def _add_reference(obj: object) -> None:
+    """``Py_IncRef(obj)``: a reference that no Python object holds (and none releases)."""
+    incref = ctypes.PYFUNCTYPE(None, ctypes.py_object)(("Py_IncRef", ctypes.pythonapi))
+    incref(obj)
+
+
+def _current_resources(entry: str, script: str | None) -> str:
+    """The ``resources/`` folder pythonfmu is instantiating from (see the module docstring)."""
+    filename = entry + ".py"
+    for path in [p for p in sys.path if isinstance(p, str) and p]:
+        if os.path.isfile(os.path.join(path, filename)):
+            return os.path.realpath(path)
+    if script:  # the import itself, with its own folder
+        return os.path.realpath(os.path.dirname(script))
+    raise ImportError(f"{entry}: no resources folder with {filename} on sys.path")
+
+
+def _forget_search_path(resources: str) -> None:
+    sys.path[:] = [
+        p for p in sys.path if not (isinstance(p, str) and p and os.path.realpath(p) == resources)
+    ]
+
+
+def _class_of(resources: str, fmu: _Fmu) -> type:
+    ext = _extractions.get(resources)
+    if ext is None:
+        ext = _load(resources, fmu)
+        _extractions[resources] = ext
+    assert ext.cls is not None
+    return ext.cls
+
+
+def _package_name(resources: str, fmu: _Fmu) -> str:
+    base = f"{fmu.package_dir}_{hashlib.sha256(resources.encode()).hexdigest()[:12]}"
+    name, n = base, 1
+    while name in sys.modules:  # left by another copy of this script
+        name, n = f"{base}_{n}", n + 1
+    return name
+
+
+def _load(resources: str, fmu: _Fmu) -> _Extraction:
+    root = os.path.join(resources, fmu.package_dir)
+    package = _package_name(resources, fmu)
+    spec = importlib.util.spec_from_file_location(
+        package, os.path.join(root, "__init__.py"), submodule_search_locations=[root]
+    )
+    if spec is None or spec.loader is None:
+        raise ImportError(f"{fmu.label}: cannot import {root}")
+    module = importlib.util.module_from_spec(spec)
+    ext = _Extraction(resources, package, fmu)
+    sys.modules[package] = module
+    try:
+        spec.loader.exec_module(module)
+        base = getattr(importlib.import_module(f"{package}.{fmu.base_module}"), fmu.base_class)
+        ext.cls = _subclass(base, ext)
+    except BaseException:
+        _unload(ext)
+        raise
+    return ext
+
+
+def _subclass(base: type, ext: _Extraction) -> type:
+    fmu = ext.fmu
+
+    def __new__(cls: type, **kwargs: Any) -> Any:  # noqa: N807 - the class's constructor
+        resources = kwargs.get("resources")
+        own = os.path.realpath(resources) if isinstance(resources, str) else ext.resources
+        if own != ext.resources:
+            # A concurrent instantiation made the script pick this extraction; the
+            # instance is created from its own.  pythonfmu releases the class it
+            # holds (this one) as if it were the instance's (twice after an error, see
+            # VargainSlave._fail): it is kept for the life of the process.
+            _add_reference(cls)
+            with _lock:
+                other = _class_of(own, fmu)
+            return other(**kwargs)
+        with _lock:
+            if ext.resources not in _extractions:  # fmi2Reset freed the last instance
+                _revive(ext)
+            ext.live += 1
+        self = super(created, cls).__new__(cls)
+        finalizer = weakref.finalize(self, _release, ext)
+        finalizer.atexit = False
+        return self
+
+    namespace = {
+        **fmu.attributes,
+        "__module__": fmu.label,
+        "__qualname__": fmu.name,
+        "__new__": __new__,
+    }
+    created = types.new_class(fmu.name, (base,), {}, lambda ns: ns.update(namespace))
+    return created
+
+
+def _release(ext: _Extraction) -> None:
+    """One instance of ``ext`` was deallocated; unload ``ext`` after its last one."""
+    with _lock:
+        ext.live -= 1
+        if ext.live > 0 or _extractions.get(ext.resources) is not ext:
+            return
+        del _extractions[ext.resources]
+        _unload(ext)
+        if not _extractions and ext.fmu.entry is not None:
+            module = sys.modules.get(ext.fmu.entry)
+            if module is not None and module.__dict__ is globals():
+                del sys.modules[ext.fmu.entry]
+
+
+def _revive(ext: _Extraction) -> None:
+    for name, module in ext.modules.items():
+        sys.modules.setdefault(name, module)
+    ext.modules = {}
+    _extractions[ext.resources] = ext
+
+
+def _unload(ext: _Extraction) -> None:
+    """Remove every trace of ``ext`` from the interpreter's import state."""
+    names = [n for n in sys.modules if n == ext.package or n.startswith(ext.package + ".")]
+    ext.modules = {n: sys.modules.pop(n) for n in names}
+    _forget_search_path(ext.resources)
+    prefix = ext.resources + os.sep
+    for key in [k for k in sys.path_importer_cache if isinstance(k, str) and k.startswith(prefix)]:
+        sys.path_importer_cache.pop(key, None)
+    for key in [k for k in linecache.cache if k.startswith(prefix)]:
+        linecache.cache.pop(key, None)
