@@ -34,6 +34,7 @@ import sys
 import tempfile
 import warnings
 import zipfile
+import zlib
 from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,7 +42,7 @@ from xml.dom.minidom import parseString
 from xml.etree.ElementTree import tostring
 
 import orchestrator.fmu_build.native as native
-from orchestrator.fmu_build import fmu_loader
+import orchestrator.fmu_build.fmu_loader as fmu_loader
 from vargain import __version__
 from vargain import native as runtime_native
 
@@ -548,7 +549,7 @@ def fmu_problem(path: Path, spec: FmuSpec) -> str | None:
                 return f"member {bad} is corrupt"
             names = set(zf.namelist())
             info = json.loads(zf.read("resources/vargain_build.json"))
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
         return f"cannot be read ({type(exc).__name__}: {exc})"
     binary = f"binaries/{native.PLATFORM}/{model_identifier(spec)}.so"
     needed = ["modelDescription.xml", binary]

@@ -25,7 +25,12 @@ ENGINE = {
     "orchestrator.engine.extraction",
     "orchestrator.engine.progress",
 }
-BUILD = {"orchestrator.fmu_build", "orchestrator.fmu_build.fmus", "orchestrator.fmu_build.native"}
+BUILD = {
+    "orchestrator.fmu_build",
+    "orchestrator.fmu_build.fmus",
+    "orchestrator.fmu_build.native",
+    "orchestrator.fmu_build.fmu_loader",
+}
 #: Re-export modules kept at the old paths; the new packages must not use them.
 SHIMS = {
     "orchestrator.experiments",
@@ -208,3 +213,19 @@ def test_fmu_packages_never_import_host_tooling() -> None:
                 if top in ("orchestrator", "pydantic", "msgspec", "cattrs"):
                     bad.append(f"{mod} -> {m}")
     assert bad == []
+
+
+def test_the_fmu_loader_imports_the_standard_library_only() -> None:
+    """Its source heads every FMU's entry script, which runs before any vendored package."""
+    import ast
+    import sys
+
+    path = ROOT / "orchestrator" / "fmu_build" / "fmu_loader.py"
+    tops = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            tops |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0
+            tops.add((node.module or "").split(".")[0])
+    assert tops and tops <= set(sys.stdlib_module_names) | {"__future__"}, tops

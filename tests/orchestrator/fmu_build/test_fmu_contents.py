@@ -67,8 +67,11 @@ def import_closure(start: str) -> set[str]:
 
 
 def _shipped(fmu: Path) -> tuple[set[str], set[str]]:
+    """Project modules and data files in the FMU's vendored package (names without it)."""
     with zipfile.ZipFile(fmu) as zf:
-        names = [n[len("resources/"):] for n in zf.namelist() if n.startswith("resources/")]
+        package = json.loads(zf.read("resources/vargain_build.json"))["package"]
+        prefix = f"resources/{package}/"
+        names = [n[len(prefix) :] for n in zf.namelist() if n.startswith(prefix)]
     modules = set()
     data = set()
     for name in names:
@@ -161,3 +164,72 @@ def test_the_closure_follows_lazy_imports() -> None:
     assert "robot_models.model" in closure  # imported inside a function of laws/gravity.py
     assert "plant_fmu.plant" not in closure
     assert import_closure("reference_fmu.slave").isdisjoint({"robot_models", "controller_fmu"})
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("spec", build.fmu_specs(), ids=lambda s: s.name)
+def test_resources_hold_no_name_a_host_could_import(fmu_dir: Path, spec) -> None:
+    """resources/ holds the entry script, the vendored package and data, nothing else;
+    no shipped module imports a project package (or pythonfmu) by its absolute name."""
+    with zipfile.ZipFile(fmu_dir / f"{spec.name}.fmu") as zf:
+        record = json.loads(zf.read("resources/vargain_build.json"))
+        names = [n[len("resources/") :] for n in zf.namelist() if n.startswith("resources/")]
+        package, entry = record["package"], record["entry_module"]
+        assert package == build.vendor_package(record["source_hash"])
+        assert entry == build.entry_module(spec, record["source_hash"])
+        assert zf.read("resources/slavemodule.txt").decode() == entry
+        tops = {n.split("/")[0] for n in names}
+        assert tops == {
+            f"{entry}.py",
+            package,
+            "slavemodule.txt",
+            "requirements.txt",
+            "vargain_build.json",
+        }
+        assert f"{package}/pythonfmu/fmi2slave.py" in names  # pythonfmu is vendored too
+        for name in names:
+            if not name.endswith(".py") or name == f"{entry}.py":
+                continue
+            tree = ast.parse(zf.read(f"resources/{name}").decode())
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Import):
+                    tops_imported = {a.name.split(".")[0] for a in node.names}
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    tops_imported = {node.module.split(".")[0]}
+                else:
+                    continue
+                assert not tops_imported & set(build.VENDORABLE), (name, node.lineno)
+
+
+def test_vendoring_rewrites_only_the_module_part_of_each_import() -> None:
+    """The rewriting on the forms the sources use (and a refusal), line numbers kept."""
+    text = (
+        "import numpy as np\n"
+        "from vargain.errors import ParameterError\n"
+        "from controller_fmu.laws.base import (\n    A,\n    B,\n)\n"
+        "import vargain.native as vn, os\n"
+        "import pythonfmu\n"
+        "def f():\n    from robot_models.model import load_robot  # lazy\n"
+        "from . import sibling\n"
+    )
+    shipped = ("vargain", "controller_fmu", "robot_models", "pythonfmu")
+    out = build.vendor_source(text, "controller_fmu.laws.pd", shipped)
+    assert out.splitlines() == [
+        "import numpy as np",
+        "from ...vargain.errors import ParameterError",
+        "from ...controller_fmu.laws.base import (",
+        "    A,",
+        "    B,",
+        ")",
+        "from ...vargain import native as vn; import os",
+        "from ... import pythonfmu",
+        "def f():",
+        "    from ...robot_models.model import load_robot  # lazy",
+        "from . import sibling",
+    ]
+    init = build.vendor_source("from vargain.errors import E\n", "vargain.__init__", shipped)
+    assert init == "from ..vargain.errors import E\n"
+    with pytest.raises(ValueError, match="imports plant_fmu.plant, which this FMU does not ship"):
+        build.vendor_source("from plant_fmu.plant import P\n", "controller_fmu.slave", shipped)
+    with pytest.raises(ValueError, match="write 'from vargain import native'"):
+        build.vendor_source("import vargain.native\n", "controller_fmu.slave", shipped)

@@ -239,7 +239,7 @@ def test_build_without_a_compiler_falls_back_to_the_stock_binary(
         record = zf.read("resources/vargain_build.json").decode()
     assert "binaries/linux64/libpythonfmu-export.so" not in names
     assert '"linux64_binary": "pythonfmu-stock"' in record
-    assert not any(n.startswith("resources/reference_fmu/native/table3_core.") and
+    assert not any("/reference_fmu/native/table3_core." in n and
                    n.endswith(".so") for n in names)
     assert json.loads(record)["native_cores"] == {"reference_fmu/native/table3_core.c": None}
     assert build.fmu_is_current(path, build.spec_by_name("reference_setpoint2"))
@@ -302,6 +302,6 @@ def test_a_plant_built_without_a_cxx_compiler_ships_no_core(tmp_path: Path, monk
         names = set(zf.namelist())
         record = json.loads(zf.read("resources/vargain_build.json"))
     assert record["native_cores"] == {"plant_fmu/native/plant_core.cpp": None}
-    assert "resources/plant_fmu/native/plant_core.cpp" in names
+    assert f"resources/{record['package']}/plant_fmu/native/plant_core.cpp" in names
     assert not any(n.endswith(".so") for n in names if n.startswith("resources/"))
     assert build.fmu_is_current(path, build.spec_by_name("plant_cicese2"))
