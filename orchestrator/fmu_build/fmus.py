@@ -41,8 +41,8 @@ from pathlib import Path
 from xml.dom.minidom import parseString
 from xml.etree.ElementTree import tostring
 
-import orchestrator.fmu_build.native as native
 import orchestrator.fmu_build.fmu_loader as fmu_loader
+import orchestrator.fmu_build.native as native
 from vargain import __version__
 from vargain import native as runtime_native
 
