@@ -13,12 +13,22 @@ compute the papers' metrics, check the claims and write the results.
 
 Results are written even when a run fails: the CSV then stops at the fault and
 ``summary.json`` carries the diagnosis.
+
+``summary.json`` is written (atomically: a new file renamed over the old one) before
+the first run and after each one, with ``"status": "incomplete"``, the process's
+``pid`` and the ``pending`` runs; only when every output is written does it say
+``"status": "complete"``.  A process killed on the way (SIGKILL runs no code) thus
+leaves a summary with the finished runs and ``"incomplete"``; an exception or
+Ctrl-C leaves ``"failed"`` or ``"interrupted"`` with the ``error``.  An experiment
+that includes others (``paper``) writes its own ``summary.json`` the same way, with
+each included experiment's summary under ``includes``.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -149,10 +159,11 @@ def run_experiment(
 ) -> dict[str, Any]:
     """Run every controller of ``exp``, write the outputs, return the summary."""
     if exp.include:
-        return {
-            "experiment": exp.name,
-            "includes": {
-                name: run_experiment(
+        _make_out_dir(out_dir)
+        summary: dict[str, Any] = {"experiment": exp.name, "includes": {}}
+        with _tracked(out_dir / "summary.json", summary, pending=list(exp.include)):
+            for name in exp.include:
+                summary["includes"][name] = run_experiment(
                     load_experiment(name),
                     out_dir / name,
                     fmu_dir=fmu_dir,
@@ -161,20 +172,15 @@ def run_experiment(
                     plots=plots,
                     quiet=quiet,
                 )
-                for name in exp.include
-            },
-        }
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigurationError(f"cannot create output folder {out_dir}: {exc}") from None
-    _check_writable(out_dir)
+                _finished(out_dir / "summary.json", summary, name)
+        return summary
+    _make_out_dir(out_dir)
     stop = exp.stop_time if stop_time is None else float(stop_time)
     if not (math.isfinite(stop) and stop > 0):
         raise ConfigurationError(f"stop_time must be finite and > 0; got {stop_time!r}")
     outcomes: list[RunOutcome] = []
     specs = {run.name: system_spec(exp, run.name, fmu_dir, mode=mode) for run in exp.controllers}
-    summary: dict[str, Any] = {
+    summary = {
         "experiment": exp.name,
         "description": exp.description,
         "robot": exp.robot,
@@ -183,31 +189,67 @@ def run_experiment(
         "mode": mode or exp.mode,
         "runs": {},
     }
-    for run in exp.controllers:
-        progress = _Progress(f"{exp.name}: {run.name}", stop, quiet)
-        try:
-            with System(specs[run.name]) as system:
-                result = system.run(stop, progress=progress)
-        finally:
-            progress.close()
-        metrics = run_metrics(exp, result)
-        metrics["label"] = run.label
-        summary["runs"][run.name] = metrics
-        with _writing(out_dir / f"{run.name}.csv", summary):
-            write_csv(out_dir / f"{run.name}.csv", exp, result)
-        outcomes.append(RunOutcome(run.name, run.label, result, metrics))
-        with _writing(out_dir / "summary.json", summary):
-            _write_json(out_dir / "summary.json", summary)
-    complete = all(o.metrics["completed"] for o in outcomes)
-    summary["claims"] = check_claims(exp, summary["runs"]) if complete else []
-    with _writing(out_dir / "summary.json", summary):
-        _write_json(out_dir / "summary.json", summary)
-    if plots:
-        from orchestrator.studies.report import write_figures_and_report
+    path = out_dir / "summary.json"
+    with _tracked(path, summary, pending=[run.name for run in exp.controllers]):
+        for run in exp.controllers:
+            progress = _Progress(f"{exp.name}: {run.name}", stop, quiet)
+            try:
+                with System(specs[run.name]) as system:
+                    result = system.run(stop, progress=progress)
+            finally:
+                progress.close()
+            metrics = run_metrics(exp, result)
+            metrics["label"] = run.label
+            summary["runs"][run.name] = metrics
+            with _writing(out_dir / f"{run.name}.csv", summary):
+                write_csv(out_dir / f"{run.name}.csv", exp, result)
+            outcomes.append(RunOutcome(run.name, run.label, result, metrics))
+            _finished(path, summary, run.name)
+        complete = all(o.metrics["completed"] for o in outcomes)
+        summary["claims"] = check_claims(exp, summary["runs"]) if complete else []
+        with _writing(path, summary):
+            _write_json(path, summary)
+        if plots:
+            from orchestrator.studies.report import write_figures_and_report
 
-        with _writing(out_dir / "figures and report.md", summary):
-            write_figures_and_report(exp, outcomes, summary, out_dir)
+            with _writing(out_dir / "figures and report.md", summary):
+                write_figures_and_report(exp, outcomes, summary, out_dir)
     return summary
+
+
+def _make_out_dir(out_dir: Path) -> None:
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigurationError(f"cannot create output folder {out_dir}: {exc}") from None
+    _check_writable(out_dir)
+
+
+@contextmanager
+def _tracked(path: Path, summary: dict[str, Any], *, pending: list[str]) -> Iterator[None]:
+    """``summary`` says ``incomplete`` in ``path`` from now until the block completes."""
+    summary.update(status="incomplete", pid=os.getpid(), pending=list(pending))
+    with _writing(path, summary):
+        _write_json(path, summary)
+    try:
+        yield
+    except BaseException as exc:
+        summary["status"] = "interrupted" if isinstance(exc, KeyboardInterrupt) else "failed"
+        summary["error"] = f"{type(exc).__name__}: {exc}"
+        try:
+            _write_json(path, summary)
+        except OSError:
+            pass  # the error being raised says more than this one
+        raise
+    summary.update(status="complete", pending=[])
+    with _writing(path, summary):
+        _write_json(path, summary)
+
+
+def _finished(path: Path, summary: dict[str, Any], name: str) -> None:
+    summary["pending"].remove(name)
+    with _writing(path, summary):
+        _write_json(path, summary)
 
 
 @contextmanager
@@ -216,7 +258,7 @@ def _writing(path: Path, summary: dict[str, Any]) -> Iterator[None]:
     try:
         yield
     except OSError as exc:
-        done = ", ".join(summary["runs"]) or "none"
+        done = ", ".join(summary.get("runs") or summary.get("includes") or {}) or "none"
         raise OutputError(
             f"cannot write {path}: {exc.strerror or exc}; runs finished before: {done} "
             f"(files already written in {path.parent} are kept)"
@@ -233,9 +275,18 @@ def _check_writable(out_dir: Path) -> None:
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, allow_nan=True))
-    tmp.replace(path)
+    """Write ``data`` to ``path`` atomically: a reader sees the old file or the new one."""
+    text = json.dumps(data, indent=2, allow_nan=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
+    try:
+        with open(tmp, "x") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def _failed_runs(summary: dict[str, Any]) -> list[str]:

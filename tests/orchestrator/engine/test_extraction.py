@@ -90,3 +90,55 @@ def test_reextracting_reuses_the_loaded_binary(fmu_dir: Path) -> None:
     for _ in range(5):
         simulate(spec, stop_time=0.01)
     assert copies() == n
+
+
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],  # noqa: S603
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    return int(proc.stdout)
+
+
+def test_remove_stale_keeps_live_owners_and_removes_dead_ones(private_tmp: Path) -> None:
+    """A folder is a live process's only if its pid lives *and* started at its start time."""
+    pid, start = extraction.owner_tag().split("-")
+    dead = _dead_pid()
+    names = {
+        f"vargain-{pid}-{start}-{'a' * 16}": True,  # this process
+        f"vargain-{pid}-{start}-{'a' * 16}.x1y2": True,  # this process, being extracted
+        f"vargain-{pid}-{int(start) + 1}-{'b' * 16}": False,  # its pid, reused: a dead owner
+        f"vargain-{dead}-{start}-{'c' * 16}": False,  # a dead process
+        f"vargain-{dead}-{'d' * 16}": False,  # an older vargain's name, a dead pid
+        f"vargain-{pid}-{'e' * 16}": True,  # an older vargain's name, a live pid
+        "vargain-other": True,  # not one of ours
+    }
+    for name in names:
+        (private_tmp / name).mkdir()
+    (private_tmp / f"vargain-{dead}-{start}-file").write_text("a file is never removed")
+    removed = {p.name for p in extraction.remove_stale(private_tmp)}
+    assert removed == {n for n, keep in names.items() if not keep}
+    assert {p.name for p in private_tmp.iterdir()} == {
+        *(n for n, keep in names.items() if keep),
+        f"vargain-{dead}-{start}-file",
+    }
+
+
+def test_the_first_extraction_of_a_process_removes_dead_processes_folders(
+    private_tmp: Path, tmp_path: Path, monkeypatch
+) -> None:
+    import zipfile
+
+    fmu = tmp_path / "x.fmu"
+    with zipfile.ZipFile(fmu, "w") as zf:
+        zf.writestr("modelDescription.xml", "<x/>")
+    stale = private_tmp / f"vargain-{_dead_pid()}-1-{'f' * 16}"
+    stale.mkdir()
+    monkeypatch.setattr(extraction, "_swept_pid", None)
+    folder = extraction.acquire(fmu)
+    try:
+        assert not stale.exists()
+        assert Path(folder).name.startswith(f"vargain-{extraction.owner_tag()}-")
+    finally:
+        extraction.release(folder)
