@@ -17,7 +17,7 @@ Results are written even when a run fails: the CSV then stops at the fault and
 ``summary.json`` is written (atomically: a new file renamed over the old one) before
 the first run and after each one, with ``"status": "incomplete"``, the process's
 ``pid`` and the ``pending`` runs; only when every output is written does it say
-``"status": "complete"``.  A process killed on the way (SIGKILL runs no code) thus
+``"status": "complete"`` (without ``pid``: a complete summary depends on the inputs only).  A process killed on the way (SIGKILL runs no code) thus
 leaves a summary with the finished runs and ``"incomplete"``; an exception or
 Ctrl-C leaves ``"failed"`` or ``"interrupted"`` with the ``error``.  An experiment
 that includes others (``paper``) writes its own ``summary.json`` the same way, with
@@ -242,6 +242,7 @@ def _tracked(path: Path, summary: dict[str, Any], *, pending: list[str]) -> Iter
             pass  # the error being raised says more than this one
         raise
     summary.update(status="complete", pending=[])
+    summary.pop("pid")  # an incomplete summary's only: which process was writing it
     with _writing(path, summary):
         _write_json(path, summary)
 
