@@ -58,45 +58,64 @@ import sys
 import threading
 import types
 import weakref
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing import Any
+
+# No class is defined at the top level of this script: pythonfmu's findClass leaks
+# a list of the ``__mro__`` of every class it finds in the script's namespace, at
+# every fmi2Instantiate, so such a class (and all it references) would never be
+# freed.  Records are SimpleNamespaces; the FMU class pythonfmu inspects is a
+# two-class stub per build (:func:`_stub`).
 
 _lock = threading.RLock()
-#: Loaded extractions of this build: real path of ``resources/`` -> :class:`_Extraction`.
-_extractions: dict[str, _Extraction] = {}
+#: Loaded extractions of this build: real path of ``resources/`` -> :func:`_extraction`.
+_extractions: dict[str, types.SimpleNamespace] = {}
+#: The stub class of each FMU class name (:func:`_stub`).
+_stubs: dict[str, type] = {}
 
 
-class _Extraction:
+def _extraction(resources: str, package: str, fmu: types.SimpleNamespace) -> types.SimpleNamespace:
     """One extraction folder of this build, imported under its own package name."""
-
-    def __init__(self, resources: str, package: str, fmu: _Fmu) -> None:
-        self.resources = resources
-        self.package = package
-        self.fmu = fmu
-        self.live = 0
-        self.cls: type | None = None
-        self.modules: dict[str, types.ModuleType] = {}
+    return types.SimpleNamespace(
+        resources=resources, package=package, fmu=fmu, live=0, cls=None, modules={}
+    )
 
 
-class _Fmu:
+def fmu_record(
+    package_dir: str,
+    base_module: str,
+    base_class: str,
+    name: str,
+    label: str,
+    attributes: dict[str, Any],
+    entry: str | None,
+) -> types.SimpleNamespace:
     """What the entry script says about its FMU (the arguments of :func:`fmu_class`)."""
+    return types.SimpleNamespace(
+        package_dir=package_dir,
+        base_module=base_module,
+        base_class=base_class,
+        name=name,
+        label=label,
+        attributes=dict(attributes),
+        entry=entry,
+    )
 
-    def __init__(
-        self,
-        package_dir: str,
-        base_module: str,
-        base_class: str,
-        name: str,
-        label: str,
-        attributes: dict[str, Any],
-        entry: str | None,
-    ) -> None:
-        self.package_dir = package_dir
-        self.base_module = base_module
-        self.base_class = base_class
-        self.name = name
-        self.label = label
-        self.attributes = dict(attributes)
-        self.entry = entry
+
+def _stub(name: str) -> type:
+    """``name(Fmi2Slave)``: what pythonfmu's findClass looks for in the script's locals.
+
+    findClass takes the *name* of the class whose ``__mro__`` holds a class named
+    ``Fmi2Slave`` deepest, then reads that name from the module, where
+    :func:`fmu_class` has put the extraction's real class.  The stub is made once
+    per build, so the MRO lists pythonfmu leaks reference nothing else.
+    """
+    if name not in _stubs:
+        base = type("Fmi2Slave", (), {"__doc__": "pythonfmu's findClass looks for this name"})
+        _stubs[name] = type(name, (base,), {"__doc__": "read by name: see fmu_class"})
+    return _stubs[name]
 
 
 def fmu_class(
@@ -133,21 +152,24 @@ def fmu_class(
     Returns
     -------
     type
-        The class, also bound in ``module_globals`` (where pythonfmu reads it).
+        The class, which is also bound in ``module_globals`` (where pythonfmu reads
+        it); when pythonfmu re-executes the script, the stub it inspects instead
+        (:func:`_stub`).
     """
-    if module_locals is not module_globals:
+    rerun = module_locals is not module_globals
+    if rerun:
         _balance_find_class(module_globals)
     entry = module_globals["__name__"]
-    fmu = _Fmu(package_dir, base_module, base_class, name, label, attributes, entry)
+    fmu = fmu_record(package_dir, base_module, base_class, name, label, attributes, entry)
     with _lock:
         resources = _current_resources(entry, module_globals.get("__file__"))
         cls = _class_of(resources, fmu)
         _forget_search_path(resources)
-    module_globals[name] = cls
-    return cls
+        module_globals[name] = cls
+        return _stub(name) if rerun else cls
 
 
-def extraction_class(resources: str, fmu: _Fmu) -> type:
+def extraction_class(resources: str, fmu: types.SimpleNamespace) -> type:
     """The slave class of the extraction at ``resources`` (loaded if needed)."""
     with _lock:
         return _class_of(os.path.realpath(resources), fmu)
@@ -189,7 +211,7 @@ def _forget_search_path(resources: str) -> None:
     ]
 
 
-def _class_of(resources: str, fmu: _Fmu) -> type:
+def _class_of(resources: str, fmu: types.SimpleNamespace) -> type:
     ext = _extractions.get(resources)
     if ext is None:
         ext = _load(resources, fmu)
@@ -198,7 +220,7 @@ def _class_of(resources: str, fmu: _Fmu) -> type:
     return ext.cls
 
 
-def _package_name(resources: str, fmu: _Fmu) -> str:
+def _package_name(resources: str, fmu: types.SimpleNamespace) -> str:
     base = f"{fmu.package_dir}_{hashlib.sha256(resources.encode()).hexdigest()[:12]}"
     name, n = base, 1
     while name in sys.modules:  # left by another copy of this script
@@ -206,7 +228,7 @@ def _package_name(resources: str, fmu: _Fmu) -> str:
     return name
 
 
-def _load(resources: str, fmu: _Fmu) -> _Extraction:
+def _load(resources: str, fmu: types.SimpleNamespace) -> types.SimpleNamespace:
     root = os.path.join(resources, fmu.package_dir)
     package = _package_name(resources, fmu)
     spec = importlib.util.spec_from_file_location(
@@ -215,7 +237,7 @@ def _load(resources: str, fmu: _Fmu) -> _Extraction:
     if spec is None or spec.loader is None:
         raise ImportError(f"{fmu.label}: cannot import {root}")
     module = importlib.util.module_from_spec(spec)
-    ext = _Extraction(resources, package, fmu)
+    ext = _extraction(resources, package, fmu)
     sys.modules[package] = module
     try:
         spec.loader.exec_module(module)
@@ -227,7 +249,7 @@ def _load(resources: str, fmu: _Fmu) -> _Extraction:
     return ext
 
 
-def _subclass(base: type, ext: _Extraction) -> type:
+def _subclass(base: type, ext: types.SimpleNamespace) -> type:
     fmu = ext.fmu
 
     def __new__(cls: type, **kwargs: Any) -> Any:  # noqa: N807 - the class's constructor
@@ -261,7 +283,7 @@ def _subclass(base: type, ext: _Extraction) -> type:
     return created
 
 
-def _release(ext: _Extraction) -> None:
+def _release(ext: types.SimpleNamespace) -> None:
     """One instance of ``ext`` was deallocated; unload ``ext`` after its last one."""
     with _lock:
         ext.live -= 1
@@ -275,14 +297,14 @@ def _release(ext: _Extraction) -> None:
                 del sys.modules[ext.fmu.entry]
 
 
-def _revive(ext: _Extraction) -> None:
+def _revive(ext: types.SimpleNamespace) -> None:
     for name, module in ext.modules.items():
         sys.modules.setdefault(name, module)
     ext.modules = {}
     _extractions[ext.resources] = ext
 
 
-def _unload(ext: _Extraction) -> None:
+def _unload(ext: types.SimpleNamespace) -> None:
     """Remove every trace of ``ext`` from the interpreter's import state."""
     names = [n for n in sys.modules if n == ext.package or n.startswith(ext.package + ".")]
     ext.modules = {n: sys.modules.pop(n) for n in names}

@@ -415,7 +415,7 @@ def _stage_package(package: str, dest: Path, files: list[Path], root: Path, ship
 
 def _model_description(spec: FmuSpec, resources: Path, package_dir: str) -> bytes:
     """modelDescription.xml from an instance of the staged FMU class (as pythonfmu's builder)."""
-    fmu = fmu_loader._Fmu(**_fmu_call(spec, package_dir), entry=None)  # type: ignore[arg-type]
+    fmu = fmu_loader.fmu_record(**_fmu_call(spec, package_dir), entry=None)  # type: ignore[arg-type]
     cls = fmu_loader.extraction_class(str(resources), fmu)
     instance = cls(instance_name="dummyInstance", resources=str(resources))
     options = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True, **spec.options}

@@ -191,6 +191,7 @@ def test_requirements_shipped(fmu_dir: Path, name: str) -> None:
     with zipfile.ZipFile(fmu_dir / f"{name}.fmu") as zf:
         req = zf.read("resources/requirements.txt").decode()
         files = zf.namelist()
+        vendored = json.loads(zf.read("resources/vargain_build.json"))["package"]
     pkgs = {
         re.split(r"[<>=!~ ;\[]", line.strip())[0].lower()
         for line in req.splitlines()
@@ -204,11 +205,12 @@ def test_requirements_shipped(fmu_dir: Path, name: str) -> None:
     assert pkgs == ({"numpy"} if numpy_only else {"numpy", "pin"})
     if name == "pd2":  # the optional requirement is named, as a comment
         assert "# pin>=3.0  -- only with gravity_compensation = true" in req
-    # whole packages (a partial copy first on sys.path would shadow the host's) that
-    # hold only what FMUs run (test_fmu_contents.py checks the closure), never the
-    # host-only orchestrator (CLI, build, front library)
-    assert "resources/vargain/fmi_adapter.py" in files and "resources/vargain/cli.py" not in files
-    assert not any(f.startswith("resources/orchestrator/") for f in files)
+    # whole packages, vendored under the build's own package, that hold only what
+    # FMUs run (test_fmu_contents.py checks the closure), never the host-only
+    # orchestrator (CLI, build, front library)
+    assert f"resources/{vendored}/vargain/fmi_adapter.py" in files
+    assert f"resources/{vendored}/vargain/cli.py" not in files
+    assert not any("/orchestrator/" in f for f in files)
 
 
 # ---------------------------------------------------------------------- self-contained
@@ -287,11 +289,15 @@ _SUBPROCESS = textwrap.dedent(
         rows.append(list(slave.getReal([vr[n] for n in outs])))
         slave.doStep(k * 0.0025, 0.0025)
     rows.append(list(slave.getReal([vr[n] for n in outs])))
-    mod = sys.modules[package]
-    file = os.path.realpath(mod.__file__)
+    def loaded(name):  # the FMU's copy, under its vendored package's name
+        (mod,) = [m for n, m in sys.modules.items()
+                  if n.startswith("vargain_fmu_") and n.endswith("." + name)]
+        return os.path.realpath(mod.__file__)
+
+    file = loaded(package)
     ok = file.startswith(unzipdir + os.sep)
     assert ok, (file, unzipdir)
-    vg = os.path.realpath(sys.modules["vargain"].__file__)
+    vg = loaded("vargain")
     assert vg.startswith(unzipdir + os.sep), (vg, unzipdir)
     slave.terminate()
     slave.freeInstance()
