@@ -308,3 +308,37 @@ def test_500_cycles_and_two_extractions_of_one_build(fmus, tmp_path: Path) -> No
     g = load_robot("cicese2").gravity(np.zeros(2))
     np.testing.assert_allclose(out["gravity_tau"], np.asarray(g), rtol=1e-12)
     assert out["files"] == [out["b"]]  # while b ran, only b's folder was loaded
+
+
+_OTHER_EXTRACTION = r"""
+import gc, json, sys, zipfile
+from orchestrator.fmu_build import fmu_loader, fmus
+
+path, a, b = sys.argv[1:4]
+for folder in (a, b):
+    zipfile.ZipFile(path).extractall(folder)
+with zipfile.ZipFile(path) as zf:
+    record = json.loads(zf.read("resources/vargain_build.json"))
+spec = fmus.spec_by_name(record["fmu"])
+fmu = fmu_loader.fmu_record(**fmus._fmu_call(spec, record["package"]), entry=None)
+cls_a = fmu_loader.extraction_class(f"{a}/resources", fmu)
+# pythonfmu chose a's class, but the instance is b's (a concurrent fmi2Instantiate)
+inst = cls_a(instance_name="x", resources=f"{b}/resources")
+cls_b = fmu_loader.extraction_class(f"{b}/resources", fmu)
+mine = sys.modules[type(inst).__mro__[1].__module__].__file__
+out = {"is_b": type(inst) is cls_b, "file": mine, "loaded": len(fmu_loader.loaded())}
+del inst, cls_b
+gc.collect()
+out["after"] = sorted(fmu_loader.loaded().values())
+print(json.dumps(out))
+"""
+
+
+def test_an_instance_is_made_from_the_extraction_it_is_given(fmus, tmp_path: Path) -> None:
+    """The class pythonfmu picked is another extraction's: the instance is still its own."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    out = _host(_OTHER_EXTRACTION, str(fmus["pd2"]), str(a), str(b), pythonpath=ROOT)
+    assert out["is_b"] and out["file"].startswith(str(b) + "/resources/")
+    assert out["loaded"] == 2
+    # b's last instance is gone: only a (whose class this script still holds) is loaded
+    assert len(out["after"]) == 1
