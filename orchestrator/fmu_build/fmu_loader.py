@@ -40,10 +40,13 @@ What this loader does with that:
   (:func:`_balance_find_class`), so the dictionary is freed exactly when the module
   and its functions are;
 * **which extraction.**  pythonfmu does not tell the script which ``resources/`` it
-  loads from; the script takes the entry it just inserted at ``sys.path[0]``.  The
+  loads from; the script takes the entry it just inserted at ``sys.path[0]`` (the
+  first ``sys.path`` entry that holds the script).  The
   instance itself is told (its ``resources`` argument): if a concurrent instantiation
   in another thread made the script choose another extraction of the same build,
-  the instance is created from its own extraction instead (:func:`_subclass`).
+  the instance is created from its own extraction instead (:func:`_subclass`);
+* **no class at the top level.**  findClass leaks a list of the ``__mro__`` of every
+  class it finds among the script's names, so it is shown a stub (:func:`_stub`).
 """
 
 from __future__ import annotations
@@ -310,7 +313,10 @@ def _unload(ext: types.SimpleNamespace) -> None:
     ext.modules = {n: sys.modules.pop(n) for n in names}
     _forget_search_path(ext.resources)
     prefix = ext.resources + os.sep
-    for key in [k for k in sys.path_importer_cache if isinstance(k, str) and k.startswith(prefix)]:
-        sys.path_importer_cache.pop(key, None)
+    for key in list(sys.path_importer_cache):
+        if isinstance(key, str) and key:
+            real = os.path.realpath(key)
+            if real == ext.resources or real.startswith(prefix):
+                sys.path_importer_cache.pop(key, None)
     for key in [k for k in linecache.cache if k.startswith(prefix)]:
         linecache.cache.pop(key, None)
