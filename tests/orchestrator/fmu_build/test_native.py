@@ -239,8 +239,7 @@ def test_build_without_a_compiler_falls_back_to_the_stock_binary(
         record = zf.read("resources/vargain_build.json").decode()
     assert "binaries/linux64/libpythonfmu-export.so" not in names
     assert '"linux64_binary": "pythonfmu-stock"' in record
-    assert not any("/reference_fmu/native/table3_core." in n and
-                   n.endswith(".so") for n in names)
+    assert not any("/reference_fmu/native/table3_core." in n and n.endswith(".so") for n in names)
     assert json.loads(record)["native_cores"] == {"reference_fmu/native/table3_core.c": None}
     assert build.fmu_is_current(path, build.spec_by_name("reference_setpoint2"))
 
