@@ -181,7 +181,7 @@ def twin_model_description(spec: FmuSpec) -> Element:
     """
     module = importlib.import_module(spec.base_module)
     base = getattr(module, spec.base_class)
-    cls = type(model_identifier(spec), (base,), {**spec.attributes, "__module__": spec.module_name})
+    cls = type(model_identifier(spec), (base,), {**spec.attributes, "__module__": spec.label})
     with tempfile.TemporaryDirectory(prefix="vargain_twin_") as tmp:
         instance = cls(instance_name="dummyInstance", resources=tmp)
         root = instance.to_xml({})
