@@ -44,6 +44,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from controller_fmu.laws import laws_native
 from vargain.errors import ParameterError
 from vargain.validation import check_finite, check_int, check_positive
 
@@ -321,10 +322,23 @@ class ControlLaw:
 
     Subclasses implement :meth:`_compute` and, if they hold extra state,
     :meth:`_reset_extra`, :meth:`_get_extra` and :meth:`_set_extra`.
+
+    Compiled core: a law whose :attr:`native_law` names a law of
+    ``native/laws_core.c`` calls :meth:`_attach_core` at the end of its
+    ``__init__``; where that library loads (and the law uses the robot's own
+    g(q), not a callable given by the caller) every :meth:`step` runs as one
+    call of the core (:mod:`controller_fmu.laws.laws_native`), which then
+    holds the state (previous position, PID integral).  The Python
+    :meth:`_compute` is the readable reference and the test oracle, and runs
+    with ``VARGAIN_NATIVE=0`` or where the core is absent, and for an input the
+    core does not take (the Python's checks then raise or coerce it), with the
+    state copied from and back into the core.
     """
 
     #: Short name used by the registry.
     name: str = ""
+    #: The law of the compiled core (a key of :data:`laws_native.LAW_CODES`), "" for none.
+    native_law: ClassVar[str] = ""
 
     def __init__(self, params: Any) -> None:
         self.params = params
@@ -332,6 +346,26 @@ class ControlLaw:
         self._velocity = VelocityEstimator(self.n, params.velocity_source)
         self._steps = 0
         self._h_checked = math.nan  # the last sample period that passed the checks of step
+        self._law_core: laws_native.LawCore | None = None
+
+    def _attach_core(self, gravity: object) -> None:
+        """Run the steps in the compiled core where it loads.
+
+        ``gravity`` is the g(q) callable the caller gave the law (None: the
+        robot's own, which the core evaluates from the URDF's numbers); with a
+        given callable the Python path runs.
+        """
+        if gravity is not None or not self.native_law or not laws_native.available():
+            return
+        try:
+            self._law_core = laws_native.LawCore(self.native_law, self.params, math.nan)
+        except ValueError:  # more joints or other joint types than the core takes
+            self._law_core = None
+
+    @property
+    def native(self) -> bool:
+        """True if the steps run in the compiled core (see the class docs)."""
+        return self._law_core is not None
 
     # -- lifecycle ----------------------------------------------------------
     def reset(self) -> None:
@@ -339,8 +373,48 @@ class ControlLaw:
         self._velocity.reset()
         self._steps = 0
         self._reset_extra()
+        if self._law_core is not None:
+            self._law_core.reset()
+
+    def _core_step(
+        self, core: laws_native.LawCore, q: Any, dq: Any, qd: Any, dqd: Any, h: float
+    ) -> list[list[float]] | None:
+        """One step in the compiled core: ``[tau, kp, kv]``, or None (inputs it does not take)."""
+        if type(h) is not float or h != self._h_checked:
+            h = check_period(h)
+            self._check_h(h)
+            self._h_checked = h
+            core.set_period(h)
+        out = core.run(q, dq, qd, dqd)
+        if out is not None:
+            self._steps += 1
+        return out
+
+    def _pull_core(self, core: laws_native.LawCore) -> None:
+        """Copy the core's state into the Python objects."""
+        q_prev = core.q_prev()
+        self._velocity.q_prev = None if q_prev is None else np.array(q_prev)
+        self._pull_extra(core)
+
+    def _push_core(self, core: laws_native.LawCore) -> None:
+        """Copy the Python objects' state into the core."""
+        core.set_q_prev(self._velocity.q_prev)
+        self._push_extra(core)
 
     def step(self, q: Any, dq: Any, qd: Any, dqd: Any, h: float) -> LawOutput:
+        """Compute the torque for one sample (see :meth:`_python_step`)."""
+        core = self._law_core
+        if core is not None:
+            out = self._core_step(core, q, dq, qd, dqd, h)
+            if out is not None:
+                return LawOutput(tau=np.array(out[0]), kp=np.array(out[1]), kv=np.array(out[2]))
+            self._pull_core(core)
+            result = self._python_step(q, dq, qd, dqd, h)
+            self._push_core(core)
+            return result
+        return self._python_step(q, dq, qd, dqd, h)
+
+    def _python_step(self, q: Any, dq: Any, qd: Any, dqd: Any, h: float) -> LawOutput:
         """Compute the torque for one sample.
 
         Parameters
@@ -394,6 +468,11 @@ class ControlLaw:
         What the controller FMU needs for its outputs; a law with a compiled
         core may return them without building arrays first.
         """
+        core = self._law_core
+        if core is not None:
+            rows = self._core_step(core, q, dq, qd, dqd, h)
+            if rows is not None:
+                return rows
         out = self.step(q, dq, qd, dqd, h)
         return [out.tau.tolist(), out.kp.tolist(), out.kv.tolist()]
 
@@ -405,6 +484,8 @@ class ControlLaw:
         lists/dicts of floats, ints, None), and :meth:`_set_extra` must not keep
         references into the state it is given.
         """
+        if self._law_core is not None:
+            self._pull_core(self._law_core)
         return {
             "law": self.name,
             "n": self.n,
@@ -420,10 +501,16 @@ class ControlLaw:
         controller FMU takes one at every sample (to re-evaluate the law if the
         host changes an input again at the same instant).
         """
+        if self._law_core is not None:
+            return (self._steps, self._law_core.snapshot())
         return (self._steps, self._velocity.q_prev, self._snapshot_extra())
 
     def restore(self, snap: Any) -> None:
         """Return to a state taken by :meth:`snapshot` of this law."""
+        if self._law_core is not None:
+            self._steps, raw = snap
+            self._law_core.restore(raw)
+            return
         self._steps, self._velocity.q_prev, extra = snap
         self._restore_extra(extra)
 
@@ -437,6 +524,8 @@ class ControlLaw:
         self._steps = int(state["steps"])
         self._velocity.set_state(state["velocity"])
         self._set_extra(state["extra"])
+        if self._law_core is not None:
+            self._push_core(self._law_core)
 
     # -- hooks ----------------------------------------------------------------
     def _check_h(self, h: float) -> None:
@@ -449,6 +538,12 @@ class ControlLaw:
 
     def _reset_extra(self) -> None:
         """Reset law-specific state."""
+
+    def _pull_extra(self, core: laws_native.LawCore) -> None:
+        """Copy law-specific state from the compiled core (default: none)."""
+
+    def _push_extra(self, core: laws_native.LawCore) -> None:
+        """Copy law-specific state into the compiled core (default: none)."""
 
     def _get_extra(self) -> dict[str, Any]:
         """Law-specific state as *new* plain data (no references to live state)."""

@@ -72,3 +72,61 @@ def evaluate_gravity(gravity: GravityFn, q: np.ndarray, n: int) -> np.ndarray:
     if not np.all(np.isfinite(g)):
         raise ParameterError(f"gravity(q) must be finite; got g={g.tolist()} at q={q.tolist()}")
     return g
+
+
+def gravity_numbers(robot: str) -> dict[str, Any]:
+    """The numbers of g(q) of ``robot`` from its URDF, through pinocchio's model.
+
+    What the compiled g(q) of ``native/laws_core.c`` evaluates (its
+    ``vg_gravity_model``): per joint, the parent (0-based, -1 for the base),
+    the placement rotation (row-major) and translation in the parent's frame,
+    the unit axis, the body mass and mass times centre of mass; the tip
+    frame's joint and position (where ``gravity_payload`` sits); the gravity
+    vector.  The pythonfmu laws pass them at context creation
+    (:mod:`controller_fmu.laws.laws_native`), the standalone build writes them
+    into ``vg_robots.h``.
+
+    Raises
+    ------
+    ParameterError
+        The robot cannot be loaded, or has a joint that is not revolute about
+        x, y, z or an unaligned axis.
+    """
+    from robot_models.model import _TIP_FRAME, load_robot
+
+    try:
+        m = load_robot(robot).pin_model
+    except ParameterError:
+        raise
+    except (KeyError, ValueError) as exc:
+        raise ParameterError(f"robot {robot!r} cannot be loaded: {exc}") from exc
+    joints = []
+    for i in range(1, m.njoints):
+        short = m.joints[i].shortname()
+        if short in ("JointModelRX", "JointModelRY", "JointModelRZ"):
+            axis = [1.0 if short.endswith(a) else 0.0 for a in "XYZ"]
+        elif short == "JointModelRevoluteUnaligned":
+            axis = [float(a) for a in m.joints[i].extract().axis]
+        else:
+            raise ParameterError(
+                f"robot {robot!r}: joint type {short} is not supported by the compiled g(q) "
+                "(revolute joints only)"
+            )
+        place, inertia = m.jointPlacements[i], m.inertias[i]
+        joints.append(
+            {
+                "parent": int(m.parents[i]) - 1,
+                "rot": [float(v) for v in place.rotation.reshape(-1)],
+                "pos": [float(v) for v in place.translation],
+                "axis": axis,
+                "mass": float(inertia.mass),
+                "mc": [float(v) for v in inertia.mass * inertia.lever],
+            }
+        )
+    frame = m.frames[m.getFrameId(_TIP_FRAME)]
+    return {
+        "joints": joints,
+        "tip_joint": int(frame.parentJoint) - 1,
+        "tip": [float(v) for v in frame.placement.translation],
+        "gravity": [float(v) for v in m.gravity.linear],
+    }

@@ -121,6 +121,7 @@ class PdLaw(ControlLaw):
     """
 
     name = "pd"
+    native_law = "pd"
 
     def __init__(self, params: PdParams, gravity: GravityFn | None = None) -> None:
         if not isinstance(params, PdParams):
@@ -132,6 +133,7 @@ class PdLaw(ControlLaw):
         self._gravity: GravityFn | None = None
         if params.gravity_compensation:
             self._gravity = gravity if gravity is not None else make_gravity(params)
+        self._attach_core(gravity if params.gravity_compensation else None)
 
     def _compute(
         self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float

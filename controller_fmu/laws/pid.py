@@ -42,6 +42,7 @@ from controller_fmu.laws.base import (
     param,
     required,
 )
+from controller_fmu.laws import laws_native
 from controller_fmu.laws.gravity import GravityFn, evaluate_gravity, make_gravity
 from controller_fmu.laws.pd import (
     ROTRADI_PD_KP,
@@ -107,6 +108,7 @@ class PidLaw(ControlLaw):
     """
 
     name = "pid"
+    native_law = "pid"
 
     def __init__(self, params: PidParams, gravity: GravityFn | None = None) -> None:
         if not isinstance(params, PidParams):
@@ -121,11 +123,20 @@ class PidLaw(ControlLaw):
         self._z_max = lim
         self._gravity = gravity if gravity is not None else make_gravity(params)
         self._z = np.zeros(self.n)
+        self._attach_core(gravity)
 
     @property
     def integral(self) -> np.ndarray:
         """Current integral state ``z`` (rad s), a copy."""
+        if self._law_core is not None:
+            return np.array(self._law_core.integral())
         return self._z.copy()
+
+    def _pull_extra(self, core: laws_native.LawCore) -> None:
+        self._z = np.array(core.integral())
+
+    def _push_extra(self, core: laws_native.LawCore) -> None:
+        core.set_integral(self._z.tolist())
 
     def _compute(
         self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float

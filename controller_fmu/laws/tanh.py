@@ -75,6 +75,7 @@ class TanhLaw(ControlLaw):
     """
 
     name = "tanh"
+    native_law = "tanh"
 
     def __init__(self, params: TanhParams, gravity: GravityFn | None = None) -> None:
         if not isinstance(params, TanhParams):
@@ -83,6 +84,7 @@ class TanhLaw(ControlLaw):
         self._kp = np.array(params.kp)
         self._kv = np.array(params.kv)
         self._gravity = gravity if gravity is not None else make_gravity(params)
+        self._attach_core(gravity)
 
     def _compute(
         self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float

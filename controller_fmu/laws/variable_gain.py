@@ -218,6 +218,7 @@ class VariableGainLaw(ControlLaw):
         self._c = np.array(params.c) * KV_SPEED_FACTOR[params.kv_speed_unit]
         self._d = np.array(params.d)
         self._gravity = gravity if gravity is not None else make_gravity(params)
+        self._attach_core(gravity)
 
     def _compute(
         self, q: np.ndarray, v: np.ndarray, qd: np.ndarray, dqd: np.ndarray, h: float
@@ -234,6 +235,7 @@ class PdvLaw(VariableGainLaw):
     """PD with variable gains, eq. (4)."""
 
     name = "pdv"
+    native_law = "pdv"
     params_type = PdvParams
 
 
@@ -241,4 +243,5 @@ class SinhvLaw(VariableGainLaw):
     """SINH regulator with variable gains, eq. (7)."""
 
     name = "sinhv"
+    native_law = "sinhv"
     params_type = SinhvParams

@@ -343,50 +343,20 @@ def variable_table(
 
 
 def gravity_numbers(robot: str) -> dict[str, Any]:
-    """The numbers of g(q) of ``robot`` from its URDF, through pinocchio's model.
-
-    Per joint: parent (0-based, -1 for the base), placement rotation (row-major)
-    and translation in the parent's frame, unit axis, body mass and mass times
-    centre of mass; the tip frame's joint and position (where a payload sits);
-    the gravity vector.
+    """The numbers of g(q) of ``robot`` (:func:`controller_fmu.laws.gravity.gravity_numbers`).
 
     Raises
     ------
     StandaloneBuildError
         A joint that is not revolute about x, y, z or an unaligned axis.
     """
-    from robot_models.model import _TIP_FRAME, load_robot
+    from controller_fmu.laws.gravity import gravity_numbers as numbers
+    from vargain.errors import ParameterError
 
-    m = load_robot(robot).pin_model
-    joints = []
-    for i in range(1, m.njoints):
-        short = m.joints[i].shortname()
-        if short in ("JointModelRX", "JointModelRY", "JointModelRZ"):
-            axis = [1.0 if short.endswith(a) else 0.0 for a in "XYZ"]
-        elif short == "JointModelRevoluteUnaligned":
-            axis = [float(a) for a in m.joints[i].extract().axis]
-        else:
-            raise StandaloneBuildError(
-                f"robot {robot}: joint type {short} is not supported by g(q)"
-            )
-        place, inertia = m.jointPlacements[i], m.inertias[i]
-        joints.append(
-            {
-                "parent": int(m.parents[i]) - 1,
-                "rot": [float(v) for v in place.rotation.reshape(-1)],
-                "pos": [float(v) for v in place.translation],
-                "axis": axis,
-                "mass": float(inertia.mass),
-                "mc": [float(v) for v in inertia.mass * inertia.lever],
-            }
-        )
-    frame = m.frames[m.getFrameId(_TIP_FRAME)]
-    return {
-        "joints": joints,
-        "tip_joint": int(frame.parentJoint) - 1,
-        "tip": [float(v) for v in frame.placement.translation],
-        "gravity": [float(v) for v in m.gravity.linear],
-    }
+    try:
+        return numbers(robot)
+    except ParameterError as exc:
+        raise StandaloneBuildError(str(exc)) from exc
 
 
 def robots_header() -> str:
