@@ -85,7 +85,7 @@ from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from reference_fmu import table3_native
+from reference_fmu import circle_native, table3_native
 from vargain.errors import ParameterError
 from vargain.validation import as_vector, check_finite, check_positive
 
@@ -277,10 +277,10 @@ class Table3Trajectory:
     Where the library compiled from ``native/table3_core.c`` is present (FMU
     builds ship it; ``VARGAIN_NATIVE=0`` disables it), :meth:`evaluate_lists`
     (and so :meth:`evaluate`) is one call of that core
-    (:mod:`reference_fmu.table3_native`), which calls numpy's own power, exp,
-    sin and cos loops and repeats the other float operations in order: the
-    values are identical to the bit.  The array methods (:meth:`position`, ...)
-    stay in numpy.
+    (:mod:`reference_fmu.table3_native`), the core the standalone FMU runs too;
+    it takes exp, sin, cos and the powers of t from libm, and agrees with the
+    Python below within a tested tolerance (docs/native.md).  The array
+    methods (:meth:`position`, ...) stay in numpy.
     """
 
     def __init__(self, params: Table3Params | None = None) -> None:
@@ -293,9 +293,8 @@ class Table3Trajectory:
         self._w = np.asarray(p.omega)
         self._beta = np.asarray(p.beta)
         self._neg_beta = -self._beta
-        # per-joint constant products of :meth:`evaluate`, each formed exactly as the
-        # leading factors of the expressions in _parts/velocity/acceleration
-        # (left to right), so the results are unchanged to the bit
+        # per-joint constant products of :meth:`evaluate`, the leading factors of
+        # the expressions in _parts/velocity/acceleration (left to right)
         self._coeffs = tuple(
             (a, b, c, c * w, 2.0 * c * w, c * w**2, 3.0 * beta, 6.0 * beta, 9.0 * beta**2)
             for a, b, c, w, beta in zip(p.a, p.b, p.c, p.omega, p.beta, strict=True)
@@ -346,7 +345,7 @@ class Table3Trajectory:
         One pass over the shared parts, written per joint in plain floats (this
         runs every 2.5 ms sample); exp/sin/cos and the powers of t are the numpy
         evaluations of :meth:`_parts`, and the rest repeats its expressions in the
-        same order, so the values equal those of :meth:`position`,
+        same order, so the Python path's values equal those of :meth:`position`,
         :meth:`velocity` and :meth:`acceleration` to the bit.
         """
         qd, dqd, ddqd = self.evaluate_lists(t)
@@ -662,6 +661,12 @@ class CartesianCircle:
     :func:`planar_jacobian`.  The base reference is constant (``params.base``)
     on the circle.  See the module docstring for the start point and the
     approach segment.
+
+    Where the library compiled from ``native/circle_core.c`` is present (FMU
+    builds ship it; ``VARGAIN_NATIVE=0`` disables it), :meth:`evaluate_lists`
+    (and so :meth:`evaluate`) is one call of that core
+    (:mod:`reference_fmu.circle_native`), the core the standalone FMU runs
+    too; this Python is the readable reference and its test oracle.
     """
 
     n = 3
@@ -676,6 +681,13 @@ class CartesianCircle:
             self._approach = _quintic_coefficients(
                 np.asarray(p.q_start), np.zeros(3), np.zeros(3), q0, dq0, ddq0, p.approach_time
             )
+        # the compiled evaluate_lists (None: the Python below runs it)
+        self._core = circle_native.CircleCore(p) if circle_native.available() else None
+
+    @property
+    def native(self) -> bool:
+        """True if :meth:`evaluate_lists` runs in the compiled core (see the notes)."""
+        return self._core is not None
 
     def cartesian(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tip position, velocity and acceleration ``(x, z)`` at circle time ``s``."""
@@ -704,7 +716,24 @@ class CartesianCircle:
 
     def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return ``(qd, dqd, ddqd)`` (base, shoulder, elbow) at time ``t`` (s)."""
+        if self._core is not None:
+            qd, dqd, ddqd = self.evaluate_lists(t)
+            return np.array(qd), np.array(dqd), np.array(ddqd)
+        return self._evaluate_python(_check_time(t))
+
+    def evaluate_lists(self, t: float) -> tuple[list[float], list[float], list[float]]:
+        """:meth:`evaluate` as lists of floats (the FMU's outputs)."""
         t = _check_time(t)
+        core = self._core
+        if core is not None:
+            out = core.evaluate_lists(t)
+            if out is not None:
+                return out
+        qd, dqd, ddqd = self._evaluate_python(t)  # out of reach: the Python raises naming it
+        return qd.tolist(), dqd.tolist(), ddqd.tolist()
+
+    def _evaluate_python(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The readable reference of :meth:`evaluate` (``t`` checked)."""
         T = self.params.approach_time
         if self._approach is not None and t < T:
             return _quintic_eval(self._approach, max(t, 0.0))

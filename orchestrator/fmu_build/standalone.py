@@ -104,7 +104,8 @@ MODELS: dict[str, StandaloneModel] = {
     "pdv3": _law("variable_gain.c", "VG_LAW=VG_LAW_PDV"),
     "sinhv3": _law("variable_gain.c", "VG_LAW=VG_LAW_SINHV"),
     "reference_table3": StandaloneModel(
-        MODELS_DIR / "reference_table3.c", (REFERENCE_NATIVE / "table3_core.c",)
+        MODELS_DIR / "reference_table3.c",
+        (REFERENCE_NATIVE / "table3_core.c", REFERENCE_NATIVE / "table3_core.h"),
     ),
     "reference_setpoint2": StandaloneModel(MODELS_DIR / "reference_setpoint.c", ()),
     "reference_setpoint3": StandaloneModel(MODELS_DIR / "reference_setpoint.c", ()),

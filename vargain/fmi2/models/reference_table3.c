@@ -2,66 +2,20 @@
  * Standalone model of the SOF-PD paper's Table 3 trajectory
  * (reference_fmu/references.py, Table3Params and Table3Trajectory): a[i],
  * b[i], c[i], omega[i], beta[i] onto reference_fmu/native/table3_core.c, the
- * core the pythonfmu FMU binds.  That core takes its power/exp/sin/cos as
- * loops of numpy's ufunc signature; here they are libm's.
+ * core the pythonfmu FMU binds.
  */
-#include <math.h>
-#include <stdint.h>
 #include <stdio.h>
 #include <string.h>
 
+#include "table3_core.h"
 #include "vg_model.h"
 #include "vg_vars.h"
 
 #define N VG_N_JOINTS
-#define N_COEFFS 9
-#define TABLE3_CORE_ABI 2
-
-typedef void (*ufunc_loop)(char **args, const intptr_t *dimensions, const intptr_t *steps, void *data);
-typedef struct {
-    ufunc_loop power;
-    void *power_data;
-    ufunc_loop exp;
-    void *exp_data;
-    ufunc_loop sin;
-    void *sin_data;
-    ufunc_loop cos;
-    void *cos_data;
-} table3_math;
-typedef struct {
-    const double *cfg;
-    const table3_math *math;
-    double *work;
-    double *io;
-} table3_ctx;
-
-int table3_core_abi(void);
-int table3_evaluate(const table3_ctx *ctx);
-
-static void loop_power(char **args, const intptr_t *dims, const intptr_t *steps, void *data)
-{
-    (void)data;
-    for (intptr_t i = 0; i < dims[0]; i++)
-        *(double *)(args[2] + i * steps[2]) =
-            pow(*(const double *)(args[0] + i * steps[0]), *(const double *)(args[1] + i * steps[1]));
-}
-
-#define UNARY_LOOP(name, fn)                                                                       \
-    static void name(char **args, const intptr_t *dims, const intptr_t *steps, void *data)        \
-    {                                                                                              \
-        (void)data;                                                                                \
-        for (intptr_t i = 0; i < dims[0]; i++)                                                     \
-            *(double *)(args[1] + i * steps[1]) = fn(*(const double *)(args[0] + i * steps[0])); \
-    }
-UNARY_LOOP(loop_exp, exp)
-UNARY_LOOP(loop_sin, sin)
-UNARY_LOOP(loop_cos, cos)
-
-static const table3_math LIBM = {loop_power, NULL, loop_exp, NULL, loop_sin, NULL, loop_cos, NULL};
+#define N_COEFFS TABLE3_N_COEFFS
 
 typedef struct {
     double cfg[1 + N_COEFFS * N + 2 * N];
-    double work[6 + 5 * N];
     double io[1 + 3 * N];
 } model_ctx;
 
@@ -120,7 +74,7 @@ static vg_result table3_eval(void *c, void *live, vg_value *v, double t, double 
     if (!vg_check_finite(msg, len, "t", t))
         return VG_BAD_OUTPUT;
     ctx->io[0] = t;
-    const table3_ctx core = {ctx->cfg, &LIBM, ctx->work, ctx->io};
+    const table3_ctx core = {ctx->cfg, ctx->io};
     table3_evaluate(&core);
     for (int i = 0; i < N; i++) {
         v[VR_qd + i].r = ctx->io[1 + i];
