@@ -77,7 +77,7 @@ def open_slave():
 
 @pytest.fixture(scope="session")
 def native_cores() -> list[Path]:
-    """Compile the source tree's C cores (SOF-PD, Table 3) into the native cache.
+    """Compile the source tree's C cores (the laws, the references) into the native cache.
 
     :func:`vargain.native.load_library` finds them there
     (:func:`vargain.native.cache_dir`, git-ignored).  Skips the test where they
@@ -90,10 +90,10 @@ def native_cores() -> list[Path]:
     missing = {src.name: why for src, why in built.items() if not isinstance(why, Path)}
     if missing:
         pytest.skip(f"compiled cores unavailable: {missing}")
-    from controller_fmu.laws import sofpd_native
-    from reference_fmu import table3_native
+    from controller_fmu.laws import laws_native, sofpd_native
+    from reference_fmu import circle_native, table3_native
 
     # compiled but not usable (a symbol not exported, an ABI mismatch) is a bug, not a skip
-    assert sofpd_native.available(), f"built {built} but the SOF-PD core does not load"
-    assert table3_native.available(), f"built {built} but the Table 3 core does not load"
+    for binding in (sofpd_native, laws_native, table3_native, circle_native):
+        assert binding.available(), f"built {built} but {binding.SOURCE.name} does not load"
     return sorted(built.values())

@@ -1,9 +1,13 @@
-"""The compiled Table 3 evaluation against the Python (the oracle), to the bit.
+"""The compiled Table 3 evaluation against the Python (the oracle), within tolerance.
 
-Every sample time of the experiments (20 s at 2.5 ms, the sub-steps of
-sample-and-hold runs), random and out-of-order times (an FMU state restored
-to an earlier time re-evaluates there), other coefficients, and numpy's loops
-as the core finds them.
+The core takes exp, sin, cos and the powers of t from libm, the Python from
+numpy's vectorised loops; the two may differ by an ulp in those functions.
+Tolerances (absolute): ``qd`` <= 1e-12 rad, ``dqd`` <= 1e-12 rad/s, ``ddqd``
+<= 1e-11 rad/s^2 (the trajectory's values are O(1) rad, O(1) rad/s and
+O(10) rad/s^2: these are a few ulps of each).  Every sample time of the
+experiments (20 s at 2.5 ms, the sub-steps of sample-and-hold runs), random
+and out-of-order times (an FMU state restored to an earlier time
+re-evaluates there), other coefficients.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from reference_fmu import table3_native
 from reference_fmu.references import Table3Params, Table3Trajectory
 
 H = 0.0025
+#: Largest |compiled - Python| allowed for qd (rad), dqd (rad/s), ddqd (rad/s^2).
+TOL = (1e-12, 1e-12, 1e-11)
 
 
 @pytest.fixture(autouse=True)
@@ -28,31 +34,36 @@ def pair(monkeypatch: pytest.MonkeyPatch, params: Table3Params | None = None):
     return python_and_native(lambda: Table3Trajectory(params), monkeypatch)
 
 
-def same(py: Table3Trajectory, nat: Table3Trajectory, times) -> None:
+def close(py: Table3Trajectory, nat: Table3Trajectory, times) -> np.ndarray:
+    """Assert every sample within :data:`TOL`; return the largest differences."""
+    worst = np.zeros(3)
     for t in times:
-        a, b = py.evaluate_lists(t), nat.evaluate_lists(t)
-        assert np.array(a).tobytes() == np.array(b).tobytes(), f"t={t!r}: {a} != {b}"
+        a, b = np.array(py.evaluate_lists(t)), np.array(nat.evaluate_lists(t))
+        diff = np.abs(a - b).max(axis=1)
+        assert np.all(diff <= TOL), f"t={t!r}: {a} vs {b}"
+        worst = np.maximum(worst, diff)
+    return worst
 
 
 def test_every_sample_time_of_the_experiments(monkeypatch):
     py, nat = pair(monkeypatch)
-    same(py, nat, [k * H for k in range(8001)])  # the master's t_k = k h
-    same(py, nat, [k * H + H for k in range(8001)])  # doStep(t_k, h) evaluates at t_k + h
-    t = 0.0
+    close(py, nat, [k * H for k in range(8001)])  # the master's t_k = k h
+    close(py, nat, [k * H + H for k in range(8001)])  # doStep(t_k, h) evaluates at t_k + h
+    times, t = [], 0.0
     for _ in range(8 * 8000):  # sample-and-hold: h / 8 steps, times as the FMU sums them
         t = t + H / 8
-        a, b = py.evaluate_lists(t), nat.evaluate_lists(t)
-        assert a == b, t
+        times.append(t)
+    close(py, nat, times)
 
 
 def test_random_and_out_of_order_times(monkeypatch):
     py, nat = pair(monkeypatch)
     rng = np.random.default_rng(0)
     times = np.concatenate([rng.uniform(0, 20, 20_000), rng.uniform(-3, 3600, 5000)])
-    same(py, nat, times.tolist())
-    same(py, nat, [3.0, 1.0, 3.0, 0.0, 19.9975, 0.0025])
-    q, v, a = nat.evaluate(1.25)
-    assert (q.tobytes(), v.tobytes(), a.tobytes()) == tuple(x.tobytes() for x in py.evaluate(1.25))
+    close(py, nat, times.tolist())
+    close(py, nat, [3.0, 1.0, 3.0, 0.0, 19.9975, 0.0025])
+    for got, want, tol in zip(nat.evaluate(1.25), py.evaluate(1.25), TOL, strict=True):
+        assert got.shape == want.shape == (2,) and np.max(np.abs(got - want)) <= tol
 
 
 def test_other_coefficients_and_joint_counts(monkeypatch):
@@ -64,15 +75,15 @@ def test_other_coefficients_and_joint_counts(monkeypatch):
         beta=(1.5, 0.05, 4.0),
     )
     py, nat = pair(monkeypatch, params)
-    same(py, nat, np.random.default_rng(1).uniform(0, 30, 20_000).tolist())
+    close(py, nat, np.random.default_rng(1).uniform(0, 30, 20_000).tolist())
     py, nat = pair(monkeypatch, Table3Params(a=0.2, b=0.1, c=0.05, omega=1.3, beta=0.7))
-    same(py, nat, [k * H for k in range(4001)])
+    close(py, nat, [k * H for k in range(4001)])
 
 
-def test_numpy_loops_are_found():
-    assert table3_native.numpy_loop(np.exp, 1) is not None
-    assert table3_native.numpy_loop(np.power, 2) is not None
-    assert table3_native.numpy_loop(np.exp, 2) is None  # wrong arity: refused
+def test_a_core_of_another_layout_is_refused(monkeypatch):
+    monkeypatch.setattr(table3_native, "ABI", table3_native.ABI + 1)
+    assert not table3_native.available()
+    assert not Table3Trajectory().native
 
 
 def test_switch_forces_python(monkeypatch):

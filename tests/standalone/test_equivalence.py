@@ -259,8 +259,8 @@ def test_the_plant_equals_its_pythonfmu_twin(
 def test_the_compiled_law_core_equals_the_python_law(
     law: str, n: int, overrides: dict, native_cores, monkeypatch
 ) -> None:
-    """The standalone FMUs' law core itself, driven through ctypes (no FMI shell)."""
-    import standalone_law_core as laws_native
+    """The standalone FMUs' law core itself, driven through its binding (no FMI shell)."""
+    from controller_fmu.laws import laws_native
 
     assert laws_native.available()
     params_cls, _ = LAWS[law]
@@ -273,14 +273,14 @@ def test_the_compiled_law_core_equals_the_python_law(
     for k, u in enumerate(_inputs(n, 400, seed=k_seed(law, n))):
         if k == 200:
             snap = core.snapshot()
-        got = np.array(core.step(*u))
+        got = np.array(core.run(*u))
         if k == 200:
             at_200 = got
         want = oracle.step(u[0], u[1], u[2], u[3], T)
         worst = max(worst, float(np.max(np.abs(got - np.array([want.tau, want.kp, want.kv])))))
     core.restore(snap)  # the same sample again from the same state
-    assert np.array_equal(np.array(core.step(*_inputs(n, 400, seed=k_seed(law, n))[200])), at_200)
-    assert core.step([math.nan] * n, [0.0] * n, [0.0] * n, [0.0] * n) is None
+    assert np.array_equal(np.array(core.run(*_inputs(n, 400, seed=k_seed(law, n))[200])), at_200)
+    assert core.run([math.nan] * n, [0.0] * n, [0.0] * n, [0.0] * n) is None
     assert worst <= TAU_TOL
 
 
