@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from controller_fmu.laws import laws_native
 from controller_fmu.laws.base import (
     ControlLaw,
     GravityFields,
@@ -42,7 +43,6 @@ from controller_fmu.laws.base import (
     param,
     required,
 )
-from controller_fmu.laws import laws_native
 from controller_fmu.laws.gravity import GravityFn, evaluate_gravity, make_gravity
 from controller_fmu.laws.pd import (
     ROTRADI_PD_KP,
