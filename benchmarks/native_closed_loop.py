@@ -1,10 +1,12 @@
 """Closed loop on built FMUs with the compiled cores against the Python path.
 
-Runs every controller run of ``sofpd-vs-pd`` and ``sofpd-table7`` twice, each
-in a fresh process: with ``VARGAIN_NATIVE=0`` (the Python SOF-PD law and Table 3
-evaluation) and with the compiled cores the FMUs ship, then compares every
+Runs every controller run of every experiment of ``paper`` twice, each in a
+fresh process: with ``VARGAIN_NATIVE=0`` (the Python laws, references and
+plant step) and with the compiled cores the FMUs ship, then compares every
 recorded trace (all connected signals and the recorded gains and torques) and
-prints the largest difference and the wall times.  Usage::
+prints the largest difference of the angles (rad: ``q``, ``qd``), of the
+torques (N m: ``tau``, ``tau_applied``) and of every signal, and the wall
+times.  Usage::
 
     python benchmarks/native_closed_loop.py [--fmus DIR] [--json]
 """
@@ -23,7 +25,14 @@ from typing import Any
 
 import numpy as np
 
-EXPERIMENTS = ("sofpd-vs-pd", "sofpd-table7")
+EXPERIMENTS = ("sofpd-vs-pd", "sofpd-table7", "regulation", "circle")
+#: The bindings whose ``available()`` each side reports.
+BINDINGS = (
+    "controller_fmu.laws.sofpd_native",
+    "controller_fmu.laws.laws_native",
+    "reference_fmu.table3_native",
+    "reference_fmu.circle_native",
+)
 
 
 def _child(fmu_dir: Path, out: Path) -> None:
@@ -46,15 +55,11 @@ def _child(fmu_dir: Path, out: Path) -> None:
                 raise RuntimeError(f"{name}/{run.name} failed: {result.error}")
             arrays[f"{name}/{run.name}"] = result.values
             arrays[f"{name}/{run.name}/names"] = np.array(result.names)
-    from controller_fmu.laws import sofpd_native
-    from reference_fmu import table3_native
+    import importlib
 
-    info = {
-        "walls": walls,
-        "sofpd_native": sofpd_native.available(),
-        "table3_native": table3_native.available(),
-        "sofpd_source": str(sofpd_native.SOURCE),
-    }
+    info: dict[str, Any] = {"walls": walls}
+    for module in BINDINGS:
+        info[module.rsplit(".", 1)[1]] = importlib.import_module(module).available()
     np.savez(out, **arrays)
     out.with_suffix(".json").write_text(json.dumps(info))
 
@@ -84,9 +89,15 @@ def compare(fmu_dir: Path) -> dict[str, Any]:
         if key.endswith("/names"):
             continue
         other = nat[key]
-        assert list(py[key + "/names"]) == list(nat[key + "/names"])
+        names = [str(x) for x in py[key + "/names"]]
+        assert names == [str(x) for x in nat[key + "/names"]]
+        diff = np.abs(values - other)
+        angles = [k for k, x in enumerate(names) if x.split(".")[-1].startswith(("q[", "qd["))]
+        torques = [k for k, x in enumerate(names) if x.split(".")[-1].startswith("tau")]
         runs[key] = {
-            "max_abs_diff": float(np.max(np.abs(values - other))) if values.size else 0.0,
+            "max_abs_diff": float(np.max(diff)) if values.size else 0.0,
+            "max_angle_diff_rad": float(np.max(diff[:, angles])) if angles else 0.0,
+            "max_torque_diff_nm": float(np.max(diff[:, torques])) if torques else 0.0,
             "bit_identical": values.tobytes() == other.tobytes(),
             "samples": int(values.shape[0]),
             "signals": int(values.shape[1]),
@@ -113,7 +124,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"python path: {res['python']}\ncompiled:    {res['native']}")
     for key, r in res["runs"].items():
         print(
-            f"{key:28s} max|d|={r['max_abs_diff']:.3g} identical={r['bit_identical']} "
+            f"{key:28s} max|d| rad {r['max_angle_diff_rad']:.3g} N m "
+            f"{r['max_torque_diff_nm']:.3g} all {r['max_abs_diff']:.3g} "
+            f"identical={r['bit_identical']} "
             f"wall {r['wall_python_s']:.2f} s -> {r['wall_native_s']:.2f} s"
         )
     return 0

@@ -145,9 +145,9 @@ def test_plant_fmus_carry_the_compiled_core(fmu_dir: Path) -> None:
 
 def test_the_cores_are_shipped_where_their_bindings_look() -> None:
     """Each binding's SOURCE is a core source of the FMUs that use it."""
-    from controller_fmu.laws import sofpd_native
+    from controller_fmu.laws import laws_native, sofpd_native
     from plant_fmu import native_core
-    from reference_fmu import table3_native
+    from reference_fmu import circle_native, table3_native
 
     def shipped(name: str) -> set[Path]:
         spec = build.spec_by_name(name)
@@ -155,6 +155,9 @@ def test_the_cores_are_shipped_where_their_bindings_look() -> None:
 
     assert sofpd_native.SOURCE.resolve() in shipped("sofpd2")
     assert table3_native.SOURCE.resolve() in shipped("reference_table3")
+    for law in ("pd2", "pd3", "pid3", "tanh3", "pdv3", "sinhv3"):
+        assert laws_native.SOURCE.resolve() in shipped(law)
+    assert circle_native.SOURCE.resolve() in shipped("reference_circle")
     assert native_core.SOURCE.resolve() in shipped("plant_cicese2")
 
 
