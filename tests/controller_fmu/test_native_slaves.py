@@ -5,7 +5,9 @@ FMI calls with ``VARGAIN_NATIVE=0`` and with the compiled cores: steps of T,
 T / 2, T / 4 (sample-and-hold), 2 T and 3 T (internal samples), inputs set
 again at the same instant after a read (re-evaluation from the committed
 snapshot), and FMU states taken, serialised and restored.  Every output read
-must be identical to the bit.
+of the SOF-PD controller must be identical to the bit (the core repeats the
+scalar arithmetic); the references' (Table 3, circle: libm in the core, numpy
+in the Python) must agree within 1e-12 rad, 1e-12 rad/s and 1e-11 rad/s^2.
 """
 
 from __future__ import annotations
@@ -32,6 +34,15 @@ class Sofpd2(ControllerSlave):
 class Table3(ReferenceSlave):
     reference_kind = "table3"
     n_joints = 2
+
+
+class Circle(ReferenceSlave):
+    reference_kind = "circle"
+    n_joints = 3
+
+
+#: Largest |compiled - Python| of the references' qd, dqd, ddqd.
+REFERENCE_TOL = (1e-12, 1e-12, 1e-11)
 
 
 def _start(cls, monkeypatch, native: bool, params: dict[str, float]):
@@ -98,11 +109,19 @@ def test_controller_slave_bit_identical(monkeypatch, params):
     assert py._law.get_state() == nat._law.get_state()
 
 
-def test_reference_slave_bit_identical(monkeypatch):
-    py, vr = _start(Table3, monkeypatch, False, {})
-    nat, _ = _start(Table3, monkeypatch, True, {})
+def close(a: list[float], b: list[float], n: int) -> bool:
+    """qd, dqd, ddqd (n each) within :data:`REFERENCE_TOL`."""
+    diff = np.abs(np.array(a) - np.array(b)).reshape(3, n).max(axis=1)
+    return bool(np.all(diff <= REFERENCE_TOL))
+
+
+@pytest.mark.parametrize("cls", [Table3, Circle], ids=["table3", "circle"])
+def test_reference_slave_within_tolerance(monkeypatch, cls):
+    py, vr = _start(cls, monkeypatch, False, {})
+    nat, _ = _start(cls, monkeypatch, True, {})
     assert not py._ref.native and nat._ref.native
-    outs = [vr[f"{n}[{i}]"] for n in ("qd", "dqd", "ddqd") for i in (1, 2)]
+    n = cls.n_joints
+    outs = [vr[f"{v}[{i}]"] for v in ("qd", "dqd", "ddqd") for i in range(1, n + 1)]
     t, saved = 0.0, None
     plan = [T] * 30 + [T / 8] * 16 + [2 * T]
     for k in range(6000):
@@ -110,11 +129,11 @@ def test_reference_slave_bit_identical(monkeypatch):
         for s in (py, nat):
             assert s.do_step(t, h)
         t += h
-        assert same(py.get_real(outs), nat.get_real(outs)), k
+        assert close(py.get_real(outs), nat.get_real(outs), n), k
         if k % 1000 == 5:
             saved = (_round_trip(py), _round_trip(nat), t)
         if k % 1000 == 400:
             py._set_fmu_state(saved[0])
             nat._set_fmu_state(saved[1])
             t = saved[2]
-            assert same(py.get_real(outs), nat.get_real(outs)), k
+            assert close(py.get_real(outs), nat.get_real(outs), n), k
