@@ -243,5 +243,11 @@ class LawCore:
         return ctypes.string_at(self._ctx_ptr.value, self._size)
 
     def restore(self, snap: bytes) -> None:
-        """Return to a context of :meth:`snapshot`."""
+        """Return to a context of :meth:`snapshot`; the sample period stays the current one.
+
+        (The period is a constant of the law's caller, checked once per value;
+        a snapshot taken before the first step holds none.)
+        """
+        h = self._ctx.h
         ctypes.memmove(self._ctx_ptr.value, snap, self._size)
+        self._ctx.h = h

@@ -113,6 +113,24 @@ def test_free_running_and_state_capture(law, n, overrides, monkeypatch):
     assert np.max(np.abs(outputs(got) - outputs(want))) <= TAU_TOL
 
 
+@pytest.mark.parametrize(("law", "n", "overrides"), CASES[::2], ids=IDS[::2])
+def test_a_snapshot_before_the_first_step(law, n, overrides, monkeypatch):
+    """What the controller FMU does at every sample: restore the committed state, step."""
+    params = params_of(law, n, overrides)
+    py, nat = python_and_native(lambda: make_law(law, params), monkeypatch)
+    committed = (py.snapshot(), nat.snapshot())  # before any step: no period in it
+    for u in inputs(n, 50, seed=7):
+        py.restore(committed[0])
+        nat.restore(committed[1])
+        py.step(*u, T), nat.step(*u, T)  # evaluated once, then again from the committed state
+        py.restore(committed[0])
+        nat.restore(committed[1])
+        want, got = py.step(*u, T), nat.step(*u, T)
+        assert np.all(np.isfinite(outputs(got)))
+        assert np.max(np.abs(outputs(got) - outputs(want))) <= TAU_TOL
+        committed = (py.snapshot(), nat.snapshot())
+
+
 def _state_gap(a: dict, b: dict) -> float:
     """Largest difference of the previous positions and PID integrals of two states."""
     qa, qb = a["velocity"]["q_prev"], b["velocity"]["q_prev"]
