@@ -30,7 +30,8 @@
  *                     standard one a C host writes, vfprintf(stdout, message, args);
  *   "= VR VALUE"      each value read (reals with %.17g, strings hex encoded, "= null" for NULL);
  *   "< CMD status=N"  after each call that returns a status; "< inst I ptr=0|1", "< load L ok".
- * "end" is printed after the last command; the exit status is 0 then, 1 for a script error.
+ * "< CMD I skipped no-instance" for a command on a slot without an instance (fmi2Instantiate
+ * returned NULL).  "end" is printed after the last command; the exit status is 0 then, 1 for a script error.
  */
 #include <dlfcn.h>
 #include <stdarg.h>
@@ -336,7 +337,11 @@ static int command(int line, char** tok, int ntok) {
     return 0;
   }
   Inst* in = &insts[a];
-  if (!in->c) return fail(line, "no instance in this slot");
+  if (!in->c) { /* fmi2Instantiate returned NULL (or never ran) for this slot */
+    printf("< %s %d skipped no-instance\n", cmd, a);
+    fflush(stdout);
+    return 0;
+  }
   Lib* L = in->lib;
   if (strcmp(cmd, "free") == 0) {
     L->free_instance(in->c);

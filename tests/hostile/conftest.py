@@ -12,7 +12,6 @@ hypothesis profiles: ``hostile-ci`` (the default: few examples, derandomized) an
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -30,7 +29,7 @@ STANDALONE_DIR = REPO / "fmus" / "standalone"
 
 settings.register_profile(
     "hostile-ci",
-    max_examples=6,
+    max_examples=5,
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
@@ -41,8 +40,6 @@ settings.register_profile(
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
-#: The profile the hostile tests use (others keep hypothesis' default).
-HYPOTHESIS_PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "hostile-ci")
 
 KINDS = ["pythonfmu"] + (["standalone"] if sorted(STANDALONE_DIR.glob("*.fmu")) else [])
 

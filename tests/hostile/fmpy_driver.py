@@ -131,6 +131,9 @@ class Driver:
                 self.insts[a] = (lib, c)
             _out(f"< inst {a} ptr={int(bool(c))}")
             return
+        if a not in self.insts:  # fmi2Instantiate returned NULL for this slot
+            _out(f"< {cmd} {a} skipped no-instance")
+            return
         lib, c = self.insts[a]
 
         def done(st: int) -> None:

@@ -33,6 +33,9 @@ HERE = Path(__file__).resolve().parent
 HOST_SOURCE = HERE.parent / "data" / "fmi2_script_host.c"
 FMPY_DRIVER = HERE / "fmpy_driver.py"
 
+#: The hypothesis profile of the hostile tests (registered in their conftest.py).
+HYPOTHESIS_PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "hostile-ci")
+
 #: Seconds a script may run before it counts as hung (a Python FMU starts in < 2 s).
 TIMEOUT = 60.0
 
@@ -110,8 +113,18 @@ class Script:
     """
 
     lines: list[str] = field(default_factory=list)
-    fmus: dict[int, Fmu] = field(default_factory=dict)  # library slot -> FMU
-    of: dict[int, Fmu] = field(default_factory=dict)  # instance slot -> FMU
+    fmus: dict[int, Fmu] = field(default_factory=dict, repr=False)  # library slot -> FMU
+    of: dict[int, Fmu] = field(default_factory=dict, repr=False)  # instance slot -> FMU
+
+    def __repr__(self) -> str:
+        short = (
+            " ".join(t if len(t) <= 60 else t[:40] + f"...({len(t)})" for t in line.split())
+            for line in self.lines
+        )
+        return "Script:\n  " + "\n  ".join(short)
+
+    def _repr_pretty_(self, printer: Any, cycle: bool) -> None:  # hypothesis' reports
+        printer.text(repr(self))
 
     def raw(self, line: str) -> Script:
         self.lines.append(line)
