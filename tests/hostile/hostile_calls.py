@@ -74,11 +74,17 @@ class Fmu:
 
 def extract(fmu: Path, where: Path, kind: str) -> Fmu:
     """Extract ``fmu`` into ``where`` (a new folder) and describe it."""
-    from fmpy import read_model_description
 
     where.mkdir(parents=True, exist_ok=True)
     with zipfile.ZipFile(fmu) as zf:
         zf.extractall(where)
+    return describe(fmu, where, kind)
+
+
+def describe(fmu: Path, where: Path, kind: str) -> Fmu:
+    """The :class:`Fmu` of ``fmu`` already extracted in ``where``."""
+    from fmpy import read_model_description
+
     md = read_model_description(str(fmu), validate=False)
     return Fmu(
         name=fmu.stem,
