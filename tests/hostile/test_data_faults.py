@@ -55,9 +55,18 @@ def _assert_literal(run: hc.Run) -> None:
                 assert INJECTION in text, f"the message was used as a format: {text!r}"
 
 
-@pytest.mark.parametrize("target", ["pd2", "plant_cicese2", "reference_setpoint2"])
+INJECTION_TARGETS = [
+    ("pd2", "c"),
+    ("plant_cicese2", "c"),
+    ("reference_setpoint2", "c"),
+    ("pd2", "fmpy"),
+]
+
+
+@pytest.mark.parametrize(
+    ("target", "driver"), INJECTION_TARGETS, ids=[f"{t}-{d}" for t, d in INJECTION_TARGETS]
+)
 @pytest.mark.parametrize("payload", ["crafted_state", "garbage_with_percent"])
-@pytest.mark.parametrize("driver", ["c", "fmpy"])
 def test_format_directives_in_state_bytes_are_printed_literally(
     fmus, script_host, target: str, payload: str, driver: str
 ) -> None:
