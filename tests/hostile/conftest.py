@@ -1,7 +1,8 @@
 """Fixtures of the hostile-host suite (issue 23): every FMU kind the project builds.
 
 ``kind`` is ``"pythonfmu"`` (the FMUs of the session's ``fmu_dir``, built fresh) and,
-where ``fmus/standalone/*.fmu`` exist in the checkout, ``"standalone"``.
+where the project builds standalone FMUs (issue 21), ``"standalone"``: those of
+``fmu_dir/standalone/``, else of the checkout's ``fmus/standalone/``.
 ``fmus.get(name)`` extracts one FMU of that kind once per session into its own folder
 (skipping where that kind has no FMU of that name).  ``script_host`` is the compiled
 ``tests/data/fmi2_script_host.c``.
@@ -12,6 +13,7 @@ hypothesis profiles: ``hostile-ci`` (the default: few examples, derandomized) an
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 from pathlib import Path
 
@@ -25,7 +27,7 @@ if str(HERE) not in sys.path:
 import hostile_calls  # noqa: E402
 
 REPO = HERE.parent.parent
-STANDALONE_DIR = REPO / "fmus" / "standalone"
+STANDALONE_DIR = REPO / "fmus" / "standalone"  # `vargain build` output of the checkout
 
 settings.register_profile(
     "hostile-ci",
@@ -41,7 +43,18 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 
-KINDS = ["pythonfmu"] + (["standalone"] if sorted(STANDALONE_DIR.glob("*.fmu")) else [])
+#: Folder of the standalone FMUs inside an FMU folder (issue 21).
+STANDALONE = "standalone"
+
+
+def _standalone_is_built() -> bool:
+    """Does the project build standalone FMUs (its builder exists, or some were built)?"""
+    return importlib.util.find_spec("orchestrator.fmu_build.standalone") is not None or bool(
+        sorted(STANDALONE_DIR.glob("*.fmu"))
+    )
+
+
+KINDS = ["pythonfmu"] + (["standalone"] if _standalone_is_built() else [])
 
 
 class FmuSet:
@@ -56,6 +69,13 @@ class FmuSet:
         if not p.is_file():
             pytest.skip(f"no {self.kind} FMU {name} in {self.folder}")
         return p
+
+    def first(self, *names: str) -> hostile_calls.Fmu:
+        """The first of ``names`` this kind has."""
+        for name in names:
+            if (self.folder / f"{name}.fmu").is_file():
+                return self.get(name)
+        pytest.skip(f"none of {names} in {self.folder}")
 
     def get(self, name: str) -> hostile_calls.Fmu:
         if name not in self._cache:
@@ -85,8 +105,17 @@ def kind(request: pytest.FixtureRequest) -> str:
 @pytest.fixture(scope="session")
 def fmus(kind: str, request: pytest.FixtureRequest, tmp_path_factory) -> FmuSet:
     if kind not in _SETS:
-        folder = request.getfixturevalue("fmu_dir") if kind == "pythonfmu" else STANDALONE_DIR
-        _SETS[kind] = FmuSet(kind, Path(folder), tmp_path_factory.mktemp(f"x-{kind}"))
+        built = Path(request.getfixturevalue("fmu_dir"))
+        if kind == "pythonfmu":
+            folder = built
+        else:  # the session's build (where build_all makes both kinds), else the checkout's
+            folder = next(
+                (d for d in (built / STANDALONE, STANDALONE_DIR) if sorted(d.glob("*.fmu"))),
+                None,
+            )
+            if folder is None:
+                pytest.skip(f"no standalone FMUs in {built / STANDALONE} or {STANDALONE_DIR}")
+        _SETS[kind] = FmuSet(kind, folder, tmp_path_factory.mktemp(f"x-{kind}"))
     return _SETS[kind]
 
 

@@ -21,7 +21,11 @@ pytestmark = [pytest.mark.hostile, pytest.mark.fmu]
 #: the SOF-PD through fmpy.
 TARGETS = [("pd2", "c"), ("plant_cicese2", "c"), ("sofpd2", "fmpy")]
 #: An FMU of another kind, for the foreign-state rows.
-PARTNER = {"pd2": "plant_cicese2", "plant_cicese2": "pd2", "sofpd2": "reference_setpoint2"}
+PARTNER = {
+    "pd2": ("plant_cicese2", "reference_setpoint2"),
+    "plant_cicese2": ("pd2",),
+    "sofpd2": ("reference_setpoint2",),
+}
 
 
 def _first(fmu: hc.Fmu, causality: str, type_: str) -> str | None:
@@ -64,7 +68,8 @@ def _non_utf8_string(s: hc.Script, fmu: hc.Fmu) -> tuple[str, tuple[str, ...]]:
     if name is None:
         pytest.skip(f"{fmu.name} has no String variable")
     s.call("sets", 0, fmu.vr(name), hc.hexstr(b"\xff\xfe\xc3(%s%n"))
-    return "sets", (name, str(fmu.vr(name)))
+    # refused by fmi2SetString, or as a bad parameter by fmi2ExitInitializationMode
+    return "sets|exit", (name, str(fmu.vr(name)))
 
 
 def _garbage_state(s: hc.Script, fmu: hc.Fmu) -> tuple[str, tuple[str, ...]]:
@@ -128,7 +133,7 @@ def test_misuse_is_an_error_at_its_call_and_the_process_stays_sound(
     fmus, script_host, reference_cycle, target: str, driver: str, misuse: str
 ) -> None:
     fmu = fmus.get(target)
-    s = hc.Script().load(0, fmu).load(1, fmus.get(PARTNER[target]))
+    s = hc.Script().load(0, fmu).load(1, fmus.first(*PARTNER[target]))
     s.inst(0, 0, "victim").setup(0).call("enter", 0)
     if misuse in IN_INITIALIZATION:
         cmds, words = MISUSES[misuse](s, fmu)
