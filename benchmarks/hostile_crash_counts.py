@@ -1,12 +1,14 @@
 """Crash counts of the hostile-host cases (issue 23), each case in many fresh processes.
 
-    python benchmarks/hostile_crash_counts.py [--fmus DIR] [-n 20] [--timeout 10] [CASE ...]
+    python benchmarks/hostile_crash_counts.py [--fmus DIR] [-n 20] [--timeout 60]
+        [--loop-timeout 10] [CASE ...]
 
 Each case is a script of raw FMI calls from the hostile-host suite (``tests/hostile``):
 the misuse, then three ordinary instantiate/step/free cycles in the same process.  It is
 run ``-n`` times, each in a fresh C-host process (``tests/data/fmi2_script_host.c``, the
 standard ``vfprintf`` logger), and the table gives per case the processes, how many died
-by a signal (which signals), how many hung (killed at ``--timeout`` s), how many did not
+by a signal (which signals), how many hung (killed at ``--timeout`` s, ``--loop-timeout``
+for the ``loop:`` cases, whose calls never return where they are not bounded), how many did not
 reach the end of the script otherwise, and the statuses the case's call returned
 (``3x2`` = fmi2Error twice).  The FMUs are those of ``--fmus`` (default ``fmus/``; run
 ``vargain build`` first); ``fmus/standalone/*.fmu`` are counted too where they exist.
@@ -136,7 +138,8 @@ def main() -> int:
     ap.add_argument("cases", nargs="*", help=f"default: all of {', '.join(CASES)}")
     ap.add_argument("--fmus", type=Path, default=ROOT / "fmus")
     ap.add_argument("-n", type=int, default=20, help="processes per case (default 20)")
-    ap.add_argument("--timeout", type=float, default=10.0, help="seconds before 'hung'")
+    ap.add_argument("--timeout", type=float, default=60.0, help="seconds before 'hung'")
+    ap.add_argument("--loop-timeout", type=float, default=10.0, help="the same, loop: cases")
     args = ap.parse_args()
     unknown = [c for c in args.cases if c not in CASES]
     if unknown:
@@ -161,7 +164,8 @@ def main() -> int:
                 statuses: collections.Counter[str] = collections.Counter()
                 signals: collections.Counter[str] = collections.Counter()
                 for _ in range(args.n):
-                    run = hc.run_script(script, host=host, timeout=args.timeout)
+                    limit = args.loop_timeout if case.startswith("loop:") else args.timeout
+                    run = hc.run_script(script, host=host, timeout=limit)
                     statuses.update(_statuses(run, cmds))
                     if run.timed_out:
                         hung += 1
