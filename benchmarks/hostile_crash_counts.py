@@ -38,7 +38,9 @@ Case = Callable[[Callable[[str], hc.Fmu], Path], tuple[hc.Script, str]]
 def _misuse(name: str, target: str = "pd2") -> Case:
     def build(get: Callable[[str], hc.Fmu], scratch: Path) -> tuple[hc.Script, str]:
         fmu = get(target)
-        s = hc.Script().load(0, fmu).load(1, get(test_misuse.PARTNER[target][0]))
+        s = hc.Script().load(0, fmu)
+        if name in test_misuse.NEEDS_PARTNER:
+            s.load(1, get(test_misuse.PARTNER[target][0]))
         s.inst(0, 0, "victim").setup(0).call("enter", 0)
         if name in test_misuse.IN_INITIALIZATION:
             cmds, _ = test_misuse.MISUSES[name](s, fmu)

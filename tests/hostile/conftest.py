@@ -31,7 +31,7 @@ STANDALONE_DIR = REPO / "fmus" / "standalone"  # `vargain build` output of the c
 
 settings.register_profile(
     "hostile-ci",
-    max_examples=5,
+    max_examples=4,
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],

@@ -123,6 +123,8 @@ MISUSES: dict[str, Callable[[hc.Script, hc.Fmu], tuple[str, tuple[str, ...]]]] =
     "set_state_bytes_of_another_fmu": _foreign_state_bytes,
     "set_fixed_parameter_after_init": _fixed_parameter_after_init,
 }
+#: Misuses that take a state from an instance of another FMU (library slot 1).
+NEEDS_PARTNER = {"set_state_of_another_fmu", "set_state_bytes_of_another_fmu"}
 #: Misuses made in initialization mode (between enter and exit); the others in step mode.
 IN_INITIALIZATION = {"set_string_non_utf8"}
 
@@ -133,7 +135,9 @@ def test_misuse_is_an_error_at_its_call_and_the_process_stays_sound(
     fmus, script_host, reference_cycle, target: str, driver: str, misuse: str
 ) -> None:
     fmu = fmus.get(target)
-    s = hc.Script().load(0, fmu).load(1, fmus.first(*PARTNER[target]))
+    s = hc.Script().load(0, fmu)
+    if misuse in NEEDS_PARTNER:
+        s.load(1, fmus.first(*PARTNER[target]))
     s.inst(0, 0, "victim").setup(0).call("enter", 0)
     if misuse in IN_INITIALIZATION:
         cmds, words = MISUSES[misuse](s, fmu)
