@@ -44,8 +44,8 @@ def _vargain_run(out: Path, fmu_dir: Path, env: dict[str, str], stop_time: str) 
     ]
 
 
-def _extracted(tmp: Path, pid: int) -> list[str]:
-    return sorted(x.name for x in tmp.iterdir() if x.name.startswith(f"vargain-{pid}-"))
+def _entries(tmp: Path) -> set[str]:
+    return {x.name for x in tmp.iterdir()}
 
 
 def test_a_killed_run_is_marked_interrupted_and_the_next_run_cleans_up(
@@ -64,8 +64,8 @@ def test_a_killed_run_is_marked_interrupted_and_the_next_run_cleans_up(
     try:
         deadline = time.monotonic() + FIRST_RUN_LIMIT
         # kill during the second controller run: after the first run's summary.json, once
-        # the second run has extracted its FMUs
-        while not (out / "summary.json").exists() or not _extracted(tmp, p.pid):
+        # the second run has put something (its extracted FMUs) in the temporary folder
+        while not (out / "summary.json").exists() or not _entries(tmp):
             assert p.poll() is None, f"vargain run ended early: {p.stderr.read().decode()[-2000:]}"
             assert time.monotonic() < deadline, "the second controller run did not start"
             time.sleep(0.02)
@@ -77,7 +77,7 @@ def test_a_killed_run_is_marked_interrupted_and_the_next_run_cleans_up(
         p.stderr.close()
     assert p.returncode == -signal.SIGKILL, f"the run was not killed (exit {p.returncode})"
     summary = json.loads((out / "summary.json").read_text())
-    left = _extracted(tmp, p.pid)
+    left = _entries(tmp)
     again = subprocess.run(
         _vargain_run(tmp_path / "next", fmu_dir, env, "0.05"),
         env=env,
@@ -87,10 +87,12 @@ def test_a_killed_run_is_marked_interrupted_and_the_next_run_cleans_up(
         check=False,
     )
     assert again.returncode == 0, again.stderr[-2000:]
-    still = _extracted(tmp, p.pid)
+    still = sorted(left & _entries(tmp))
     problems = []
     if "interrupted" not in json.dumps(summary):
         problems.append(f"summary.json does not say it was interrupted: keys {sorted(summary)}")
     if still:
-        problems.append(f"the next run left the killed run's folders {still} (before: {left})")
+        problems.append(
+            f"the next run left the killed run's folders {still} (before: {sorted(left)})"
+        )
     assert problems == []
