@@ -1,7 +1,9 @@
 """Issue 23: SIGKILL of ``vargain run``.
 
-Its ``summary.json`` says the experiment was interrupted, and the next ``vargain run``
-(same temporary folder) removes what the killed process left there.
+Its ``summary.json`` says the experiment was interrupted (the word, or ``"status":
+"incomplete"`` with the runs still ``pending``: SIGKILL runs no code, so the marker must be
+there before the kill), and the next ``vargain run`` (same temporary folder) removes what
+the killed process left there.
 """
 
 from __future__ import annotations
@@ -89,7 +91,10 @@ def test_a_killed_run_is_marked_interrupted_and_the_next_run_cleans_up(
     assert again.returncode == 0, again.stderr[-2000:]
     still = sorted(left & _entries(tmp))
     problems = []
-    if "interrupted" not in json.dumps(summary):
+    marked = "interrupted" in json.dumps(summary) or (
+        summary.get("status") == "incomplete" and summary.get("pending")
+    )
+    if not marked:
         problems.append(f"summary.json does not say it was interrupted: keys {sorted(summary)}")
     if still:
         problems.append(
