@@ -4,7 +4,8 @@
         [--loop-timeout 10] [CASE ...]
 
 Each case is a script of raw FMI calls from the hostile-host suite (``tests/hostile``):
-the misuse, then three ordinary instantiate/step/free cycles in the same process.  It is
+the misuse (on ``pd2``; ``@plant_cicese2``: on the plant), then three ordinary
+instantiate/step/free cycles in the same process.  It is
 run ``-n`` times, each in a fresh C-host process (``tests/data/fmi2_script_host.c``, the
 standard ``vfprintf`` logger), and the table gives per case the processes, how many died
 by a signal (which signals), how many hung (killed at ``--timeout`` s, ``--loop-timeout``
@@ -100,6 +101,7 @@ def _loop(case: str) -> Case:
 
 CASES: dict[str, Case] = {
     **{f"misuse:{m}": _misuse(m) for m in test_misuse.MISUSES},
+    **{f"misuse:{m}@plant_cicese2": _misuse(m, "plant_cicese2") for m in test_misuse.MISUSES},
     "format:state_bytes": _injection,
     "instantiate:uri_does_not_exist": _instantiate(uri="file:///nonexistent/vargain"),
     "instantiate:uri_null": _instantiate(uri=None),
@@ -138,6 +140,7 @@ class _Extracted:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="*", help=f"default: all of {', '.join(CASES)}")
+    ap.add_argument("--only", default="", help="run the cases whose name contains this")
     ap.add_argument("--fmus", type=Path, default=ROOT / "fmus")
     ap.add_argument("-n", type=int, default=20, help="processes per case (default 20)")
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds before 'hung'")
@@ -156,7 +159,7 @@ def main() -> int:
               f"{'other':>6}  statuses (signals)")  # fmt: skip
         for kind, folder in kinds.items():
             get = _Extracted(kind, folder, scratch / kind)
-            for case in args.cases or list(CASES):
+            for case in [c for c in args.cases or list(CASES) if args.only in c]:
                 try:
                     script, cmds = CASES[case](get, get.scratch)
                 except (FileNotFoundError, KeyError) as exc:
