@@ -142,6 +142,7 @@ def main() -> int:
     ap.add_argument("cases", nargs="*", help=f"default: all of {', '.join(CASES)}")
     ap.add_argument("--only", default="", help="run the cases whose name contains this")
     ap.add_argument("--fmus", type=Path, default=ROOT / "fmus")
+    ap.add_argument("--kind", choices=["all", "pythonfmu", "standalone"], default="all")
     ap.add_argument("-n", type=int, default=20, help="processes per case (default 20)")
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds before 'hung'")
     ap.add_argument("--loop-timeout", type=float, default=10.0, help="the same, loop: cases")
@@ -152,6 +153,8 @@ def main() -> int:
     kinds = {"pythonfmu": args.fmus}
     if sorted((args.fmus / "standalone").glob("*.fmu")):
         kinds["standalone"] = args.fmus / "standalone"
+    if args.kind != "all":
+        kinds = {k: v for k, v in kinds.items() if k == args.kind}
     with tempfile.TemporaryDirectory(prefix="hostile-bench-") as tmp:
         scratch = Path(tmp)
         host = hc.compile_host(scratch)
