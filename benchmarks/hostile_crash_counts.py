@@ -33,15 +33,32 @@ import test_compiled_libraries  # noqa: E402
 import test_data_faults  # noqa: E402
 import test_misuse  # noqa: E402
 
-Case = Callable[[Callable[[str], hc.Fmu], Path], tuple[hc.Script, str]]
+
+class _Extracted:
+    """``get(name)``: the FMU ``name`` of one kind, extracted once."""
+
+    def __init__(self, kind: str, folder: Path, scratch: Path) -> None:
+        self.kind, self.folder, self.scratch = kind, folder, scratch
+        self.cache: dict[str, hc.Fmu] = {}
+
+    def __call__(self, name: str) -> hc.Fmu:
+        if name not in self.cache:
+            path = self.folder / f"{name}.fmu"
+            self.cache[name] = hc.extract(path, self.scratch / name, self.kind)
+        return self.cache[name]
+
+
+Case = Callable[["_Extracted", Path], tuple[hc.Script, str]]
 
 
 def _misuse(name: str, target: str = "pd2") -> Case:
-    def build(get: Callable[[str], hc.Fmu], scratch: Path) -> tuple[hc.Script, str]:
+    def build(get: _Extracted, scratch: Path) -> tuple[hc.Script, str]:
         fmu = get(target)
         s = hc.Script().load(0, fmu)
         if name in test_misuse.NEEDS_PARTNER:
-            s.load(1, get(test_misuse.PARTNER[target][0]))
+            partners = test_misuse.PARTNER[target]
+            have = [p for p in partners if (get.folder / f"{p}.fmu").is_file()]
+            s.load(1, get(have[0] if have else partners[0]))
         s.inst(0, 0, "victim").setup(0).call("enter", 0)
         if name in test_misuse.IN_INITIALIZATION:
             cmds, _ = test_misuse.MISUSES[name](s, fmu)
@@ -56,7 +73,7 @@ def _misuse(name: str, target: str = "pd2") -> Case:
     return build
 
 
-def _injection(get: Callable[[str], hc.Fmu], scratch: Path) -> tuple[hc.Script, str]:
+def _injection(get: _Extracted, scratch: Path) -> tuple[hc.Script, str]:
     fmu = get("pd2")
     s = hc.Script().load(0, fmu).inst(0, 0, "victim").init(0)
     data = b"%s%s%s%s%n%n%s\xff" + test_data_faults.INJECTION.encode()
@@ -65,7 +82,7 @@ def _injection(get: Callable[[str], hc.Fmu], scratch: Path) -> tuple[hc.Script, 
 
 
 def _instantiate(**bad: str | None) -> Case:
-    def build(get: Callable[[str], hc.Fmu], scratch: Path) -> tuple[hc.Script, str]:
+    def build(get: _Extracted, scratch: Path) -> tuple[hc.Script, str]:
         fmu = get("pd2")
         args = {"name": "badinst", "guid": True, "uri": True, **bad}
         s = hc.Script().load(0, fmu).inst(0, 0, args["name"], guid=args["guid"], uri=args["uri"])
@@ -75,7 +92,7 @@ def _instantiate(**bad: str | None) -> Case:
 
 
 def _corrupted_core(how: str) -> Case:
-    def build(get: Callable[[str], hc.Fmu], scratch: Path) -> tuple[hc.Script, str]:
+    def build(get: _Extracted, scratch: Path) -> tuple[hc.Script, str]:
         shipped = get("sofpd2")
         where = scratch / f"sofpd2-{how}"
         if not where.exists():
@@ -89,7 +106,7 @@ def _corrupted_core(how: str) -> Case:
 
 
 def _loop(case: str) -> Case:
-    def build(get: Callable[[str], hc.Fmu], scratch: Path) -> tuple[hc.Script, str]:
+    def build(get: _Extracted, scratch: Path) -> tuple[hc.Script, str]:
         name, params, h, _ = test_data_faults.LOOPS[case]
         fmu = get(name)
         s = hc.Script().load(0, fmu).inst(0, 0, "loop").init(0, params)
@@ -121,20 +138,6 @@ def _statuses(run: hc.Run, cmds: str) -> list[str]:
     if c.cmd == "inst":
         return ["NULL" if c.ptr is False else "ptr" if c.ptr else "no-return"]
     return [str(c.status) if c.status is not None else "no-return"]
-
-
-class _Extracted:
-    """``get(name)``: the FMU ``name`` of one kind, extracted once."""
-
-    def __init__(self, kind: str, folder: Path, scratch: Path) -> None:
-        self.kind, self.folder, self.scratch = kind, folder, scratch
-        self.cache: dict[str, hc.Fmu] = {}
-
-    def __call__(self, name: str) -> hc.Fmu:
-        if name not in self.cache:
-            path = self.folder / f"{name}.fmu"
-            self.cache[name] = hc.extract(path, self.scratch / name, self.kind)
-        return self.cache[name]
 
 
 def main() -> int:
