@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests" / "hostile"))
 
 import hostile_calls as hc  # noqa: E402
+import pytest  # noqa: E402  (the suite's case builders skip where an FMU lacks a variable)
 import test_compiled_libraries  # noqa: E402
 import test_data_faults  # noqa: E402
 import test_misuse  # noqa: E402
@@ -168,7 +169,7 @@ def main() -> int:
             for case in [c for c in args.cases or list(CASES) if args.only in c]:
                 try:
                     script, cmds = CASES[case](get, get.scratch)
-                except (FileNotFoundError, KeyError) as exc:
+                except (FileNotFoundError, KeyError, pytest.skip.Exception) as exc:
                     print(f"{kind:<11} {case:<42} skipped: {exc}")
                     continue
                 crashed, hung, other = 0, 0, 0
