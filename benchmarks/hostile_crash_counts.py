@@ -7,7 +7,7 @@ Each case is a script of raw FMI calls from the hostile-host suite (``tests/host
 the misuse (on ``pd2``; ``@plant_cicese2``: on the plant), then three ordinary
 instantiate/step/free cycles in the same process.  It is
 run ``-n`` times, each in a fresh C-host process (``tests/data/fmi2_script_host.c``, the
-standard ``vfprintf`` logger), and the table gives per case the processes, how many died
+standard ``vfprintf`` logger; ``--driver fmpy``: ``tests/hostile/fmpy_driver.py``), and the table gives per case the processes, how many died
 by a signal (which signals), how many hung (killed at ``--timeout`` s, ``--loop-timeout``
 for the ``loop:`` cases, whose calls never return where they are not bounded), how many did not
 reach the end of the script otherwise, and the statuses the case's call returned
@@ -147,6 +147,7 @@ def main() -> int:
     ap.add_argument("--only", default="", help="run the cases whose name contains this")
     ap.add_argument("--fmus", type=Path, default=ROOT / "fmus")
     ap.add_argument("--kind", choices=["all", "pythonfmu", "standalone"], default="all")
+    ap.add_argument("--driver", choices=["c", "fmpy"], default="c", help="the host (default c)")
     ap.add_argument("-n", type=int, default=20, help="processes per case (default 20)")
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds before 'hung'")
     ap.add_argument("--loop-timeout", type=float, default=10.0, help="the same, loop: cases")
@@ -177,7 +178,7 @@ def main() -> int:
                 signals: collections.Counter[str] = collections.Counter()
                 for _ in range(args.n):
                     limit = args.loop_timeout if case.startswith("loop:") else args.timeout
-                    run = hc.run_script(script, host=host, timeout=limit)
+                    run = hc.run_script(script, host=host, driver=args.driver, timeout=limit)
                     statuses.update(_statuses(run, cmds))
                     if run.timed_out:
                         hung += 1
