@@ -1,18 +1,19 @@
 """Crash counts of the hostile-host cases (issue 23), each case in many fresh processes.
 
-    python benchmarks/hostile_crash_counts.py [--fmus DIR] [-n 20] [--timeout 60]
-        [--loop-timeout 10] [CASE ...]
+    python benchmarks/hostile_crash_counts.py [--fmus DIR] [--kind K] [--driver c|fmpy]
+        [-n 20] [--timeout 60] [--loop-timeout 10] [--only TEXT] [CASE ...]
 
 Each case is a script of raw FMI calls from the hostile-host suite (``tests/hostile``):
 the misuse (on ``pd2``; ``@plant_cicese2``: on the plant), then three ordinary
-instantiate/step/free cycles in the same process.  It is
-run ``-n`` times, each in a fresh C-host process (``tests/data/fmi2_script_host.c``, the
-standard ``vfprintf`` logger; ``--driver fmpy``: ``tests/hostile/fmpy_driver.py``), and the table gives per case the processes, how many died
-by a signal (which signals), how many hung (killed at ``--timeout`` s, ``--loop-timeout``
-for the ``loop:`` cases, whose calls never return where they are not bounded), how many did not
-reach the end of the script otherwise, and the statuses the case's call returned
-(``3x2`` = fmi2Error twice).  The FMUs are those of ``--fmus`` (default ``fmus/``; run
-``vargain build`` first); ``fmus/standalone/*.fmu`` are counted too where they exist.
+instantiate/step/free cycles in the same process.  It is run ``-n`` times, each in a
+fresh C-host process (``tests/data/fmi2_script_host.c``, the standard ``vfprintf``
+logger; ``--driver fmpy``: ``tests/hostile/fmpy_driver.py``).  The table gives per case
+the processes, how many died by a signal (which signals), how many hung (killed at
+``--timeout`` s; ``--loop-timeout`` for the ``loop:`` cases, whose calls never return
+where they are not bounded), how many did not reach the end of the script otherwise, and
+the statuses the case's call returned (``3x2`` = fmi2Error twice).  The FMUs are those
+of ``--fmus`` (default ``fmus/``; run ``vargain build`` first) and of its
+``standalone/`` folder where it has FMUs (``--kind`` picks one kind).
 """
 
 from __future__ import annotations
