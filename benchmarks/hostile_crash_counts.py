@@ -31,9 +31,9 @@ sys.path.insert(0, str(ROOT / "tests" / "hostile"))
 
 import hostile_calls as hc  # noqa: E402
 import pytest  # noqa: E402  (the suite's case builders skip where an FMU lacks a variable)
-import test_compiled_libraries  # noqa: E402
-import test_data_faults  # noqa: E402
-import test_misuse  # noqa: E402
+import test_hostile_compiled_libraries as test_compiled_libraries  # noqa: E402
+import test_hostile_data_faults as test_data_faults  # noqa: E402
+import test_hostile_misuse as test_misuse  # noqa: E402
 
 
 class _Extracted:
