@@ -110,6 +110,8 @@ import numpy as np
 path = sys.argv[1]
 r = [fmpy.simulate_fmu(path, stop_time=0.05, step_size=0.0025, output_interval=0.0025)
      for _ in range(2)]
+import gc
+gc.collect()  # a freed instance in a reference cycle goes at the next collection
 stale = sorted({m.__file__ for m in list(sys.modules.values())
                 if getattr(m, "__file__", None) and not Path(m.__file__).exists()})
 import vargain
