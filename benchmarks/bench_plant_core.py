@@ -1,8 +1,10 @@
 """The compiled plant core against the Python path, side by side (docs/native.md).
 
-1. ``PlantCore.step`` per call, compiled and Python alternating, medians: a step
-   with every joint sliding and one with the first joint stuck (stick–slip path),
-   for cicese2 and rotradi3.
+1. ``PlantCore.step`` per call, compiled and Python alternating in one run, medians
+   and their ratio (the machine is shared: the ratio is the figure): a step without
+   friction (smooth path), one with every joint sliding, one with the first joint
+   stuck (stick–slip path) and one held at rest, for cicese2 and rotradi3; with the
+   largest difference of the two paths' final states.
 2. Through the master (built FMUs in ``--fmus``): the plant FMU's doStep from
    ``orchestrator.bench.bench_breakdown`` and the run's RTF, one fresh process per
    setting (``VARGAIN_NATIVE=0`` / default), alternating.
@@ -32,7 +34,7 @@ H = 0.0025
 def _scenario(
     robot: str, kind: str
 ) -> tuple[PlantCore, PlantCore, np.ndarray, np.ndarray, np.ndarray]:
-    params = PlantParams(robot=robot)
+    params = PlantParams(robot=robot, friction=kind != "smooth")
     fast, ref = PlantCore(params), PlantCore(params)
     if fast._native is None:
         raise SystemExit("no compiled plant core: run `vargain build` first")
@@ -41,9 +43,12 @@ def _scenario(
     q0 = np.linspace(0.3, 0.9, n)
     g = fast.robot.gravity(q0)
     fc = fast._fc
-    if kind == "sliding":
+    if kind in ("sliding", "smooth"):
         dq0 = np.array([2.0, -1.5, 1.0][:n])
         tau = g + 1.5 * np.sign(dq0) * fc
+    elif kind == "held":  # at rest under a torque below the Coulomb levels
+        dq0 = np.zeros(n)
+        tau = g + 0.5 * fc
     else:  # the first joint held (torque below Fc), the others sliding
         dq0 = np.array([0.0, 2.0, -1.5][:n])
         tau = g + np.where(dq0 == 0.0, 0.5 * fc, 1.5 * np.sign(dq0) * fc)
@@ -65,20 +70,22 @@ def micro(repeats: int = 41) -> list[dict[str, object]]:
     """Per-call medians (µs) of PlantCore.step, compiled vs Python."""
     rows = []
     for robot in ("cicese2", "rotradi3"):
-        for kind in ("sliding", "stuck"):
+        for kind in ("smooth", "sliding", "stuck", "held"):
             fast, ref, q0, dq0, tau = _scenario(robot, kind)
             a, b = [], []
             for _ in range(repeats):
                 a.append(_per_step(fast, q0, dq0, tau))
                 b.append(_per_step(ref, q0, dq0, tau))
-            same = np.array_equal(fast.q, ref.q) and np.array_equal(fast.dq, ref.dq)
+            python_us, compiled_us = statistics.median(b), statistics.median(a)
             rows.append(
                 {
                     "robot": robot,
                     "step": kind,
-                    "python_us": statistics.median(b),
-                    "compiled_us": statistics.median(a),
-                    "identical": same,
+                    "python_us": round(python_us, 2),
+                    "compiled_us": round(compiled_us, 2),
+                    "python_over_compiled": round(python_us / compiled_us, 1),
+                    "max_diff_q": float(np.max(np.abs(fast.q - ref.q))),
+                    "max_diff_dq": float(np.max(np.abs(fast.dq - ref.dq))),
                     "stuck_at_end": ref.stuck.tolist(),
                 }
             )

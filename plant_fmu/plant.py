@@ -23,21 +23,22 @@ wherever 4 substeps are within 1e-11, see BENCHMARKS.md) at a quarter of the ``a
 calls.  The stick–slip path does not follow ``substeps`` below 4: once a joint is at rest
 or stops, the rest of the communication step runs in substeps of h / 4 (``_STICK_SUBSTEPS``),
 so the release delay (below) stays at most 0.625 ms and the stick–slip results are those
-of 4 substeps.  Cost per 2.5 ms step (cicese2, one core, see BENCHMARKS.md): with 4
-substeps ~0.06 ms without friction and ~0.08 ms with all joints sliding (the unrolled
-kernels of :mod:`plant_fmu.rk4_kernel`), about a quarter of that with 1; ~0.4 ms with one
-joint stuck and the other sliding (the general path below), ~0.01 ms at rest under a
-torque it held at the previous step.
+of 4 substeps.
 
 Compiled core
 -------------
 When the library of ``plant_fmu/native/plant_core.cpp`` is available (built by
 ``vargain build``; ``VARGAIN_NATIVE=0`` disables it), :meth:`PlantCore.step` is one
 native call doing all of the above, function by function as the Python code here,
-with pinocchio's C++ ``aba``/``crba``/``nonLinearEffects``: bit-identical results
-(``tests/plant_fmu/test_native_core.py``), about 4.5 µs per sliding step and 9 µs
-per stick–slip step on cicese2 (docs/native.md, BENCHMARKS.md).  This Python code
-stays the reference and runs wherever the library is missing.
+with pinocchio's C++ ``aba``/``crba``/``nonLinearEffects``; the standalone plant FMU
+runs the same library (its C API: ``plant_fmu/native/plant_core.h``).  Both paths
+agree within a tested tolerance (``tests/plant_fmu/test_native_core.py``: per step
+from identical states within 1e-12 rad); the compiled one is much faster
+(``benchmarks/bench_plant_core.py``).  This Python code is the readable reference,
+the test oracle, and runs wherever the library is missing.
+
+A step that gives a non-finite state (a blow-up: huge torques with saturation off,
+say) raises :class:`~vargain.errors.SimulationError` and leaves the state as it was.
 
 Joint friction
 --------------
@@ -93,9 +94,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_fmu.native_core import NativePlantCore
-from plant_fmu.rk4_kernel import mode_kernel, moving_kernel
 from robot_models.model import ROBOTS, RobotModel, load_robot, robot_dof
-from vargain.errors import ParameterError
+from vargain.errors import ParameterError, SimulationError
 from vargain.validation import as_vector, check_int, check_positive
 
 __all__ = ["PlantCore", "PlantParams", "DEFAULT_ENCODER_COUNTS"]
@@ -215,24 +215,7 @@ class PlantParams:
 
 
 def _solve_free(M: np.ndarray, rhs: np.ndarray, free: tuple[int, ...]) -> np.ndarray:
-    """Accelerations with the joints not in ``free`` locked: ``M_FF a_F = rhs_F``, ``a_S = 0``.
-
-    Closed form for one or two free joints (the only cases for n <= 3 with a joint
-    stuck), to keep the per-call overhead small.
-    """
-    if len(free) <= 2:  # in Python floats: the same IEEE operations as on numpy scalars
-        acc = [0.0] * rhs.shape[0]
-        m, r = M.tolist(), rhs.tolist()
-        if len(free) == 1:
-            i = free[0]
-            acc[i] = r[i] / m[i][i]
-        else:
-            i, j = free
-            a, c, d = m[i][i], m[i][j], m[j][j]
-            det = a * d - c * c
-            acc[i] = (d * r[i] - c * r[j]) / det
-            acc[j] = (a * r[j] - c * r[i]) / det
-        return np.array(acc)
+    """Accelerations with the joints not in ``free`` locked: ``M_FF a_F = rhs_F``, ``a_S = 0``."""
     acc = np.zeros(rhs.shape[0])
     idx = np.asarray(free)
     acc[idx] = np.linalg.solve(M[np.ix_(idx, idx)], rhs[idx])
@@ -281,24 +264,11 @@ class PlantCore:
         counts = np.broadcast_to(np.asarray(p.encoder_counts_per_rev, dtype=float), (n,))
         self._resolution = 2.0 * math.pi / counts
         self._tau_max = self.robot.tau_max.copy()
-        self._neg_tau_max = -self._tau_max
-        self._tau_max_list = self._tau_max.tolist()
-        self._fv_list = self._fv.tolist()
-        self._fc_list = self._fc.tolist()
-        self._aba = self.robot.forward_dynamics_function()
-        self._crba, self._nle = self.robot.crba_nle_functions()
-        self._buf_q, self._buf_v, self._buf_t = np.zeros(n), np.zeros(n), np.zeros(n)
         # substeps of the stick–slip path per substep of sliding motion (see step)
         self._refine = -(-_STICK_SUBSTEPS // p.substeps)
-        self._kernel = moving_kernel(n, _V_STICK)
-        self._smooth_kernel = moving_kernel(n, _V_STICK, coulomb=False, viscous=self._viscous)
-        # The compiled twin of step (plant_fmu.native_core), None where unavailable or
+        # The compiled core (plant_fmu.native_core), None where unavailable or
         # disabled (VARGAIN_NATIVE=0): then the Python path below runs.
-        self._native: NativePlantCore | None = NativePlantCore.create(
-            self.robot, fv=self._fv, fc=self._fc, tau_max=self._tau_max,
-            substeps=p.substeps, refine=self._refine, saturation=p.saturation,
-            coulomb=self._coulomb, viscous=self._viscous,
-        )  # fmt: skip
+        self._native: NativePlantCore | None = NativePlantCore.create(p)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -383,12 +353,13 @@ class PlantCore:
         ------
         ParameterError
             If ``tau`` has the wrong size or is not finite, or ``h`` is not finite > 0.
+        SimulationError
+            If the new state is not finite (nothing is changed).
 
         Notes
         -----
         With the compiled core (:mod:`plant_fmu.native_core`) the whole step is one
-        native call doing exactly what the Python path below does (bit-identical,
-        ``tests/plant_fmu/test_native_core.py``).
+        native call doing what the Python path below does.
         """
         native = self._native
         if native is not None:
@@ -397,7 +368,6 @@ class PlantCore:
                 and tau.dtype == _FLOAT
                 and tau.shape == (self.n,)
                 and type(h) is float
-                and 0.0 < h < math.inf
             ):
                 tau = self._check_vector("tau", tau)
                 h = check_positive("h", h)
@@ -406,55 +376,32 @@ class PlantCore:
                 self.q, self.dq, self.tau_applied = state
                 self.t += h
                 return
-            # a torque entry is not finite: the checks below report it
-        if (
-            self._coulomb
-            and type(tau) is np.ndarray
-            and tau.dtype == _FLOAT
-            and tau.shape == (self.n,)
-            and type(h) is float
-            and 0.0 < h < math.inf
-        ):
-            taus = tau.tolist()
-            if math.isfinite(sum(taus)):  # else the checks below report the bad entry
-                self._step_floats(taus, h)
-                return
+            # a torque entry is not finite or h not > 0: the checks below report it
         tau_v = self._check_vector("tau", tau)
         h = check_positive("h", h)
-        if self.params.saturation:  # clip to [-tau_max, tau_max] (two ufuncs: cheaper than clip)
-            np.minimum(np.maximum(tau_v, self._neg_tau_max, out=tau_v), self._tau_max, out=tau_v)
-        self.tau_applied = tau_v
+        if self.params.saturation:
+            tau_v = np.clip(tau_v, -self._tau_max, self._tau_max)
         dt = h / self.params.substeps
         q, dq = self.q, self.dq
+        held_at = None
         if not self._coulomb:
-            # the unrolled form of _rk4_smooth (bit-identical, see plant_fmu.rk4_kernel)
-            _, qs, dqs = self._smooth_kernel(
-                q.tolist(), dq.tolist(), tau_v.tolist(), dt, self.params.substeps,
-                self._aba, self._buf_q, self._buf_v, self._buf_t, self._fv_list, self._fc_list,
-            )  # fmt: skip
-            q, dq = np.array(qs), np.array(dqs)
+            fv = self._fv if self._viscous else None
+            for _ in range(self.params.substeps):
+                q, dq = self._rk4_smooth(q, dq, tau_v, dt, fv)
         else:
-            q, dq = self._advance_stick_slip(q, dq, tau_v, dt)
-        self.q, self.dq = q, dq
-        self.t += h
-
-    def _step_floats(self, taus: list[float], h: float) -> None:
-        """:meth:`step` with friction for a checked torque list (the FMU's hot path).
-
-        The same operations as the array path: the clip as ``maximum`` then
-        ``minimum`` per joint (for finite values numpy's ufuncs pick the same
-        operand), and :meth:`_advance_stick_slip` on the same state.
-        """
-        if self.params.saturation:
-            clipped = []
-            for x, hi in zip(taus, self._tau_max_list, strict=True):
-                lo = -hi
-                x = x if x >= lo else lo  # np.maximum(tau, -tau_max)
-                clipped.append(x if x <= hi else hi)  # np.minimum(., tau_max)
-            taus = clipped
-        tau_v = np.array(taus)
+            q, dq, held_at = self._advance_stick_slip(q, dq, tau_v, dt)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+            i = int(np.flatnonzero(~(np.isfinite(q) & np.isfinite(dq)))[0])
+            raise SimulationError(
+                f"the plant state is not finite after the step from t={self.t!r} with h={h:g}: "
+                f"q[{i + 1}]={q[i]:g}, dq[{i + 1}]={dq[i]:g} (tau[{i + 1}]={tau_v[i]:g}); "
+                f"the state is kept at t={self.t!r}",
+                variable="q",
+                time=self.t,
+            )
+        if held_at is not None:
+            self._held_at = held_at
         self.tau_applied = tau_v
-        q, dq = self._advance_stick_slip(self.q, self.dq, tau_v, h / self.params.substeps)
         self.q, self.dq = q, dq
         self.t += h
 
@@ -474,28 +421,20 @@ class PlantCore:
         dt: float,
         fv: np.ndarray | None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One RK4 step of ``q'' = aba(q, q', tau - Fv q')`` (no Coulomb term).
-
-        The readable numpy form of the smooth kernel :meth:`step` runs (and its
-        test oracle, ``tests/plant_fmu/test_rk4_kernel.py``).
-        """
+        """One RK4 step of ``q'' = aba(q, q', tau - Fv q')`` (no Coulomb term;
+        ``fv=None``: no viscous term either)."""
         fd = self.robot.forward_dynamics
-        if fv is None:
-            a1 = fd(q, dq, tau)
-            v2 = dq + 0.5 * dt * a1
-            a2 = fd(q + 0.5 * dt * dq, v2, tau)
-            v3 = dq + 0.5 * dt * a2
-            a3 = fd(q + 0.5 * dt * v2, v3, tau)
-            v4 = dq + dt * a3
-            a4 = fd(q + dt * v3, v4, tau)
-        else:
-            a1 = fd(q, dq, tau - fv * dq)
-            v2 = dq + 0.5 * dt * a1
-            a2 = fd(q + 0.5 * dt * dq, v2, tau - fv * v2)
-            v3 = dq + 0.5 * dt * a2
-            a3 = fd(q + 0.5 * dt * v2, v3, tau - fv * v3)
-            v4 = dq + dt * a3
-            a4 = fd(q + dt * v3, v4, tau - fv * v4)
+
+        def acc(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+            return fd(q, v, tau if fv is None else tau - fv * v)
+
+        a1 = acc(q, dq)
+        v2 = dq + 0.5 * dt * a1
+        a2 = acc(q + 0.5 * dt * dq, v2)
+        v3 = dq + 0.5 * dt * a2
+        a3 = acc(q + 0.5 * dt * v2, v3)
+        v4 = dq + dt * a3
+        a4 = acc(q + dt * v3, v4)
         s = dt / 6.0
         return q + s * (dq + 2.0 * v2 + 2.0 * v3 + v4), dq + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
 
@@ -530,17 +469,14 @@ class PlantCore:
         M = robot.mass_matrix(q)
         # tau - h - Fv q' (the viscous term vanishes on stuck joints)
         rhs = tau - robot.nonlinear_effects(q, dq) - fv * dq
-        stuck_list = stuck.tolist()
-        held = [i for i in range(self.n) if stuck_list[i]]
-        fc_list = self._fc_list
+        held = [i for i in range(self.n) if stuck[i]]
         while True:
-            free = tuple(i for i in range(self.n) if not stuck_list[i])
+            free = tuple(i for i in range(self.n) if not stuck[i])
             # holding torques f_S = tau_S - h_S - M_SF q''_F  (q''_S = 0)
             hold = rhs - M @ _solve_free(M, rhs - kin, free) if free else rhs
-            hold_list = hold.tolist()
             worst, excess = -1, 0.0
             for i in held:
-                e = abs(hold_list[i]) - fc_list[i]
+                e = abs(hold[i]) - fc[i]
                 if e > excess:
                     worst, excess = i, e
             if worst < 0:
@@ -549,66 +485,14 @@ class PlantCore:
                 torque = fv * dq + kin
                 torque[held] = hold[held]
                 return stuck, sgn, torque
+            # release the joint with the largest excess, kinetic friction against
+            # the motion its net torque produces
             stuck[worst] = False
-            stuck_list[worst] = False
             held.remove(worst)
-            sgn[worst] = 1.0 if hold_list[worst] > 0.0 else -1.0
+            sgn[worst] = 1.0 if hold[worst] > 0.0 else -1.0
             kin[worst] = fc[worst] * sgn[worst]
             if not held:
                 return stuck, sgn, fv * dq + kin if friction else None
-
-    def _select_mode_floats(
-        self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray
-    ) -> tuple[list[bool], list[float]]:
-        """:meth:`_select_mode` with ``friction=False``, as lists (the substep's hot path).
-
-        Element for element the same operations (only ``M @ a`` stays a numpy
-        product, as there); ``dq`` is snapped in place the same way.  Returns the
-        stuck flags and the Coulomb directions.
-        """
-        dql = dq.tolist()
-        st = [abs(v) <= _V_STICK for v in dql]
-        if not any(st):  # np.sign of a nonzero (or NaN) velocity
-            return st, [1.0 if v > 0.0 else -1.0 if v < 0.0 else v for v in dql]
-        for i, s in enumerate(st):
-            if s:
-                dq[i] = 0.0
-                dql[i] = 0.0
-        sg = [1.0 if v > 0.0 else -1.0 if v < 0.0 else v for v in dql]  # np.sign, 0 when stuck
-        fc_list = self._fc_list
-        kin = [c * s for c, s in zip(fc_list, sg, strict=True)]
-        robot = self.robot
-        M = robot.mass_matrix(q)
-        h = robot.nonlinear_effects(q, dq).tolist()
-        # tau - h - Fv q' (the viscous term vanishes on stuck joints)
-        rhs = [
-            (t - hh) - f * v
-            for t, hh, f, v in zip(tau.tolist(), h, self._fv_list, dql, strict=True)
-        ]
-        n = self.n
-        held = [i for i in range(n) if st[i]]
-        while True:
-            free = tuple(i for i in range(n) if not st[i])
-            if free:
-                # holding torques f_S = tau_S - h_S - M_SF q''_F  (q''_S = 0)
-                r = np.array([a - k for a, k in zip(rhs, kin, strict=True)])
-                m_acc = (M @ _solve_free(M, r, free)).tolist()
-                hold = [a - b for a, b in zip(rhs, m_acc, strict=True)]
-            else:
-                hold = rhs
-            worst, excess = -1, 0.0
-            for i in held:
-                e = abs(hold[i]) - fc_list[i]
-                if e > excess:
-                    worst, excess = i, e
-            if worst < 0:
-                return st, sg
-            st[worst] = False
-            held.remove(worst)
-            sg[worst] = 1.0 if hold[worst] > 0.0 else -1.0
-            kin[worst] = fc_list[worst] * sg[worst]
-            if not held:
-                return st, sg
 
     def _accel_mode(
         self,
@@ -639,32 +523,9 @@ class PlantCore:
         stuck: np.ndarray,
         kin: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """One RK4 step in a frozen mode; stuck joints stay exactly where they are.
-
-        With a joint stuck this runs the unrolled kernel of
-        :func:`plant_fmu.rk4_kernel.mode_kernel`, the same arithmetic as
-        :meth:`_rk4_mode_reference` (bit-identical, tested).
-        """
-        if not stuck.any():
-            return self._rk4_mode_reference(q, dq, tau, dt, stuck, kin)
-        free = tuple(i for i in range(self.n) if not stuck[i])
-        kernel = mode_kernel(self.n, free)
-        q_new, dq_new = kernel(
-            q.tolist(), dq.tolist(), tau.tolist(), dt, kin.tolist(),
-            self._crba, self._nle, self._buf_q, self._buf_v, self._fv_list,
-        )  # fmt: skip
-        return np.array(q_new), np.array(dq_new)
-
-    def _rk4_mode_reference(
-        self,
-        q: np.ndarray,
-        dq: np.ndarray,
-        tau: np.ndarray,
-        dt: float,
-        stuck: np.ndarray,
-        kin: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """One RK4 step in a frozen mode, in numpy (the readable form; test oracle)."""
+        """One RK4 step in a frozen mode; stuck joints stay exactly where they are."""
+        if stuck.all():
+            return q.copy(), np.zeros(self.n)
         any_stuck = bool(stuck.any())
         free = tuple(i for i in range(self.n) if not stuck[i]) if any_stuck else None
         acc = self._accel_mode
@@ -678,51 +539,54 @@ class PlantCore:
         s = dt / 6.0
         q_new = q + s * (dq + 2.0 * v2 + 2.0 * v3 + v4)
         dq_new = dq + s * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        if any_stuck:
-            # the increments are exactly zero already; make it explicit
-            q_new[stuck] = q[stuck]
-            dq_new[stuck] = 0.0
+        # the increments of stuck joints are exactly zero already; make it explicit
+        q_new[stuck] = q[stuck]
+        dq_new[stuck] = 0.0
         return q_new, dq_new
 
     def _advance_stick_slip(
         self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, dt: float
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
         """All ``substeps`` substeps of one communication step (steps 1–3).
 
-        Substeps in which every joint slides throughout run in the unrolled kernel
-        of :mod:`plant_fmu.rk4_kernel` (the same arithmetic as the general path, so
-        bit-identical); the others take :meth:`_substep_stick_slip`.
+        A substep in which every joint slides throughout is a plain RK4 step with
+        the Coulomb signs of the motion; once a joint is at rest or stops, the rest
+        of the step runs :meth:`_substep_stick_slip` in substeps of at most
+        h / ``_STICK_SUBSTEPS``.  Returns the new ``q``, ``q'`` and, when every
+        joint was held for a whole substep, the ``(q, tau)`` it is held at (the
+        shortcut of the next step, armed by the caller).
         """
-        count = self.params.substeps
-        refine = self._refine
-        kernel, aba, fv, fc = self._kernel, self._aba, self._fv_list, self._fc_list
-        bq, bv, bt = self._buf_q, self._buf_v, self._buf_t
-        qs, dqs, taus = q.tolist(), dq.tolist(), tau.tolist()
-        if self._held_at is not None and not any(dqs) and self._held_at == (qs, taus):
+        held_at = self._held_at
+        if (
+            held_at is not None
+            and not dq.any()
+            and np.array_equal(held_at[0], q)
+            and np.array_equal(held_at[1], tau)
+        ):
             # At rest where the last step was held under the same torque: the result
             # is a pure function of (q, q' = 0, tau), so it is held again.
-            return q, np.zeros(self.n)
-        while True:
-            done, qs, dqs = kernel(qs, dqs, taus, dt, count, aba, bq, bv, bt, fv, fc)
-            q, dq = np.array(qs), np.array(dqs)
-            count -= done
-            if count == 0:
-                return q, dq
+            return q, np.zeros(self.n), None
+        count, refine = self.params.substeps, self._refine
+        not_stuck = np.zeros(self.n, dtype=bool)
+        while count > 0:
+            if np.all(np.abs(dq) > _V_STICK):  # every joint sliding
+                sgn = np.sign(dq)
+                q1, dq1 = self._rk4_mode(q, dq, tau, dt, not_stuck, self._fc * sgn)
+                if np.all(sgn * dq1 > 0.0):  # ... throughout the substep
+                    q, dq = q1, dq1
+                    count -= 1
+                    continue
             if refine > 1:
                 # a joint is at rest or stops: the rest of the step in substeps of at
-                # most h / _STICK_SUBSTEPS, so mode selection (release tests) runs as
-                # often as with the previous default (exact halving: dt / 2**k)
+                # most h / _STICK_SUBSTEPS (exact halving: dt / 2**k)
                 dt, count, refine = dt / refine, count * refine, 1
             q, dq, held = self._substep_stick_slip(q, dq, tau, dt)
             count -= 1
             if held:
                 # every joint held for a whole substep; the next substeps start from
                 # the same q, q' = 0 and tau, so they would hold too
-                self._held_at = (q.tolist(), taus)
-                return q, dq
-            if count == 0:
-                return q, dq
-            qs, dqs = q.tolist(), dq.tolist()
+                return q, dq, (q.copy(), tau.copy())
+        return q, dq, None
 
     def _substep_stick_slip(
         self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, dt: float
@@ -734,41 +598,20 @@ class PlantCore:
         """
         dq = dq.copy()
         remaining = dt
-        n = self.n
-        for _ in range(2 * n + 2):
-            st, sg = self._select_mode_floats(q, dq, tau)
-            if all(st):
+        for _ in range(2 * self.n + 2):
+            stuck, sgn, _ = self._select_mode(q, dq, tau, friction=False)
+            if stuck.all():
                 return q, dq, remaining == dt  # everything held: state exactly unchanged
-            # The rest of the substep in floats, element for element the array
-            # expressions of _rk4_mode and of the event tests (kin = Fc sgn,
-            # moving = q' != 0, phi1 = sgn q'1), which the event path gets as arrays.
-            dql = dq.tolist()
-            moving = [v != 0.0 for v in dql]  # free joints already in motion (not just released)
-            if any(st):  # frozen mode with a joint stuck: the unrolled kernel
-                free = tuple(i for i in range(n) if not st[i])
-                kin_l = [c * s for c, s in zip(self._fc_list, sg, strict=True)]
-                q1l, dq1l = mode_kernel(n, free)(
-                    q.tolist(), dql, tau.tolist(), remaining, kin_l,
-                    self._crba, self._nle, self._buf_q, self._buf_v, self._fv_list,
-                )  # fmt: skip
-            else:
-                stuck, sgn = np.array(st), np.array(sg)
-                q1, dq1 = self._rk4_mode_reference(q, dq, tau, remaining, stuck, self._fc * sgn)
-                q1l, dq1l = q1.tolist(), dq1.tolist()
-            phi1 = [s * v for s, v in zip(sg, dq1l, strict=True)]
-            if not any(m and p <= 0.0 for m, p in zip(moving, phi1, strict=True)):
-                # a just-released joint moving against its release direction is stopped
-                dq1l = [
-                    0.0 if not (s or m) and p <= 0.0 else v
-                    for s, m, p, v in zip(st, moving, phi1, dq1l, strict=True)
-                ]
-                return np.array(q1l), np.array(dq1l), False
-            # A moving joint stops inside the interval: locate the first stop.
-            stuck, sgn = np.array(st), np.array(sg)
+            moving = dq != 0.0  # free joints already in motion (not just released)
             kin = self._fc * sgn
-            theta, q, dq = self._locate_stop(
-                q, dq, tau, remaining, stuck, kin, sgn, np.array(moving), np.array(phi1)
-            )
+            q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, kin)
+            phi1 = sgn * dq1
+            if not np.any(moving & (phi1 <= 0.0)):
+                # a just-released joint moving against its release direction is stopped
+                dq1[~stuck & ~moving & (phi1 <= 0.0)] = 0.0
+                return q1, dq1, False
+            # A moving joint stops inside the interval: locate the first stop.
+            theta, q, dq = self._locate_stop(q, dq, tau, remaining, stuck, kin, sgn, moving, phi1)
             remaining *= 1.0 - theta
             if remaining <= 0.0:
                 return q, dq, False

@@ -121,7 +121,8 @@ VG_PLANT_API int vg_plant_step(vg_plant * plant, const double * tau, double h);
 /* The message of the last failed call on this plant ("" if none). */
 VG_PLANT_API const char * vg_plant_message(const vg_plant * plant);
 
-/* Live views of the state, n values each (valid until vg_plant_free). */
+/* Live views of the state, n values each (valid until vg_plant_free); they are
+ * contiguous: vg_plant_dq = vg_plant_q + n, vg_plant_tau_applied = vg_plant_q + 2 n. */
 VG_PLANT_API const double * vg_plant_q(const vg_plant * plant);
 VG_PLANT_API const double * vg_plant_dq(const vg_plant * plant);
 VG_PLANT_API const double * vg_plant_tau_applied(const vg_plant * plant);
@@ -146,6 +147,14 @@ VG_PLANT_API int vg_plant_set_state(vg_plant * plant, const double * state, size
 /* sizeof(vg_plant_model) and sizeof(vg_plant_params): bindings check their layout. */
 VG_PLANT_API size_t vg_plant_model_size(void);
 VG_PLANT_API size_t vg_plant_params_size(void);
+
+/* Rigid-body dynamics of the plant's model (payload included), n values per vector:
+ * pinocchio's aba (q'' without friction), crba (M(q), row-major n x n, symmetric) and
+ * nonLinearEffects (h = C(q, q') q' + g(q)).  For tests and diagnostics. */
+VG_PLANT_API void vg_plant_aba(
+  vg_plant * plant, const double * q, const double * v, const double * tau, double * out);
+VG_PLANT_API void vg_plant_crba(vg_plant * plant, const double * q, double * out);
+VG_PLANT_API void vg_plant_nle(vg_plant * plant, const double * q, const double * v, double * out);
 
 #ifdef __cplusplus
 }

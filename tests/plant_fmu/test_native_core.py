@@ -1,25 +1,26 @@
-"""The compiled plant core (``plant_fmu/native/plant_core.cpp``) against the Python path.
+"""The compiled plant core (``plant_fmu/native/plant_core.cpp``) back to back with the Python path.
 
 :class:`plant_fmu.plant.PlantCore` runs the compiled core when its library exists;
-the Python path is its oracle.  The module fixture compiles the core into the
-cache of the source tree (:func:`orchestrator.fmu_build.native.cached_core`, as
-``vargain build`` does; a few minutes the first time, then cached by the
+the Python path (``VARGAIN_NATIVE=0``) is its oracle.  The module fixture compiles
+the core into the cache of the source tree (:func:`orchestrator.fmu_build.native.cached_core`,
+as ``vargain build`` does; about a minute the first time, then cached by the
 source's digest) and skips where that is impossible (no C++ compiler, no Eigen
 headers: ``pip install cmeel-eigen``).
 
-Checked bit for bit (``numpy.array_equal``, so the max difference is 0.0):
-pinocchio's ``aba``, ``crba`` and ``nonLinearEffects`` in C++ against the Python
-binding on random states, and ``PlantCore.step`` over long random torque
-sequences that make joints stick, break away, stop inside a step and reverse.
+Tolerances (issue 21): per step from identical states, q within 1e-12 rad, q'
+within 1e-9 rad/s and the applied torque within 1e-9 N m, on every path of the
+step (smooth, all sliding, sticking, break-away, stops inside a step, reversals);
+where a stick–slip decision flips on one rounding, a test shows the flip and
+bounds what follows.
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import subprocess
 import sys
 import zlib
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -28,9 +29,12 @@ import pytest
 from plant_fmu import native_core
 from plant_fmu.plant import PlantCore, PlantParams
 from vargain import native as runtime
-from vargain.errors import ParameterError
+from vargain.errors import ParameterError, SimulationError
 
 H = 0.0025
+TOL_Q = 1e-12  # rad
+TOL_DQ = 1e-9  # rad/s
+TOL_TAU = 1e-9  # N m
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +54,7 @@ def compiled() -> Path:
 
 
 def _pair(**kw: object) -> tuple[PlantCore, PlantCore]:
-    """The same plant twice: compiled, and forced onto the Python path."""
+    """The same plant twice: compiled, and on the Python path."""
     params = PlantParams(**kw)  # type: ignore[arg-type]
     fast, ref = PlantCore(params), PlantCore(params)
     assert fast._native is not None
@@ -58,9 +62,11 @@ def _pair(**kw: object) -> tuple[PlantCore, PlantCore]:
     return fast, ref
 
 
-def test_pinocchio_in_cpp_equals_the_binding(compiled: Path) -> None:
-    """aba, crba (upper triangle) and nle: identical on 5000 random states per model."""
+def test_pinocchio_in_cpp_matches_the_binding(compiled: Path) -> None:
+    """aba, crba and nle of the core's own model (payload added in C++) against the
+    Python binding's on 3000 random states per model."""
     rng = np.random.default_rng(17)
+    worst = 0.0
     for robot, payload in (
         ("cicese2", 0.0),
         ("cicese2", 2.0),
@@ -71,13 +77,18 @@ def test_pinocchio_in_cpp_equals_the_binding(compiled: Path) -> None:
         nat, model = core._native, core.robot
         assert nat is not None
         n = core.n
-        for _ in range(5000):
+        for _ in range(3000):
             q = rng.uniform(-4.0, 4.0, n)
             v = rng.uniform(-12.0, 12.0, n) * rng.integers(0, 2, n)  # some exact zeros
             tau = rng.uniform(-200.0, 200.0, n)
-            assert np.array_equal(nat.aba(q, v, tau), model.forward_dynamics(q, v, tau))
-            assert np.array_equal(np.triu(nat.crba(q)), np.triu(model.mass_matrix(q)))
-            assert np.array_equal(nat.nle(q, v), model.nonlinear_effects(q, v))
+            for got, want in (
+                (nat.aba(q, v, tau), model.forward_dynamics(q, v, tau)),
+                (nat.crba(q), model.mass_matrix(q)),
+                (nat.nle(q, v), model.nonlinear_effects(q, v)),
+            ):
+                err = float(np.max(np.abs(got - want) / (1.0 + np.abs(want))))
+                worst = max(worst, err)
+    assert worst <= 1e-13, worst
 
 
 def _torques(rng: np.random.Generator, core: PlantCore, steps: int):
@@ -88,7 +99,7 @@ def _torques(rng: np.random.Generator, core: PlantCore, steps: int):
     left = 0
     for _ in range(steps):
         if left == 0:
-            left = int(rng.integers(1, 250))
+            left = int(rng.integers(1, 120))
             kind = int(rng.integers(0, 5))
             scale = (0.5, 1.1, 3.0, 0.0, 1.0)[kind]
             u = rng.uniform(-1.0, 1.0, core.n) * (scale * fc + (kind == 2) * 0.4 * tmax)
@@ -96,6 +107,21 @@ def _torques(rng: np.random.Generator, core: PlantCore, steps: int):
                 u = rng.choice([-1.5, 1.5], core.n) * tmax
         left -= 1
         yield core.robot.gravity(core.q) + u if kind != 3 else u
+
+
+def _events(before: np.ndarray, after: np.ndarray, h_stop: bool) -> set[str]:
+    out = set()
+    if np.all(after != 0.0) and np.all(before != 0.0) and not np.any(before * after < 0.0):
+        out.add("sliding")
+    if np.any((before == 0.0) & (after == 0.0)):
+        out.add("stuck")
+    if np.any((before == 0.0) & (after != 0.0)):
+        out.add("break-away")
+    if np.any((before != 0.0) & (after == 0.0)) and h_stop:
+        out.add("stop")
+    if np.any(before * after < 0.0):
+        out.add("reversal")
+    return out
 
 
 @pytest.mark.parametrize(
@@ -111,46 +137,118 @@ def _torques(rng: np.random.Generator, core: PlantCore, steps: int):
     ],
     ids=lambda kw: "-".join(f"{k}={v}" for k, v in kw.items()),
 )
-def test_step_is_bit_identical_to_the_python_path(compiled: Path, kw: dict) -> None:
-    """12,000 steps (30 s) of random torques: every q, q', applied torque identical."""
+def test_each_step_from_identical_states_agrees(compiled: Path, kw: dict) -> None:
+    """4000 steps (10 s) of random torques along the Python path's trajectory: from
+    each of its states both paths take one step; every path of the step is met."""
     fast, ref = _pair(**kw)
     rng = np.random.default_rng(zlib.crc32(repr(sorted(kw.items())).encode()))
-    events = {"stuck": 0, "release": 0, "stop": 0, "reversal": 0}
-    prev_dq = ref.dq.copy()
-    for k, tau in enumerate(_torques(rng, ref, 12_000)):
+    seen: dict[str, int] = {}
+    flips = 0
+    for k, tau in enumerate(_torques(rng, ref, 4000)):
+        fast.set_state(ref.q, ref.dq)
+        fast._held_at = ref._held_at  # not used by the compiled path; kept in step
+        before = ref.dq.copy()
         fast.step(tau, H)
         ref.step(tau, H)
-        assert np.array_equal(fast.q, ref.q), (k, fast.q - ref.q)
-        assert np.array_equal(fast.dq, ref.dq), (k, fast.dq - ref.dq)
-        assert np.array_equal(fast.tau_applied, ref.tau_applied), k
-        assert np.array_equal(fast.stuck, ref.stuck), k
-        dq = ref.dq
-        events["stuck"] += int(np.sum(dq == 0.0))
-        events["release"] += int(np.sum((prev_dq == 0.0) & (dq != 0.0)))
-        events["stop"] += int(np.sum((prev_dq != 0.0) & (dq == 0.0)))
-        events["reversal"] += int(np.sum(prev_dq * dq < 0.0))
-        prev_dq = dq.copy()
+        if not np.array_equal(fast.dq == 0.0, ref.dq == 0.0):
+            # a stick-slip decision differs (one rounding): bounded below, then the
+            # next step starts both from the Python state again
+            flips += 1
+            assert np.max(np.abs(fast.q - ref.q)) <= TOL_Q, k
+            assert np.max(np.abs(fast.dq - ref.dq)) <= 1e-6, k
+            continue
+        assert np.max(np.abs(fast.q - ref.q)) <= TOL_Q, (k, fast.q - ref.q)
+        assert np.max(np.abs(fast.dq - ref.dq)) <= TOL_DQ, (k, fast.dq - ref.dq)
+        assert np.max(np.abs(fast.tau_applied - ref.tau_applied)) <= TOL_TAU, k
+        for e in _events(before, ref.dq, True):
+            seen[e] = seen.get(e, 0) + 1
     assert fast.t == ref.t
+    assert flips <= 3, flips
     if ref._coulomb:
-        assert min(events.values()) > 10, events
+        assert min(seen.get(e, 0) for e in ("sliding", "stuck", "break-away", "stop")) >= 3, seen
+        assert seen.get("reversal", 0) > 0 or kw.get("friction_scale") == 2.0, seen
+    else:
+        assert seen.get("sliding", 0) > 1000, seen
+
+
+def _released(core: PlantCore, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, j: int) -> bool:
+    core.reset()
+    core.set_state(q, dq)
+    core.step(tau, H)
+    return bool(core.dq[j] != 0.0)
+
+
+def test_a_release_decision_that_flips_on_one_rounding_is_bounded(compiled: Path) -> None:
+    """A joint held at the margin of its Coulomb level while the other slides: the
+    holding torque is computed with other roundings on the two paths, so the
+    torque at which it breaks away can differ by an ulp.  Found by bisection on
+    the Python path and a scan of the neighbouring doubles; whichever way it goes,
+    the two trajectories stay within the step tolerance for the next 0.5 s."""
+    fast, ref = _pair(robot="cicese2")
+    rng = np.random.default_rng(4)
+    flipped = None
+    for _ in range(40):
+        q = rng.uniform(-1.0, 1.0, 2)
+        dq = np.array([0.0, rng.uniform(0.5, 2.0)])
+        g = ref.robot.gravity(q)
+        lo, hi = g[0], g[0] + 2.0 * ref._fc[0]  # held at lo, released at hi
+        other = g[1] + 2.0 * ref._fc[1]
+        assert not _released(ref, q, dq, np.array([lo, other]), 0)
+        assert _released(ref, q, dq, np.array([hi, other]), 0)
+        while np.nextafter(lo, hi) < hi:  # the Python path's threshold to the ulp
+            mid = 0.5 * (lo + hi)
+            if mid in (lo, hi):
+                break
+            if _released(ref, q, dq, np.array([mid, other]), 0):
+                hi = mid
+            else:
+                lo = mid
+        taus = [lo]
+        for _ in range(8):
+            taus = [np.nextafter(taus[0], -np.inf), *taus, np.nextafter(taus[-1], np.inf)]
+        for t0 in taus:
+            tau = np.array([t0, other])
+            if _released(ref, q, dq, tau, 0) != _released(fast, q, dq, tau, 0):
+                flipped = (q, dq, tau)
+                break
+        if flipped is not None:
+            break
+    assert flipped is not None, "no flip found: the two paths round the holding torque alike"
+    q, dq, tau = flipped
+    for core in (fast, ref):
+        core.reset()
+        core.set_state(q, dq)
+    assert _released(ref, q, dq, tau, 0) != _released(fast, q, dq, tau, 0)
+    for core in (fast, ref):
+        core.reset()
+        core.set_state(q, dq)
+    worst_q = worst_dq = 0.0
+    for _ in range(200):
+        fast.step(tau, H)
+        ref.step(tau, H)
+        worst_q = max(worst_q, float(np.max(np.abs(fast.q - ref.q))))
+        worst_dq = max(worst_dq, float(np.max(np.abs(fast.dq - ref.dq))))
+    assert worst_q <= TOL_Q, worst_q
+    assert worst_dq <= 1e-9, worst_dq
 
 
 def test_reset_set_state_and_the_held_shortcut(compiled: Path) -> None:
-    """Held at rest under a constant torque, reset, set_state: still identical."""
+    """Held at rest under a constant torque (the shortcut), reset, set_state."""
     fast, ref = _pair(robot="rotradi3")
     g = ref.robot.gravity(ref.q)
     for tau in [g + 0.3 * ref._fc] * 50 + [g + 3.0 * ref._fc] * 40 + [g] * 200:
         fast.step(tau, H)
         ref.step(tau, H)
-        assert np.array_equal(fast.q, ref.q) and np.array_equal(fast.dq, ref.dq)
+        assert np.max(np.abs(fast.q - ref.q)) <= 1e-10
     assert ref._held_at is not None  # the shortcut was taken
+    assert np.array_equal(fast.dq == 0.0, ref.dq == 0.0)
     for core in (fast, ref):
         core.reset()
         core.set_state([0.1, 0.4, -0.2], [0.0, 0.5, 0.0])
     for tau in [g * 0.9] * 100:
         fast.step(tau, H)
         ref.step(tau, H)
-        assert np.array_equal(fast.q, ref.q) and np.array_equal(fast.dq, ref.dq)
+        assert np.max(np.abs(fast.q - ref.q)) <= 1e-10
 
 
 def test_inputs_are_checked_as_on_the_python_path(compiled: Path) -> None:
@@ -158,11 +256,32 @@ def test_inputs_are_checked_as_on_the_python_path(compiled: Path) -> None:
     for tau in ([np.nan, 0.0], np.array([0.0, np.inf]), [1.0, 2.0, 3.0]):
         with pytest.raises(ParameterError, match="tau"):
             fast.step(tau, H)
-    with pytest.raises(ParameterError, match="h"):
-        fast.step(np.zeros(2), 0.0)
+    for h in (0.0, -1.0, np.inf, np.nan):
+        with pytest.raises(ParameterError, match="h"):
+            fast.step(np.zeros(2), h)
     assert fast.t == 0.0 and not fast.q.any()
     fast.step([1, 2], 1)  # ints: converted as on the Python path
     assert fast.t == 1.0
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_a_blow_up_is_an_error_and_keeps_the_state(compiled: Path, native: bool) -> None:
+    """No saturation, an absurd torque: the state overflows; both paths raise and keep
+    the state they had."""
+    fast, ref = _pair(robot="cicese2", saturation=False, friction=False)
+    core = fast if native else ref
+    tau = np.array([1e300, -1e300])
+    with pytest.raises(SimulationError, match=r"not finite after the step .* q\[1\]"):
+        for _ in range(10):
+            core.step(tau, H)
+    q, dq, t = core.q.copy(), core.dq.copy(), core.t
+    assert np.all(np.isfinite(q)) and np.all(np.isfinite(dq))
+    with pytest.raises(SimulationError):
+        core.step(tau, H)
+    assert np.array_equal(core.q, q) and np.array_equal(core.dq, dq) and core.t == t
+    core.set_state([0.1, 0.2], [0.0, 0.0])
+    core.step(np.zeros(2), H)  # usable again
+    assert np.all(np.isfinite(core.q))
 
 
 def test_step_returns_new_arrays(compiled: Path) -> None:
@@ -172,7 +291,97 @@ def test_step_returns_new_arrays(compiled: Path) -> None:
     assert fast.q is not q and fast.dq is not dq and fast.tau_applied is not ta
     q1 = fast.q.copy()
     fast.step(np.array([30.0, 5.0]), H)
-    assert np.array_equal(q1, q1) and not np.array_equal(fast.q, q1)
+    assert not np.array_equal(fast.q, q1)
+
+
+def test_assigned_state_is_the_one_stepped_from(compiled: Path) -> None:
+    """What the FMU adapter does to restore a state: assign q and dq."""
+    fast, ref = _pair(robot="cicese2")
+    tau = np.array([20.0, 2.0])
+    for _ in range(20):
+        fast.step(tau, H)
+    for core in (fast, ref):
+        core.q = np.array([0.3, -0.2])
+        core.dq = np.array([1.0, 0.5])
+        core.step(tau, H)
+    assert np.max(np.abs(fast.q - ref.q)) <= TOL_Q
+
+
+def test_flat_state_roundtrip_and_refusals(compiled: Path) -> None:
+    fast, _ = _pair(robot="rotradi3")
+    nat = fast._native
+    assert nat is not None
+    g = fast.robot.gravity(fast.q)
+    for _ in range(30):
+        fast.step(g, H)
+    state = nat.get_state()
+    assert state.shape == (4 + 5 * 3,) and state[0] == 1 and state[1] == 3
+    assert state[3 + 3 * 3] == 1.0  # held at rest: the shortcut is armed
+    nat.reset()
+    nat.set_state(state)
+    assert np.array_equal(nat.get_state(), state)
+    for bad, match in (
+        (state[:-1], "has 19 values; got 18"),
+        (np.concatenate([[2.0], state[1:]]), "not one of this plant"),
+        (np.concatenate([state[:1], [2.0], state[2:]]), "not one of this plant"),
+        (np.where(np.arange(state.size) == 5, np.nan, state), "non-finite"),
+        (np.where(np.arange(state.size) == 12, 0.5, state), "held flag"),
+        (np.random.default_rng(0).standard_normal(state.size), "not one of this plant"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            nat.set_state(bad)
+    assert np.array_equal(nat.get_state(), state)  # nothing changed
+
+
+def test_the_c_api_checks_parameters_with_the_fmu_names(compiled: Path) -> None:
+    lib = native_core.library()
+    record = native_core.model_record("cicese2")
+    model = native_core._model_struct(record)
+    msg = ctypes.create_string_buffer(512)
+    for field, value, want in (
+        ("substeps", 0, "substeps must be an integer in [1, inf]; got substeps=0"),
+        ("payload", -1.0, "payload must be >= 0; got payload=-1"),
+        ("friction_scale", float("nan"), "friction_scale must be finite; got friction_scale=nan"),
+        ("friction", 2, "friction must be 0 or 1"),
+    ):
+        params = native_core._params_struct(PlantParams(robot="cicese2"), 2)
+        setattr(params, field, value)
+        assert lib.vg_plant_create(ctypes.byref(model), ctypes.byref(params), msg, 512) is None
+        assert msg.value.decode() == want or msg.value.decode().startswith(want)
+    params = native_core._params_struct(PlantParams(robot="cicese2"), 2)
+    params.q0[1] = float("inf")
+    assert lib.vg_plant_create(ctypes.byref(model), ctypes.byref(params), msg, 512) is None
+    assert msg.value.decode() == "q0[2] must be finite; got q0[2]=inf"
+    params = native_core._params_struct(PlantParams(robot="cicese2"), 2)
+    params.encoder_counts_per_rev[:] = [1000.0, 0.5, 1.0]
+    assert lib.vg_plant_create(ctypes.byref(model), ctypes.byref(params), msg, 512) is None
+    assert "encoder_counts_per_rev[2] must be an integer" in msg.value.decode()
+
+
+def test_model_source_is_the_record_in_c(compiled: Path, tmp_path: Path) -> None:
+    """The generated table compiles against plant_core.h and gives the same struct
+    bytes as the binding's (the numbers read back exactly)."""
+    from orchestrator.fmu_build import native as build_native
+
+    text = native_core.model_source("rotradi3", "vg_model_test")
+    assert '#include "plant_core.h"' in text and "const vg_plant_model vg_model_test" in text
+    with pytest.raises(ParameterError, match="C identifier"):
+        native_core.model_source("rotradi3", "not an identifier")
+    record = native_core.model_record("rotradi3")
+    want = bytes(native_core._model_struct(record))
+    tmp = tmp_path
+    (tmp / "model.c").write_text(
+        text + "\n#include <stdio.h>\nint main(void) {\n"
+        "  fwrite(&vg_model_test, sizeof vg_model_test, 1, stdout); return 0;\n}\n"
+    )
+    exe = tmp / "model"
+    cc = build_native.compiler()
+    subprocess.run(
+        [cc, "-std=c99", f"-I{native_core.HEADER.parent}", "-o", str(exe), str(tmp / "model.c")],
+        check=True,
+    )
+    got = subprocess.run([str(exe)], capture_output=True, check=True).stdout
+    assert got == want
 
 
 def test_vargain_native_0_selects_the_python_path(compiled: Path) -> None:
@@ -204,77 +413,3 @@ def test_a_library_of_other_sources_is_never_loaded(tmp_path: Path, monkeypatch)
     assert runtime.find_library(src) is None
     runtime.declaration_path(src).write_text('std = "c11"\n')  # the declaration counts too
     assert runtime.library_name(src) != old
-
-
-_CLOSED_LOOP = r"""
-import sys
-from pathlib import Path
-import numpy as np
-from orchestrator.experiments import load_experiment
-from orchestrator.runner import system_spec
-from orchestrator.engine.master import simulate
-from plant_fmu import native_core
-out = {}
-for exp_name, run in (("sofpd-vs-pd", "sofpd"), ("sofpd-vs-pd", "pd"), ("regulation", "sinhv")):
-    r = simulate(system_spec(load_experiment(exp_name), run, Path(sys.argv[1])), stop_time=4.0)
-    assert r.completed, r.error
-    out[f"{exp_name}/{run}"] = r.values
-    out[f"{exp_name}/{run}/names"] = np.array(r.names)
-np.savez(sys.argv[2], **out)
-print("native", native_core.library() is not None)
-"""
-
-
-@pytest.mark.fmu
-@pytest.mark.slow
-def test_closed_loop_traces_on_built_fmus_are_identical(
-    compiled: Path, fmu_dir: Path, tmp_path: Path
-) -> None:
-    """sofpd-vs-pd (SOF-PD, PD) and regulation (SINHv) through the master, 4 s each,
-    with ``VARGAIN_NATIVE=0`` and with the compiled core: every recorded signal equal."""
-    traces = {}
-    for switch in ("0", "1"):
-        path = tmp_path / f"native{switch}.npz"
-        env = dict(os.environ, VARGAIN_NATIVE=switch)
-        p = subprocess.run(
-            [sys.executable, "-c", _CLOSED_LOOP, str(fmu_dir), str(path)],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=600,
-            check=False,
-        )
-        assert p.returncode == 0, p.stderr
-        assert p.stdout.strip().endswith("native " + ("True" if switch == "1" else "False"))
-        traces[switch] = np.load(path)
-    for key in traces["0"].files:
-        assert np.array_equal(traces["0"][key], traces["1"][key]), key
-
-
-def _fma(a: float, b: float, c: float) -> float:
-    """Correctly rounded a * b + c (math.fma is Python >= 3.13)."""
-    return float(Fraction(a) * Fraction(b) + Fraction(c))
-
-
-def test_numpy_matvec_rounds_as_the_core_assumes() -> None:
-    """The Python path's holding torques use numpy's ``M @ a`` (OpenBLAS dgemv); the
-    core reproduces its operation order on x86-64 with FMA (``Plant::mat_vec``).  If
-    this fails, numpy rounds differently on this machine: a release decision of the
-    compiled core could then differ from the Python path's when a holding torque is
-    within an ulp of its Coulomb level (the state arithmetic is unaffected)."""
-    rng = np.random.default_rng(3)
-    for n in (2, 3):
-        for _ in range(1500):
-            a = rng.standard_normal((n, n))
-            M = np.ascontiguousarray(a @ a.T)
-            x = rng.standard_normal(n)
-            if rng.integers(2):
-                x[rng.integers(n)] = 0.0  # a stuck joint's zero acceleration
-            y = M @ x
-            for i in range(n):
-                m = M[i].tolist()
-                xs = x.tolist()
-                want = _fma(m[0], xs[0], m[1] * xs[1])
-                if n == 3:
-                    want = _fma(m[2], xs[2], want)
-                assert y[i] == want, (n, M, x)

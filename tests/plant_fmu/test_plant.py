@@ -91,8 +91,10 @@ def test_rk4_matches_solve_ivp(zoh_case):
             plant.step(tau, H)
             err = max(err, float(np.max(np.abs(plant.q - ref[k]))))
         errors[substeps] = err
-    print(f"max |q - q_ref| over 5 s (max |dq| {np.abs(np.diff(ref, axis=0)).max() / H:.1f}"
-          f" rad/s): {errors}")
+    print(
+        f"max |q - q_ref| over 5 s (max |dq| {np.abs(np.diff(ref, axis=0)).max() / H:.1f}"
+        f" rad/s): {errors}"
+    )
     assert errors[4] < 1e-7
     assert errors[2] < 1e-7
     assert errors[1] < 1e-7  # the default (PlantParams.substeps = 1)
@@ -254,8 +256,9 @@ def test_quantization_rounds_to_counts():
 
 def test_quantization_per_joint_counts():
     plant = PlantCore(
-        PlantParams(robot="cicese2", quantization=True, encoder_counts_per_rev=(4, 8),
-                    q0=(0.5, 0.5))
+        PlantParams(
+            robot="cicese2", quantization=True, encoder_counts_per_rev=(4, 8), q0=(0.5, 0.5)
+        )
     )
     np.testing.assert_allclose(plant.q_measured, [0.0, np.pi / 4])
 
@@ -264,7 +267,11 @@ def test_quantization_per_joint_counts():
 def test_reset_and_defaults():
     p = PlantParams()
     assert (p.robot, p.substeps, p.friction, p.saturation, p.quantization) == (
-        "cicese2", 1, True, True, False
+        "cicese2",
+        1,
+        True,
+        True,
+        False,
     )
     assert p.encoder_counts_per_rev == 1_024_000 and p.payload == 0.0
     plant = PlantCore(PlantParams(q0=[0.1, 0.2], dq0=np.array([0.0, 1.0])))
@@ -323,3 +330,49 @@ def test_step_errors():
         plant.step([0.0, 0.0], float("nan"))
     # a rejected call leaves the state untouched
     assert plant.t == 0.0 and np.all(plant.q == 0.0)
+
+
+# ---------------------------------------------------------------------- substeps
+def test_stick_slip_steps_of_one_substep_equal_four():
+    """A step that starts with a joint at rest, or in which one stops, runs in h/4
+    substeps whatever ``substeps`` is (the release delay stays below h/4)."""
+    for q0, dq0, tau in (
+        ((0.9, -0.6), (0.0, 0.0), (30.0, 2.0)),  # both at rest, released
+        ((0.9, -0.6), (0.5, 0.0), (0.0, 0.5)),  # one at rest, one sliding
+        ((0.9, -0.6), (1e-4, 0.2), (-40.0, 0.0)),  # a joint stops within the step
+    ):
+        one = PlantCore(PlantParams(substeps=1, q0=q0, dq0=dq0))
+        four = PlantCore(PlantParams(substeps=4, q0=q0, dq0=dq0))
+        steps = 0
+        while steps == 0 or (one.stuck.any() and steps < 40):  # every step that starts stuck
+            one.step(tau, H)
+            four.step(tau, H)
+            steps += 1
+            assert np.array_equal(one.q, four.q) and np.array_equal(one.dq, four.dq)
+
+
+def test_sliding_steps_are_rk4_with_the_coulomb_signs_of_the_motion():
+    """Every joint sliding throughout: ``substeps`` classical RK4 steps of
+    ``q'' = M^-1 (tau - C q' - g - Fv q' - Fc sign(q'))`` on the closed form."""
+    fv, fc = o.FV, o.FC
+    q, dq = np.array([0.4, -0.3]), np.array([1.5, -2.0])
+    tau = np.array([10.0, 1.0])
+    for substeps in (1, 3):
+        plant = PlantCore(PlantParams(substeps=substeps, q0=tuple(q), dq0=tuple(dq)))
+        plant.step(tau, H)
+
+        def f(x: np.ndarray) -> np.ndarray:
+            qq, vv = x[:2], x[2:]
+            return np.concatenate(
+                [vv, o.forward_dynamics(qq, vv, tau - fv * vv - fc * np.sign(dq))]
+            )
+
+        x, dt = np.concatenate([q, dq]), H / substeps
+        for _ in range(substeps):
+            k1 = f(x)
+            k2 = f(x + 0.5 * dt * k1)
+            k3 = f(x + 0.5 * dt * k2)
+            k4 = f(x + dt * k3)
+            x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        np.testing.assert_allclose(plant.q, x[:2], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(plant.dq, x[2:], rtol=0, atol=1e-9)
