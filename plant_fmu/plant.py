@@ -279,7 +279,7 @@ class PlantCore:
         self.dq = np.zeros(self.n) if p.dq0 is None else np.array(p.dq0, dtype=float)
         self.t = 0.0
         self.tau_applied = np.zeros(self.n)
-        self._held_at: tuple[list[float], list[float]] | None = None
+        self._held_at: tuple[np.ndarray, np.ndarray] | None = None
         if self._native is not None:
             self._native.reset()
 

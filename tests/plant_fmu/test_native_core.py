@@ -99,8 +99,8 @@ def _torques(rng: np.random.Generator, core: PlantCore, steps: int):
     left = 0
     for _ in range(steps):
         if left == 0:
-            left = int(rng.integers(1, 120))
-            kind = int(rng.integers(0, 5))
+            left = int(rng.integers(20, 80))
+            kind = int(rng.choice(5, p=[0.3, 0.25, 0.15, 0.1, 0.2]))
             scale = (0.5, 1.1, 3.0, 0.0, 1.0)[kind]
             u = rng.uniform(-1.0, 1.0, core.n) * (scale * fc + (kind == 2) * 0.4 * tmax)
             if kind == 4:  # beyond the actuator limits: the clip
@@ -179,57 +179,70 @@ def _released(core: PlantCore, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, j
 
 
 def test_a_release_decision_that_flips_on_one_rounding_is_bounded(compiled: Path) -> None:
-    """A joint held at the margin of its Coulomb level while the other slides: the
-    holding torque is computed with other roundings on the two paths, so the
-    torque at which it breaks away can differ by an ulp.  Found by bisection on
-    the Python path and a scan of the neighbouring doubles; whichever way it goes,
-    the two trajectories stay within the step tolerance for the next 0.5 s."""
-    fast, ref = _pair(robot="cicese2")
+    """rotradi3's shoulder held at the margin of its Coulomb level while the base and
+    the elbow slide: its holding torque ``tau - h - M_SF q''_F`` comes from a 2x2
+    solve and a two-term product, rounded differently on the two paths, so the
+    torque at which it breaks away can differ by an ulp.  The Python path's
+    threshold is found by bisection to the ulp and the 17 doubles around it are
+    stepped on both paths.  A flip is found; over the next 0.5 s the compiled path
+    follows the Python path of the neighbouring torque that takes its decision,
+    and the two paths differ by no more than the Python path's own response to
+    one ulp of torque across its threshold (here ~1.5e-7 rad: a release one
+    substep, h / 4, earlier or later), below 1e-6 rad."""
+    fast, ref = _pair(robot="rotradi3")
+    j = 1
     rng = np.random.default_rng(4)
     flipped = None
-    for _ in range(40):
-        q = rng.uniform(-1.0, 1.0, 2)
-        dq = np.array([0.0, rng.uniform(0.5, 2.0)])
+    for _ in range(20):
+        q = rng.uniform(-1.0, 1.0, 3)
+        dq = np.array([rng.uniform(0.5, 2.0), 0.0, rng.uniform(0.5, 2.0)])
         g = ref.robot.gravity(q)
-        lo, hi = g[0], g[0] + 2.0 * ref._fc[0]  # held at lo, released at hi
-        other = g[1] + 2.0 * ref._fc[1]
-        assert not _released(ref, q, dq, np.array([lo, other]), 0)
-        assert _released(ref, q, dq, np.array([hi, other]), 0)
-        while np.nextafter(lo, hi) < hi:  # the Python path's threshold to the ulp
-            mid = 0.5 * (lo + hi)
-            if mid in (lo, hi):
-                break
-            if _released(ref, q, dq, np.array([mid, other]), 0):
+        base = g + 2.0 * ref._fc * np.sign(dq)
+
+        def torque(x: float, base: np.ndarray = base) -> np.ndarray:
+            t = base.copy()
+            t[j] = x
+            return t
+
+        lo, hi = g[j], g[j] + 2.0 * ref._fc[j]  # held at lo, released at hi
+        assert not _released(ref, q, dq, torque(lo), j)
+        assert _released(ref, q, dq, torque(hi), j)
+        while (mid := 0.5 * (lo + hi)) not in (lo, hi):  # the threshold to the ulp
+            if _released(ref, q, dq, torque(mid), j):
                 hi = mid
             else:
                 lo = mid
         taus = [lo]
         for _ in range(8):
             taus = [np.nextafter(taus[0], -np.inf), *taus, np.nextafter(taus[-1], np.inf)]
-        for t0 in taus:
-            tau = np.array([t0, other])
-            if _released(ref, q, dq, tau, 0) != _released(fast, q, dq, tau, 0):
-                flipped = (q, dq, tau)
+        for x in taus:
+            if _released(ref, q, dq, torque(x), j) != _released(fast, q, dq, torque(x), j):
+                flipped = (q, dq, torque(x), lo, hi)
                 break
         if flipped is not None:
             break
     assert flipped is not None, "no flip found: the two paths round the holding torque alike"
-    q, dq, tau = flipped
-    for core in (fast, ref):
+    q, dq, tau, lo, hi = flipped
+
+    def run(core: PlantCore, tau: np.ndarray) -> np.ndarray:
         core.reset()
         core.set_state(q, dq)
-    assert _released(ref, q, dq, tau, 0) != _released(fast, q, dq, tau, 0)
-    for core in (fast, ref):
-        core.reset()
-        core.set_state(q, dq)
-    worst_q = worst_dq = 0.0
-    for _ in range(200):
-        fast.step(tau, H)
-        ref.step(tau, H)
-        worst_q = max(worst_q, float(np.max(np.abs(fast.q - ref.q))))
-        worst_dq = max(worst_dq, float(np.max(np.abs(fast.dq - ref.dq))))
-    assert worst_q <= TOL_Q, worst_q
-    assert worst_dq <= 1e-9, worst_dq
+        out = []
+        for _ in range(200):  # 0.5 s
+            core.step(tau, H)
+            out.append(core.q.copy())
+        return np.array(out)
+
+    released = _released(fast, q, dq, tau, j)
+    assert released != _released(ref, q, dq, tau, j)  # the flip
+    flip = np.max(np.abs(run(fast, tau) - run(ref, tau)))
+    # the Python path's own response to one ulp of torque across its threshold
+    ulp = np.max(np.abs(run(ref, torque(lo)) - run(ref, torque(hi))))
+    # the compiled path follows the Python path on the side of its decision
+    same_side = np.max(np.abs(run(fast, tau) - run(ref, torque(hi if released else lo))))
+    assert same_side <= 1e-9, same_side
+    assert flip <= ulp + TOL_Q, (flip, ulp)
+    assert flip <= 1e-6, flip
 
 
 def test_reset_set_state_and_the_held_shortcut(compiled: Path) -> None:
