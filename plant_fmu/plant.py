@@ -215,10 +215,23 @@ class PlantParams:
 
 
 def _solve_free(M: np.ndarray, rhs: np.ndarray, free: tuple[int, ...]) -> np.ndarray:
-    """Accelerations with the joints not in ``free`` locked: ``M_FF a_F = rhs_F``, ``a_S = 0``."""
+    """Accelerations with the joints not in ``free`` locked: ``M_FF a_F = rhs_F``, ``a_S = 0``.
+
+    One or two free joints (the cases with a joint stuck for n <= 3) by division and
+    Cramer's rule, as the compiled core does; more by ``numpy.linalg.solve``.
+    """
     acc = np.zeros(rhs.shape[0])
-    idx = np.asarray(free)
-    acc[idx] = np.linalg.solve(M[np.ix_(idx, idx)], rhs[idx])
+    if len(free) == 1:
+        (i,) = free
+        acc[i] = rhs[i] / M[i, i]
+    elif len(free) == 2:
+        i, j = free
+        det = M[i, i] * M[j, j] - M[i, j] * M[i, j]
+        acc[i] = (M[j, j] * rhs[i] - M[i, j] * rhs[j]) / det
+        acc[j] = (M[i, i] * rhs[j] - M[i, j] * rhs[i]) / det
+    else:
+        idx = np.asarray(free)
+        acc[idx] = np.linalg.solve(M[np.ix_(idx, idx)], rhs[idx])
     return acc
 
 

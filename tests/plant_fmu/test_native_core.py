@@ -178,51 +178,49 @@ def _released(core: PlantCore, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, j
     return bool(core.dq[j] != 0.0)
 
 
-def test_a_release_decision_that_flips_on_one_rounding_is_bounded(compiled: Path) -> None:
-    """rotradi3's shoulder held at the margin of its Coulomb level while the base and
-    the elbow slide: its holding torque ``tau - h - M_SF q''_F`` comes from a 2x2
-    solve and a two-term product, rounded differently on the two paths, so the
-    torque at which it breaks away can differ by an ulp.  The Python path's
-    threshold is found by bisection to the ulp and the 17 doubles around it are
-    stepped on both paths.  A flip is found; over the next 0.5 s the compiled path
-    follows the Python path of the neighbouring torque that takes its decision,
-    and the two paths differ by no more than the Python path's own response to
-    one ulp of torque across its threshold (here ~1.5e-7 rad: a release one
-    substep, h / 4, earlier or later), below 1e-6 rad."""
-    fast, ref = _pair(robot="rotradi3")
-    j = 1
+def _threshold(core: PlantCore, q: np.ndarray, dq: np.ndarray, base: np.ndarray, j: int):
+    """The adjacent torques ``lo < hi`` on joint ``j`` between which one step from
+    ``(q, dq)`` under ``base`` (elsewhere) starts to release it (bisection to the ulp)."""
+
+    def torque(x: float) -> np.ndarray:
+        t = base.copy()
+        t[j] = x
+        return t
+
+    lo, hi = base[j], base[j] + 2.0 * core._fc[j]
+    assert not _released(core, q, dq, torque(lo), j)
+    assert _released(core, q, dq, torque(hi), j)
+    while (mid := 0.5 * (lo + hi)) not in (lo, hi):
+        if _released(core, q, dq, torque(mid), j):
+            hi = mid
+        else:
+            lo = mid
+    return torque(lo), torque(hi)
+
+
+@pytest.mark.parametrize(("robot", "j"), [("cicese2", 0), ("rotradi3", 1)])
+def test_a_release_decision_that_flips_on_one_rounding_is_bounded(
+    compiled: Path, robot: str, j: int
+) -> None:
+    """A joint held at the margin of its Coulomb level while the others slide: one ulp
+    of torque flips its release, on both paths, at thresholds within a few ulps of
+    each other (the holding torque ``tau - h - M_SF q''_F`` is rounded differently
+    on the two paths).  What follows a flip is bounded: over the next 0.5 s the
+    two sides of the threshold differ by ~1e-7 rad (a release one substep, h / 4,
+    earlier or later), below 1e-6 rad; on the same side of it the two paths agree
+    within 1e-9 rad."""
+    fast, ref = _pair(robot=robot)
     rng = np.random.default_rng(4)
-    flipped = None
-    for _ in range(20):
-        q = rng.uniform(-1.0, 1.0, 3)
-        dq = np.array([rng.uniform(0.5, 2.0), 0.0, rng.uniform(0.5, 2.0)])
-        g = ref.robot.gravity(q)
-        base = g + 2.0 * ref._fc * np.sign(dq)
-
-        def torque(x: float, base: np.ndarray = base) -> np.ndarray:
-            t = base.copy()
-            t[j] = x
-            return t
-
-        lo, hi = g[j], g[j] + 2.0 * ref._fc[j]  # held at lo, released at hi
-        assert not _released(ref, q, dq, torque(lo), j)
-        assert _released(ref, q, dq, torque(hi), j)
-        while (mid := 0.5 * (lo + hi)) not in (lo, hi):  # the threshold to the ulp
-            if _released(ref, q, dq, torque(mid), j):
-                hi = mid
-            else:
-                lo = mid
-        taus = [lo]
-        for _ in range(8):
-            taus = [np.nextafter(taus[0], -np.inf), *taus, np.nextafter(taus[-1], np.inf)]
-        for x in taus:
-            if _released(ref, q, dq, torque(x), j) != _released(fast, q, dq, torque(x), j):
-                flipped = (q, dq, torque(x), lo, hi)
-                break
-        if flipped is not None:
-            break
-    assert flipped is not None, "no flip found: the two paths round the holding torque alike"
-    q, dq, tau, lo, hi = flipped
+    q = rng.uniform(-1.0, 1.0, ref.n)
+    dq = rng.uniform(0.5, 2.0, ref.n)
+    dq[j] = 0.0
+    g = ref.robot.gravity(q)
+    base = g + 2.0 * ref._fc * np.sign(dq)
+    base[j] = g[j]
+    lo, hi = _threshold(ref, q, dq, base, j)
+    lo_c, hi_c = _threshold(fast, q, dq, base, j)
+    ulps = abs(lo_c[j] - lo[j]) / np.spacing(lo[j])
+    assert ulps <= 4, ulps
 
     def run(core: PlantCore, tau: np.ndarray) -> np.ndarray:
         core.reset()
@@ -233,16 +231,13 @@ def test_a_release_decision_that_flips_on_one_rounding_is_bounded(compiled: Path
             out.append(core.q.copy())
         return np.array(out)
 
-    released = _released(fast, q, dq, tau, j)
-    assert released != _released(ref, q, dq, tau, j)  # the flip
-    flip = np.max(np.abs(run(fast, tau) - run(ref, tau)))
-    # the Python path's own response to one ulp of torque across its threshold
-    ulp = np.max(np.abs(run(ref, torque(lo)) - run(ref, torque(hi))))
-    # the compiled path follows the Python path on the side of its decision
-    same_side = np.max(np.abs(run(fast, tau) - run(ref, torque(hi if released else lo))))
-    assert same_side <= 1e-9, same_side
-    assert flip <= ulp + TOL_Q, (flip, ulp)
-    assert flip <= 1e-6, flip
+    held, released = run(ref, lo), run(ref, hi)
+    assert held[0, j] == q[j] and released[0, j] != q[j]  # one ulp apart: the flip
+    flip = float(np.max(np.abs(held - released)))
+    assert 0.0 < flip <= 1e-6, flip
+    # each path on each side of its own threshold follows the other's
+    assert np.max(np.abs(run(fast, lo_c) - held)) <= 1e-9
+    assert np.max(np.abs(run(fast, hi_c) - released)) <= 1e-9
 
 
 def test_reset_set_state_and_the_held_shortcut(compiled: Path) -> None:
