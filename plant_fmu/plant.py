@@ -403,7 +403,7 @@ class PlantCore:
                 q, dq = self._rk4_smooth(q, dq, tau_v, dt, fv)
         else:
             q, dq, held_at = self._advance_stick_slip(q, dq, tau_v, dt)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
+        if not (np.isfinite(q).all() and np.isfinite(dq).all()):
             i = int(np.flatnonzero(~(np.isfinite(q) & np.isfinite(dq)))[0])
             raise SimulationError(
                 f"the plant state is not finite after the step from t={self.t!r} with h={h:g}: "
@@ -582,10 +582,10 @@ class PlantCore:
         count, refine = self.params.substeps, self._refine
         not_stuck = np.zeros(self.n, dtype=bool)
         while count > 0:
-            if np.all(np.abs(dq) > _V_STICK):  # every joint sliding
+            if (np.abs(dq) > _V_STICK).all():  # every joint sliding
                 sgn = np.sign(dq)
                 q1, dq1 = self._rk4_mode(q, dq, tau, dt, not_stuck, self._fc * sgn)
-                if np.all(sgn * dq1 > 0.0):  # ... throughout the substep
+                if (sgn * dq1 > 0.0).all():  # ... throughout the substep
                     q, dq = q1, dq1
                     count -= 1
                     continue
@@ -619,7 +619,7 @@ class PlantCore:
             kin = self._fc * sgn
             q1, dq1 = self._rk4_mode(q, dq, tau, remaining, stuck, kin)
             phi1 = sgn * dq1
-            if not np.any(moving & (phi1 <= 0.0)):
+            if not (moving & (phi1 <= 0.0)).any():
                 # a just-released joint moving against its release direction is stopped
                 dq1[~stuck & ~moving & (phi1 <= 0.0)] = 0.0
                 return q1, dq1, False
