@@ -392,6 +392,59 @@ def test_model_source_is_the_record_in_c(compiled: Path, tmp_path: Path) -> None
     assert got == want
 
 
+_CLOSED_LOOP = r"""
+import sys
+from pathlib import Path
+import numpy as np
+from orchestrator.studies.experiments import load_experiment
+from orchestrator.studies.runs import system_spec
+from orchestrator.engine.master import simulate
+from plant_fmu import native_core
+out = {}
+for exp_name, run in (("sofpd-vs-pd", "sofpd"), ("sofpd-vs-pd", "pd"), ("regulation", "sinhv")):
+    r = simulate(system_spec(load_experiment(exp_name), run, Path(sys.argv[1])), stop_time=4.0)
+    assert r.completed, r.error
+    out[f"{exp_name}/{run}"] = r.values
+    out[f"{exp_name}/{run}/names"] = np.array(r.names)
+np.savez(sys.argv[2], **out)
+print("native", native_core.library() is not None)
+"""
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_closed_loop_traces_on_built_fmus_agree(
+    compiled: Path, fmu_dir: Path, tmp_path: Path
+) -> None:
+    """sofpd-vs-pd (SOF-PD, PD) and regulation (SINHv) through the master, 4 s each,
+    with ``VARGAIN_NATIVE=0`` and with the compiled cores: the joint positions within
+    1e-12 rad, every other recorded signal within 1e-9 (N m, rad/s)."""
+    traces = {}
+    for switch in ("0", "1"):
+        path = tmp_path / f"native{switch}.npz"
+        env = dict(os.environ, VARGAIN_NATIVE=switch)
+        p = subprocess.run(
+            [sys.executable, "-c", _CLOSED_LOOP, str(fmu_dir), str(path)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=900,
+            check=False,
+        )
+        assert p.returncode == 0, p.stderr
+        assert p.stdout.strip().endswith("native " + ("True" if switch == "1" else "False"))
+        traces[switch] = np.load(path)
+    for key in traces["0"].files:
+        if key.endswith("/names"):
+            assert np.array_equal(traces["0"][key], traces["1"][key])
+            continue
+        names = [str(n) for n in traces["0"][key + "/names"]]
+        diff = np.abs(traces["0"][key] - traces["1"][key])
+        for col, name in enumerate(names):
+            tol = TOL_Q if name.startswith("plant.q[") else 1e-9
+            assert np.max(diff[..., col]) <= tol, (key, name, np.max(diff[..., col]))
+
+
 def test_vargain_native_0_selects_the_python_path(compiled: Path) -> None:
     code = "from plant_fmu.plant import PlantCore; print(PlantCore()._native is None)"
     env = dict(os.environ, VARGAIN_NATIVE="0")
