@@ -957,16 +957,21 @@ VG_PLANT_API void vg_plant_free(vg_plant * plant)
 
 VG_PLANT_API void vg_plant_reset(vg_plant * plant)
 {
-  plant->reset();
+  if (plant != nullptr)
+    plant->reset();
 }
 
 VG_PLANT_API int vg_plant_n(const vg_plant * plant)
 {
-  return plant->n;
+  return plant == nullptr ? 0 : plant->n;
 }
 
 VG_PLANT_API int vg_plant_step(vg_plant * plant, const double * tau, double h)
 {
+  if (plant == nullptr)
+    return VG_PLANT_BAD_ARGUMENT;
+  if (tau == nullptr)
+    return plant->fail(VG_PLANT_BAD_ARGUMENT, "tau must not be NULL");
   try
   {
     return plant->step(tau, h);
@@ -983,7 +988,7 @@ VG_PLANT_API int vg_plant_step(vg_plant * plant, const double * tau, double h)
 
 VG_PLANT_API const char * vg_plant_message(const vg_plant * plant)
 {
-  return plant->message;
+  return plant == nullptr ? "no plant (NULL)" : plant->message;
 }
 
 VG_PLANT_API const double * vg_plant_q(const vg_plant * plant)
@@ -1020,6 +1025,10 @@ VG_PLANT_API void vg_plant_q_measured(const vg_plant * plant, double * out)
 
 VG_PLANT_API int vg_plant_set_joint_state(vg_plant * plant, const double * q, const double * dq)
 {
+  if (plant == nullptr)
+    return VG_PLANT_BAD_ARGUMENT;
+  if (q == nullptr || dq == nullptr)
+    return plant->fail(VG_PLANT_BAD_ARGUMENT, "q and dq must not be NULL");
   const int n = plant->n;
   for (int i = 0; i < n; ++i)
   {
@@ -1061,6 +1070,8 @@ VG_PLANT_API void vg_plant_get_state(const vg_plant * plant, double * out)
 
 VG_PLANT_API int vg_plant_set_state(vg_plant * plant, const double * in, size_t size)
 {
+  if (plant == nullptr)
+    return VG_PLANT_BAD_ARGUMENT;
   const int n = plant->n;
   const size_t want = vg_plant_state_size(plant);
   if (in == nullptr || size != want)

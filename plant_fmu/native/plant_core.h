@@ -13,7 +13,9 @@
  *
  * Only libc, libm and libstdc++ are needed at run time (pinocchio is compiled in
  * from its headers).  No function here throws, aborts or prints; errors come back
- * as status codes with a message (vg_plant_message or the caller's buffer).
+ * as status codes with a message (vg_plant_message or the caller's buffer).  The
+ * functions that change a plant or return a status refuse a NULL plant or
+ * argument (VG_PLANT_BAD_ARGUMENT); the views and getters need a valid plant.
  */
 #ifndef VG_PLANT_CORE_H
 #define VG_PLANT_CORE_H

@@ -341,6 +341,24 @@ def test_flat_state_roundtrip_and_refusals(compiled: Path) -> None:
     assert np.array_equal(nat.get_state(), state)  # nothing changed
 
 
+def test_the_c_api_refuses_null_pointers(compiled: Path) -> None:
+    fast, _ = _pair(robot="cicese2")
+    nat = fast._native
+    assert nat is not None
+    lib, handle = native_core.library(), nat._handle
+    assert lib.vg_plant_step(handle, None, H) == 1
+    assert lib.vg_plant_message(handle) == b"tau must not be NULL"
+    assert lib.vg_plant_set_joint_state(handle, None, None) == 1
+    assert lib.vg_plant_set_state(handle, None, 19) == 1
+    assert lib.vg_plant_step(None, None, H) == 1
+    assert lib.vg_plant_set_state(None, None, 0) == 1
+    assert lib.vg_plant_message(None) == b"no plant (NULL)"
+    lib.vg_plant_reset(None)
+    lib.vg_plant_free(None)
+    fast.step(np.zeros(2), H)  # the plant is unharmed
+    assert fast.t == H
+
+
 def test_the_c_api_checks_parameters_with_the_fmu_names(compiled: Path) -> None:
     lib = native_core.library()
     record = native_core.model_record("cicese2")
