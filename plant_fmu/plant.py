@@ -384,7 +384,10 @@ class PlantCore:
             ):
                 tau = self._check_vector("tau", tau)
                 h = check_positive("h", h)
-            state = native.step(self.q, self.dq, tau, h)
+            try:
+                state = native.step(self.q, self.dq, tau, h)
+            except SimulationError as exc:  # the core's message, with the time here
+                raise SimulationError(str(exc), variable="q", time=self.t) from None
             if state is not None:
                 self.q, self.dq, self.tau_applied = state
                 self.t += h

@@ -279,10 +279,11 @@ def test_a_blow_up_is_an_error_and_keeps_the_state(compiled: Path, native: bool)
     fast, ref = _pair(robot="cicese2", saturation=False, friction=False)
     core = fast if native else ref
     tau = np.array([1e300, -1e300])
-    with pytest.raises(SimulationError, match=r"not finite after the step .* q\[1\]"):
+    with pytest.raises(SimulationError, match=r"not finite after the step .* q\[1\]") as info:
         for _ in range(10):
             core.step(tau, H)
     q, dq, t = core.q.copy(), core.dq.copy(), core.t
+    assert info.value.time == t and info.value.variable == "q"
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(dq))
     with pytest.raises(SimulationError):
         core.step(tau, H)
