@@ -606,13 +606,13 @@ def build_all(
     # The compiled cores, once for all FMUs, into the cache where the source tree's
     # unit tests and plain-loop runs find them too (vargain.native.cache_dir).
     roots = sorted({_package_root(p) for s in specs for p in s.packages})
-    if progress:  # say so before a long first compile (the plant core: ~2 min)
+    if progress:  # say so before a long first compile (the plant core: about a minute of CPU)
         cache = runtime_native.cache_dir()
         for root in roots:
             for source in native.core_sources(root):
                 if not (cache / runtime_native.library_name(source)).is_file():
                     slow = (
-                        " (C++ with pinocchio: about 2 minutes)" if source.suffix == ".cpp" else ""
+                        " (C++ with pinocchio: about a minute)" if source.suffix == ".cpp" else ""
                     )
                     print(
                         f"compiling core {source.name} into {cache}, once per source version{slow}",
