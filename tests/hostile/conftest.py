@@ -1,8 +1,8 @@
 """Fixtures of the hostile-host suite (issue 23): every FMU kind the project builds.
 
 ``kind`` is ``"pythonfmu"`` (the FMUs of the session's ``fmu_dir``, built fresh) and,
-where the project builds standalone FMUs (issue 21), ``"standalone"``: those of
-``fmu_dir/standalone/``, else of the checkout's ``fmus/standalone/``.
+where the project builds standalone FMUs (issue 21), ``"standalone"``: built into
+``fmu_dir/standalone/`` (``build_all_standalone``), else the checkout's ``fmus/standalone/``.
 ``fmus.get(name)`` extracts one FMU of that kind once per session into its own folder
 (skipping where that kind has no FMU of that name).  ``script_host`` is the compiled
 ``tests/data/fmi2_script_host.c``.
@@ -14,6 +14,7 @@ hypothesis profiles: ``hostile-ci`` (the default: few examples, derandomized) an
 from __future__ import annotations
 
 import importlib.util
+import shutil
 import sys
 from pathlib import Path
 
@@ -92,6 +93,17 @@ class FmuSet:
 _SETS: dict[str, FmuSet] = {}
 
 
+def _build_standalone(fmu_dir: Path) -> None:
+    """Build the standalone FMUs into ``fmu_dir/standalone/`` where the project can."""
+    if importlib.util.find_spec("orchestrator.fmu_build.standalone") is None:
+        return
+    if shutil.which("gcc") is None or not sys.platform.startswith("linux"):
+        return
+    from orchestrator.fmu_build.standalone import build_all_standalone
+
+    build_all_standalone(fmu_dir)  # up-to-date ones (another fixture's build) are kept
+
+
 @pytest.fixture(scope="session")
 def script_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return hostile_calls.compile_host(tmp_path_factory.mktemp("script_host"))
@@ -108,7 +120,8 @@ def fmus(kind: str, request: pytest.FixtureRequest, tmp_path_factory) -> FmuSet:
         built = Path(request.getfixturevalue("fmu_dir"))
         if kind == "pythonfmu":
             folder = built
-        else:  # the session's build (where build_all makes both kinds), else the checkout's
+        else:  # the session's build of both kinds, else the checkout's `vargain build`
+            _build_standalone(built)
             folder = next(
                 (d for d in (built / STANDALONE, STANDALONE_DIR) if sorted(d.glob("*.fmu"))),
                 None,
