@@ -218,6 +218,13 @@ class LoadedFmu:
         self.failed = False
         self.fatal = False  # an fmi2Fatal was returned: never call the instance again
         self._callbacks: Any = None
+        # The initialized state of the last configuration seen twice in a row (see
+        # System.initialize): (setup key, fmi2FMUstate) and the key of the last
+        # initialization.  Only FMUs that declare canGetAndSetFMUstate get one.
+        cs = self.md.coSimulation
+        self.can_snapshot = bool(cs is not None and cs.canGetAndSetFMUstate)
+        self.snapshot: tuple[Any, Any] | None = None
+        self.last_setup: Any = None
 
     # ---------------------------------------------------------------- lifecycle
     def instantiate(self) -> None:
@@ -295,6 +302,7 @@ class LoadedFmu:
         """Free the instance (it can be instantiated again)."""
         if self.slave is None:
             return
+        self.drop_snapshot()
         try:
             if self.alive and not self.failed:
                 self.slave.terminate()
@@ -312,6 +320,24 @@ class LoadedFmu:
             pass
         self.slave = None
         self.alive = False
+
+    # ---------------------------------------------------------------- snapshots
+    def take_snapshot(self, key: Any) -> None:
+        """Keep the state just initialized with ``key`` (``fmi2GetFMUstate``), best effort."""
+        self.drop_snapshot()
+        try:
+            self.snapshot = (key, self.slave.getFMUstate())
+        except Exception:  # noqa: BLE001 - then this FMU is simply reset every run
+            self.can_snapshot = False
+
+    def drop_snapshot(self) -> None:
+        """Free the kept state, if any (``fmi2FreeFMUstate``)."""
+        snapshot, self.snapshot = self.snapshot, None
+        if snapshot is not None and self.slave is not None and not self.fatal:
+            try:
+                self.slave.freeFMUstate(snapshot[1])
+            except Exception:  # noqa: BLE001, S110 - best effort
+                pass
 
     # ---------------------------------------------------------------- values
     def vr(self, name: str) -> int:
@@ -655,13 +681,36 @@ class System:
         stop_time: float | None = None,
         parameters: dict[str, dict[str, Any]] | None = None,
     ) -> None:
-        """Instantiate (or reset) every FMU, set parameters and initialize."""
+        """Instantiate (or reset) every FMU, set parameters and initialize.
+
+        A component initialized with the same start values, start and stop time
+        as in the previous call has its initialized state kept
+        (``fmi2GetFMUstate``, FMUs that declare ``canGetAndSetFMUstate`` only);
+        from then on, while its values stay the same and its last run did not
+        fail, it is restored with ``fmi2SetFMUstate`` instead of ``fmi2Reset``
+        and a new initialization.  In a sweep over plant parameters the
+        controller and the reference are restored, the plant is reset.
+        """
         parameters = parameters or {}
         for comp in self.spec.components:
             f = self.fmus[comp.name]
+            values = dict(comp.parameters)
+            values.update(parameters.get(comp.name, {}))
+            setup = (start_time, stop_time, _frozen(values))
             try:
                 if f.slave is not None and f.fatal:
                     f.free()  # leaks the poisoned instance (see LoadedFmu.free)
+                if (
+                    f.snapshot is not None
+                    and f.snapshot[0] == setup
+                    and f.slave is not None
+                    and not f.failed
+                ):
+                    # the same start values as the kept state: restore it instead of
+                    # fmi2Reset + initialization (pythonfmu's reset rebuilds the slave)
+                    f.log.clear()
+                    f.slave.setFMUstate(f.snapshot[1])
+                    continue
                 if f.slave is None:
                     f.log.clear()
                     f.instantiate()
@@ -672,8 +721,6 @@ class System:
                 f.fatal = False
                 f.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
                 f.slave.enterInitializationMode()
-                values = dict(comp.parameters)
-                values.update(parameters.get(comp.name, {}))
                 f.set_start_values(values)
                 f.slave.exitInitializationMode()
                 errors = [m for status, m in f.log if status == 3]
@@ -686,10 +733,14 @@ class System:
                         component=comp.name,
                         time=start_time,
                     )
+                if f.can_snapshot and f.last_setup == setup:
+                    f.take_snapshot(setup)  # the second time in a row: keep it
+                f.last_setup = setup
             except SimulationError:
                 raise
             except Exception as exc:  # noqa: BLE001 - fmpy raises FMICallException / Exception
                 f.failed = True
+                f.last_setup = None
                 f.fatal = getattr(exc, "status", None) == 4
                 # vargain FMUs fail fmi2ExitInitializationMode (fmi2Error) after logging
                 # the reason with fmi2Error status: report that reason, the first error
@@ -937,6 +988,11 @@ class _SignalError(Exception):
         super().__init__(message)
         self.message = message
         self.time = float(time)
+
+
+def _frozen(values: dict[str, Any]) -> tuple[tuple[str, Any, type], ...]:
+    """Start values as a comparable key (the type too: ``1 == 1.0 == True``)."""
+    return tuple(sorted((k, v, type(v)) for k, v in values.items()))
 
 
 def simulate(
