@@ -1,20 +1,41 @@
-"""Sweep throughput on Dask with 1 and 2 worker processes (a benchmark, not a test).
+"""Sweep throughput, per-run overhead and memory vs runs (a benchmark, not a test).
 
-The same 8-run sweep (SOF-PD and classic PD of ``sofpd-vs-pd`` at 4 payloads,
-2 s each) runs on a fresh ``LocalCluster`` of N single-threaded worker
-processes, twice:
+A payload sweep of ``sofpd-vs-pd`` (SOF-PD and classic PD, ``--runs`` runs in
+all, ``--stop-time`` simulated each) runs on a cluster of single-threaded
+worker processes, once per engine tree given (``--trees``: the worktree of
+this branch and, e.g., one of the previous HEAD), each in its own child
+process with that tree on ``PYTHONPATH``, so both are measured side by side in
+one invocation.  For every sweep it reports
 
-``cold``
-    the first sweep on the new cluster: includes extracting and
-    instantiating the FMUs once per worker and controller run;
-``warm``
-    the same sweep again into a fresh folder: every worker reuses its cached
-    systems (``System.run`` resets them), i.e. the steady-state throughput of a
-    long sweep.
+``efficiency``
+    ideal / wall, where ideal = the same runs stepped back to back in one
+    process / workers.  The stepping time per run is measured right before
+    the sweep in a separate process on ``--ideal-sample`` runs spread over the
+    sweep (``ideal``) and, for reference, summed over the sweep's own rows
+    (``ideal_rows``: the stepping the workers did);
+``overhead``
+    the worker time per run that is not stepping: ``init_overhead_ms``, the
+    reset and initialization of a reused ``System`` (``System.run`` minus its
+    stepping, in the ideal sample); ``run_overhead_median_ms``, the run task
+    minus its stepping in the sweep's workers (median; the mean, which counts
+    loading the FMUs, is in the JSON; the previous engine times no task); and
+    all in, ``cost_overhead_ms`` = workers x wall / runs - stepping per run;
+``first_row_s``
+    from the call of ``run_sweep`` to the first row in the driver;
+``driver_rss_mb``, ``scheduler_rss_mb``
+    peak resident memory, sampled every 0.2 s (with the embedded cluster the
+    scheduler lives in the driver process: one number);
+``output_mb``
+    bytes in the output folder.
 
-Cluster start-up is not timed.  Usage::
+Cluster start-up is not timed; loading the FMUs in the workers is.
+``--external`` runs the sweeps on ``dask scheduler`` + ``dask worker --nworkers N
+--nthreads 1`` processes instead of the embedded cluster.  The machine is
+shared: the load average is printed, compare ratios from one invocation.
+Usage::
 
-    python benchmarks/bench_sweep.py [--fmus DIR] [--stop-time 2] [--points 4] [--json]
+    python benchmarks/bench_sweep.py --fmus fmus --runs 1000 --stop-time 1 \\
+        --trees . /path/to/previous/head [--workers 2] [--external] [--json]
 """
 
 from __future__ import annotations
@@ -22,105 +43,290 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
+import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
 
-def _spec(stop_time: float, n_points: int) -> Any:
-    from orchestrator.batch.spec import sweep_from_dict
-
-    return sweep_from_dict(
-        {
-            "name": "bench",
-            "experiment": "sofpd-vs-pd",
-            "runs": ["sofpd", "pd"],
-            "stop_time": stop_time,
-            "parameters": [
-                {"target": "plant.payload", "range": {"start": 0.0, "stop": 1.5, "num": n_points}}
-            ],
-        },
-        source="bench_sweep",
-    )
+def _spec_dict(n_runs: int, stop_time: float) -> dict[str, Any]:
+    points = max(1, n_runs // 2)
+    return {
+        "name": "bench",
+        "experiment": "sofpd-vs-pd",
+        "runs": ["sofpd", "pd"],
+        "stop_time": stop_time,
+        "parameters": [
+            {"target": "plant.payload", "range": {"start": 0.0, "stop": 1.5, "num": points}}
+        ],
+    }
 
 
-def measure(n_workers: int, spec: Any, fmu_dir: Path) -> dict[str, float]:
-    """Runs/s of a cold and a warm sweep on a new cluster of ``n_workers`` processes."""
-    from orchestrator.batch.execution import local_cluster, run_sweep
-    from orchestrator.batch.spec import expand
+# ---------------------------------------------------------------------- child: ideal
+def _ideal(args: argparse.Namespace) -> dict[str, Any]:
+    """Stepping time per run, runs back to back in this process (a sample of the sweep)."""
+    from orchestrator.batch.spec import expand, resolved_experiment, sweep_from_dict
+    from orchestrator.engine.master import System
+    from orchestrator.studies.runs import system_spec
 
-    n_runs = len(expand(spec))
-    client, cluster = local_cluster(n_workers)  # what `vargain sweep --workers N` starts
-    out: dict[str, float] = {"workers": n_workers, "runs": n_runs}
+    spec = sweep_from_dict(_spec_dict(args.runs, args.stop_time), source="bench_sweep")
+    exp = resolved_experiment(spec, Path(args.fmus))
+    runs = expand(spec)
+    k = min(len(runs), args.ideal_sample)
+    sample = [runs[(i * len(runs)) // k] for i in range(k)]
+    systems: dict[str, Any] = {}
+    stepping = 0.0
+    for run in spec.runs:  # warm: loading is neither stepping nor per-run overhead
+        systems[run] = System(system_spec(exp, run, Path(".")))
+        systems[run].run(spec.stop_time)
+    t0 = time.perf_counter()
     try:
-        with tempfile.TemporaryDirectory(prefix="vargain_bench_sweep_") as tmp:
-            for phase in ("cold", "warm"):
-                t0 = time.perf_counter()
-                table = run_sweep(
-                    spec, Path(tmp) / phase, fmu_dir=fmu_dir, client=client, progress=False
-                )
-                dt = time.perf_counter() - t0
-                failed = [r["run_id"] for r in table if r["status"] != "ok"]
-                if failed:
-                    raise RuntimeError(f"benchmark runs failed: {failed}")
-                out[f"{phase}_s"] = dt
-                out[f"{phase}_runs_per_s"] = n_runs / dt
-                # CPU the workers got / (workers x elapsed): < 1 means idle or starved workers
-                cpu = sum(r.get("cpu_time_s") or 0.0 for r in table)
-                out[f"{phase}_cpu_share"] = cpu / (n_workers * dt)
-                out[f"{phase}_cpu_per_run_s"] = cpu / n_runs
+        for r in sample:
+            res = systems[r["run"]].run(spec.stop_time, parameters=r["overrides"])
+            stepping += res.wall_time
     finally:
+        for s in systems.values():
+            s.close()
+    return {
+        "sample": k,
+        "stepping_per_run_s": stepping / k,
+        "init_overhead_s": (time.perf_counter() - t0 - stepping) / k,
+    }
+
+
+# ---------------------------------------------------------------------- child: sweep
+class _Peak:
+    """Peak RSS of some processes, sampled in a thread."""
+
+    def __init__(self, pids: dict[str, int | None]) -> None:
+        import psutil
+
+        self.procs = {k: psutil.Process(p) for k, p in pids.items() if p}
+        self.peak = dict.fromkeys(self.procs, 0)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(0.2):
+            self.sample()
+
+    def sample(self) -> None:
+        for k, p in self.procs.items():
+            try:
+                self.peak[k] = max(self.peak[k], p.memory_info().rss)
+            except Exception:  # noqa: BLE001, S112 - a process that just exited
+                continue
+
+    def stop(self) -> dict[str, float]:
+        self._stop.set()
+        self._thread.join()
+        self.sample()
+        return {f"{k}_rss_mb": v / 2**20 for k, v in self.peak.items()}
+
+
+def _external(args: argparse.Namespace, tmp: Path) -> tuple[str, list[Any], int]:
+    dask_bin = Path(sys.executable).with_name("dask")
+    sched_file = tmp / "scheduler.json"
+    env = dict(os.environ)
+    sched = subprocess.Popen(
+        [str(dask_bin), "scheduler", "--no-dashboard", "--port", "0",
+         "--scheduler-file", str(sched_file)],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not sched_file.is_file() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    address = json.loads(sched_file.read_text())["address"]
+    workers = subprocess.Popen(
+        [str(dask_bin), "worker", address, "--nworkers", str(args.workers), "--nthreads", "1",
+         "--no-dashboard"],
+        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    return address, [workers, sched], sched.pid
+
+
+def _sweep(args: argparse.Namespace) -> dict[str, Any]:
+    import inspect
+
+    from distributed import Client
+
+    from orchestrator.batch import execution
+    from orchestrator.batch.spec import resolved_experiment, sweep_from_dict
+
+    spec = sweep_from_dict(_spec_dict(args.runs, args.stop_time), source="bench_sweep")
+    resolved_experiment(spec, Path(args.fmus))  # build the FMUs before any worker starts
+    tmp = Path(tempfile.mkdtemp(prefix="vargain_bench_sweep_"))
+    procs: list[Any] = []
+    scheduler_pid = None
+    try:
+        if args.external:
+            address, procs, scheduler_pid = _external(args, tmp)
+            client = Client(address, timeout=30)
+            client.wait_for_workers(args.workers, timeout=60)
+            cluster = None
+            if _has_plugins():  # this branch's workers get the lean settings
+                from orchestrator.batch.workers import register_lean_plugins
+
+                register_lean_plugins(client, execution.LOCAL_CLUSTER_CONFIG)
+        else:
+            client, cluster = execution.local_cluster(args.workers)
+        first: list[float] = []
+        rows: list[dict[str, Any]] = []
+
+        def on_row(row: dict[str, Any]) -> None:
+            if not first:
+                first.append(time.perf_counter())
+            rows.append(
+                {k: row.get(k) for k in ("wall_time_s", "cpu_time_s", "task_time_s", "status")}
+            )
+
+        peak = _Peak({"driver": os.getpid(), "scheduler": scheduler_pid})
+        kwargs: dict[str, Any] = {"client": client, "progress": False, "on_row": on_row}
+        if "return_table" in inspect.signature(execution.run_sweep).parameters:
+            kwargs["return_table"] = False
+        out = tmp / "out"
+        t0 = time.perf_counter()
+        execution.run_sweep(spec, out, fmu_dir=Path(args.fmus), **kwargs)
+        wall = time.perf_counter() - t0
+        mem = peak.stop()
         client.close()
-        cluster.close()
-    return out
+        if cluster is not None:
+            cluster.close()
+    finally:
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    shutil.rmtree(tmp, ignore_errors=True)
+    failed = sum(1 for r in rows if r["status"] != "ok")
+    n = len(rows)
+    stepping = sum(r["wall_time_s"] or 0.0 for r in rows)
+    if all(r["task_time_s"] is not None for r in rows):
+        over = sorted(r["task_time_s"] - r["wall_time_s"] for r in rows)
+        run_over, run_over_median = sum(over) / n, over[n // 2]
+    else:  # the previous engine times no task: see the ideal child's init_overhead_ms
+        run_over = run_over_median = None
+    return {
+        "runs": n,
+        "failed": failed,
+        "wall_s": wall,
+        "first_row_s": first[0] - t0 if first else None,
+        "stepping_per_run_s": stepping / n,
+        "ideal_rows_s": stepping / args.workers,
+        "run_overhead_ms": None if run_over is None else 1e3 * run_over,
+        "run_overhead_median_ms": None if run_over_median is None else 1e3 * run_over_median,
+        "cost_overhead_ms": 1e3 * (args.workers * wall / n - stepping / n),
+        "output_mb": size / 2**20,
+        **mem,
+    }
+
+
+def _has_plugins() -> bool:
+    try:
+        import orchestrator.batch.workers  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+# ---------------------------------------------------------------------- parent
+def _child(tree: Path, mode: str, args: argparse.Namespace) -> dict[str, Any]:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", mode,
+           "--fmus", str(Path(args.fmus).resolve()), "--runs", str(args.runs),
+           "--stop-time", str(args.stop_time), "--workers", str(args.workers),
+           "--ideal-sample", str(args.ideal_sample)]  # fmt: skip
+    if args.external:
+        cmd.append("--external")
+    p = subprocess.run(cmd, env=env, cwd=str(tree), capture_output=True, text=True, check=False)
+    if p.returncode != 0:
+        raise RuntimeError(f"{mode} in {tree} failed:\n{p.stderr[-3000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Measure with 1 and 2 workers and print the throughput and speed-up."""
+    """Run the sweep once per tree (each after its ideal sample) and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fmus", default="fmus", help="FMU folder (built if missing)")
-    parser.add_argument("--stop-time", type=float, default=2.0)
-    parser.add_argument("--points", type=int, default=4, help="payload points (x 2 controllers)")
-    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--runs", type=int, default=1000, help="runs (sofpd + pd, payload grid)")
+    parser.add_argument("--stop-time", type=float, default=1.0)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--external", action="store_true", help="dask scheduler + dask worker")
+    parser.add_argument("--ideal-sample", type=int, default=100, help="runs stepped for ideal")
+    parser.add_argument("--trees", nargs="+", default=["."], help="engine trees to compare")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--child", choices=("ideal", "sweep"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-
-    from orchestrator.batch.spec import resolved_experiment
-
-    spec = _spec(args.stop_time, args.points)
-    fmu_dir = Path(args.fmus)
-    resolved_experiment(spec, fmu_dir)  # build the FMUs once, before any worker starts
-    results = [measure(n, spec, fmu_dir) for n in args.workers]
-    base = results[0]
-    for r in results:
-        for phase in ("cold", "warm"):
-            r[f"{phase}_speedup"] = r[f"{phase}_runs_per_s"] / base[f"{phase}_runs_per_s"]
+    if args.child == "ideal":
+        print(json.dumps(_ideal(args)))
+        return 0
+    if args.child == "sweep":
+        print(json.dumps(_sweep(args)))
+        return 0
+    results = []
+    for tree in args.trees:
+        load0 = os.getloadavg()[0]
+        ideal = _child(Path(tree).resolve(), "ideal", args)
+        res = _child(Path(tree).resolve(), "sweep", args)
+        ideal_s = ideal["stepping_per_run_s"] * res["runs"] / args.workers
+        res.update(
+            tree=str(tree),
+            ideal_s=ideal_s,
+            efficiency=ideal_s / res["wall_s"],
+            efficiency_rows=res["ideal_rows_s"] / res["wall_s"],
+            ideal_stepping_per_run_ms=1e3 * ideal["stepping_per_run_s"],
+            init_overhead_ms=1e3 * ideal["init_overhead_s"],
+            load_before=load0,
+            load_after=os.getloadavg()[0],
+        )
+        results.append(res)
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
+    where = "external dask scheduler + workers" if args.external else "embedded LocalCluster"
     print(
-        f"sweep throughput: {base['runs']:.0f} runs (sofpd + pd x {args.points} payloads), "
-        f"{args.stop_time:g} s simulated each"
+        f"sweep: {args.runs} runs x {args.stop_time:g} s (sofpd-vs-pd payload grid), "
+        f"{args.workers} workers, {where}"
     )
-    print(
-        f"{'workers':>7}  {'cold runs/s':>11}  {'speed-up':>8}  {'warm runs/s':>11}  "
-        f"{'speed-up':>8}  worker CPU share (cold / warm)  CPU s per run (cold / warm)"
+    cols = (
+        ("wall_s", "wall s", "8.1f"),
+        ("ideal_s", "ideal s", "8.1f"),
+        ("efficiency", "eff", "5.2f"),
+        ("efficiency_rows", "eff(rows)", "9.2f"),
+        ("first_row_s", "1st row s", "9.2f"),
+        ("init_overhead_ms", "init ms", "7.2f"),
+        ("run_overhead_median_ms", "run ovh ms", "10.2f"),
+        ("cost_overhead_ms", "all ovh ms", "10.2f"),
+        ("ideal_stepping_per_run_ms", "step ms", "7.2f"),
+        ("driver_rss_mb", "driver MB", "9.0f"),
+        ("scheduler_rss_mb", "sched MB", "8.0f"),
+        ("output_mb", "out MB", "7.2f"),
+        ("load_before", "load", "5.1f"),
     )
+    print("  ".join(f"{head:>{max(len(head), 6)}}" for _, head, _ in cols) + "  tree")
     for r in results:
-        print(
-            f"{r['workers']:7.0f}  {r['cold_runs_per_s']:11.2f}  {r['cold_speedup']:7.2f}x  "
-            f"{r['warm_runs_per_s']:11.2f}  {r['warm_speedup']:7.2f}x  "
-            f"{r['cold_cpu_share']:.2f} / {r['warm_cpu_share']:.2f}"
-            f"                    {r['cold_cpu_per_run_s']:.3f} / {r['warm_cpu_per_run_s']:.3f}"
-        )
-    load = os.getloadavg()
-    print(
-        f"{os.cpu_count()} CPUs, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} "
-        "(other processes on the machine lower the speed-up; a worker CPU share well below "
-        "1 under a high load means the workers were starved)"
-    )
+        cells = []
+        for key, head, fmt in cols:
+            v = r.get(key)
+            cells.append(f"{'-' if v is None else format(v, fmt):>{max(len(head), 6)}}")
+        print("  ".join(cells) + f"  {r['tree']}")
+    if len(results) > 1:
+        base = results[-1]
+        for r in results[:-1]:
+            print(
+                f"{r['tree']} vs {base['tree']}: wall x{base['wall_s'] / r['wall_s']:.2f} faster, "
+                f"efficiency {r['efficiency']:.2f} vs {base['efficiency']:.2f}"
+            )
+    print(f"{os.cpu_count()} CPUs; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 
 

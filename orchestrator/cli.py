@@ -135,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--csv", action="store_true", help="also write results.csv")
     p.add_argument("--traces", action="store_true", help="also write per-run traces")
+    p.add_argument(
+        "--dashboard", default=None, metavar="ADDR", help="embedded cluster's dashboard (:8787)"
+    )
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_sweep)
 

@@ -1,39 +1,58 @@
 """Sweep execution on Dask: worker-side runs, the cluster, resumable sweeps.
 
-Execution: every run is a task on a Dask cluster of worker *processes* with
-one thread each (pythonfmu FMUs run Python inside the host process and hold
-state, so two tasks must never share an FMU instance).  Each worker keeps its
-loaded :class:`~orchestrator.engine.master.System` per (experiment, run, stop time)
+Execution: runs are grouped into *batches* (consecutive runs, sized from
+their measured cost to :data:`BATCH_SECONDS` of work), each batch one Dask
+task, at most :data:`TASKS_PER_WORKER` tasks per worker thread in flight: the
+driver and the scheduler hold a bounded number of futures whatever the number
+of runs.  The workers are *processes* with one thread each (pythonfmu FMUs
+run Python inside the host process and hold state, so two tasks must never
+share an FMU instance).  Each worker keeps its loaded
+:class:`~orchestrator.engine.master.System` per (experiment, run, stop time)
 in a module-global cache and reuses it through ``System.run`` (which resets
-the FMUs), so FMUs are extracted and instantiated once per worker.
+or restores the FMUs), so FMUs are extracted and instantiated once per
+worker.  Every finished batch is appended to the results dataset as one
+Parquet part (:class:`~orchestrator.batch.results.PartWriter`).
 """
 
 from __future__ import annotations
 
+import collections
 import hashlib
+import itertools
 import json
+import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from orchestrator.batch.results import _append_row, flatten_metrics, read_rows, write_tables
-from orchestrator.batch.spec import SweepSpec, expand, resolved_experiment, validate_targets
+from orchestrator.batch.results import (
+    PartWriter,
+    dataset,
+    flatten_metrics,
+    migrate_rows,
+    read_results,
+    write_csv,
+)
+from orchestrator.batch.spec import SweepSpec, resolved_experiment, validate_targets
 from orchestrator.studies.experiments import Experiment, experiment_to_dict
 from vargain.errors import ConfigurationError, SimulationError
 
-#: Dask settings for the embedded ``LocalCluster`` (only the cluster vargain starts
-#: itself; a cluster behind ``--scheduler`` keeps its own configuration).  Its
-#: processes share the cores with the runs, and Dask's defaults spend ~100 ms of
-#: CPU per second across the driver and two idle workers on things this cluster
-#: does not use (it has no dashboard): the event-loop watchdog every 20 ms
+#: Lean Dask settings for the workers (and the embedded cluster's scheduler).
+#: The worker processes share the cores with the runs, and Dask's defaults
+#: spend ~100 ms of CPU per second across the driver and two idle workers on
+#: things a sweep does not use: the event-loop watchdog every 20 ms
 #: (``admin.tick``), the workers' statistical profiler every 10 ms, psutil
 #: system monitors every 0.5 s and the nanny's memory check every 0.1 s.  With
 #: these values the background is ~20 ms/s (``benchmarks/bench_tune.py`` prints
-#: it).  Work stealing stays on: it balances tasks of unequal length.
+#: it).  The embedded cluster starts with them; on any cluster :func:`connect`
+#: registers :class:`~orchestrator.batch.workers.LeanWorkerPlugin` and
+#: :class:`~orchestrator.batch.workers.LeanNannyPlugin`, which
+#: apply them to workers (and nannies) already running and to every worker that
+#: joins later.  Work stealing stays on: it balances tasks of unequal length.
 LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
     "distributed.admin.tick.interval": "1s",
     "distributed.worker.profile.enabled": False,
@@ -44,6 +63,14 @@ LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
 #: Environment variable: if set, every worker appends ``run_id pid`` to that file
 #: each time it starts a run (used by the tests to prove that no run is done twice).
 EXEC_LOG_ENV = "VARGAIN_SWEEP_EXEC_LOG"
+
+#: Target worker time of one task (s): batches are sized from the measured
+#: per-run cost so that a task does about this much work.
+BATCH_SECONDS = 2.0
+#: Tasks in flight per worker thread (one running, one queued behind it).
+TASKS_PER_WORKER = 2
+#: Per-run costs the batch size is estimated from (the median of the last ones).
+_COST_WINDOW = 256
 
 
 # ---------------------------------------------------------------------- worker side
@@ -83,8 +110,8 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     ----------
     task : dict
         ``run_id``, ``point``, ``run``, ``values``, ``overrides`` (from
-        :func:`expand`) plus ``experiment`` (with resolved FMU paths),
-        ``exp_key``, ``stop_time`` and ``traces`` (bool).
+        :func:`~orchestrator.batch.spec.expand`) plus ``experiment`` (with
+        resolved FMU paths), ``exp_key``, ``stop_time`` and ``traces`` (bool).
 
     Returns
     -------
@@ -141,6 +168,131 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
+def run_batch(batch: dict[str, Any], exp: Experiment) -> list[dict[str, Any]]:
+    """Execute a batch of sweep runs one after the other (on a Dask worker).
+
+    Parameters
+    ----------
+    batch : dict
+        ``runs`` (entries of :func:`~orchestrator.batch.spec.expand`) and what
+        :func:`run_task` needs besides (``exp_key``, ``stop_time``, ``traces``,
+        ``exec_log``).
+    exp : Experiment
+        With resolved FMU paths (scattered once to every worker).
+
+    Returns
+    -------
+    list of dict
+        One row per run, in order; ``task_time_s`` is the worker's wall time
+        for the run (``wall_time_s`` of it is stepping, the rest is overhead).
+    """
+    common = {k: v for k, v in batch.items() if k != "runs"}
+    common["experiment"] = exp
+    rows = []
+    for run in batch["runs"]:
+        t0 = time.perf_counter()
+        row = run_task({**common, **run})
+        row["task_time_s"] = time.perf_counter() - t0
+        rows.append(row)
+    return rows
+
+
+def _run_scattered(task: dict[str, Any], exp: Experiment) -> dict[str, Any]:
+    return run_task({**task, "experiment": exp})
+
+
+# ---------------------------------------------------------------------- the runs
+class RunTable:
+    """The runs of a sweep by index, without holding them all.
+
+    ``table[i]`` equals ``expand(spec)[i]`` (tested), but is computed on
+    demand: a grid keeps its value lists, a list or random sweep its value
+    columns.  Run ``i`` is point ``i // len(runs)``, controller run
+    ``runs[i % len(runs)]``.
+    """
+
+    def __init__(self, spec: SweepSpec) -> None:
+        self.runs = tuple(spec.runs)
+        self.targets = list(spec.targets)
+        self.grid = spec.mode == "grid"
+        if spec.mode == "random":
+            assert spec.samples is not None
+            rng = np.random.default_rng(spec.seed)
+            self.lists = [p.sample(rng, spec.samples) for p in spec.parameters]
+        else:
+            self.lists = [p.grid_values() for p in spec.parameters]
+        self.sizes = [len(v) for v in self.lists]
+        self.n_points = math.prod(self.sizes) if self.grid else len(self.lists[0])
+        self.width = max(5, len(str(max(self.n_points - 1, 0))))
+
+    def __len__(self) -> int:
+        return self.n_points * len(self.runs)
+
+    def values(self, point: int) -> dict[str, Any]:
+        """``{target: value}`` of one point (the first target varies slowest)."""
+        if not self.grid:
+            return {t: vals[point] for t, vals in zip(self.targets, self.lists, strict=True)}
+        picks = []
+        rest = point
+        for size in reversed(self.sizes):
+            rest, j = divmod(rest, size)
+            picks.append(j)
+        picks.reverse()
+        return {t: vals[j] for t, vals, j in zip(self.targets, self.lists, picks, strict=True)}
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        point, k = divmod(i, len(self.runs))
+        values = self.values(point)
+        overrides: dict[str, dict[str, Any]] = {}
+        for target, value in values.items():
+            comp, _, var = target.partition(".")
+            overrides.setdefault(comp, {})[var] = value
+        run = self.runs[k]
+        return {
+            "run_id": f"r{point:0{self.width}d}-{run}",
+            "point": point,
+            "run": run,
+            "values": values,
+            "overrides": overrides,
+        }
+
+    def index(self, run_id: Any) -> int | None:
+        """The index of a run id of this sweep, None for any other string."""
+        if not isinstance(run_id, str) or not run_id.startswith("r"):
+            return None
+        digits, _, run = run_id[1:].partition("-")
+        if len(digits) != self.width or not digits.isdigit() or run not in self.runs:
+            return None
+        point = int(digits)
+        return point * len(self.runs) + self.runs.index(run) if point < self.n_points else None
+
+
+def done_mask(out_dir: Path, table: RunTable, *, retry_failed: bool = False) -> bytearray:
+    """One byte per run of ``table``: 1 if ``DIR/results.parquet`` records it.
+
+    Reads only the ``run_id`` column, part by part (and ``status`` with
+    ``retry_failed``: then only a run whose newest row is ``ok`` counts).
+    """
+    mask = bytearray(len(table))
+    data = dataset(out_dir)
+    if data is None:
+        return mask
+    seen = bytearray(len(table))
+    cols = ["run_id", "status"] if retry_failed else ["run_id"]
+    for frag in data.get_fragments():  # newest part first
+        part = frag.to_table(columns=cols, schema=data.schema).to_pydict()
+        statuses = part["status"] if retry_failed else itertools.repeat("ok")
+        for run_id, status in zip(part["run_id"], statuses, strict=False):
+            i = table.index(run_id)
+            if i is None or seen[i]:
+                continue
+            seen[i] = 1
+            if status == "ok" or not retry_failed:
+                mask[i] = 1
+    return mask
+
+
+# ---------------------------------------------------------------------- folders
 def resumes(out_dir: Path, meta_name: str, spec_hash: str, holds: str) -> bool:
     """True if ``out_dir`` holds an earlier run of the same spec (``meta_name`` matches).
 
@@ -175,10 +327,11 @@ def write_meta(meta_path: Path, meta: dict[str, Any]) -> None:
 
 def _prepare_dir(spec: SweepSpec, out_dir: Path, n_runs: int) -> None:
     if resumes(out_dir, "sweep.json", spec.spec_hash, "results of a different sweep"):
+        migrate_rows(out_dir, spec.targets)  # a folder of the one-file layout
         return
-    if (out_dir / "rows.jsonl").exists():
+    if (out_dir / "rows.jsonl").exists() or (out_dir / "results.parquet").exists():
         raise ConfigurationError(
-            f"{out_dir} has rows.jsonl but no sweep.json; cannot tell which sweep made it"
+            f"{out_dir} has sweep results but no sweep.json; cannot tell which sweep made them"
         )
     write_meta(
         out_dir / "sweep.json",
@@ -212,13 +365,18 @@ def process_tree_cpu_s() -> float:
     return total
 
 
-def local_cluster(n_workers: int | None = None) -> tuple[Any, Any]:
+def local_cluster(n_workers: int | None = None, *, dashboard: str | None = None) -> tuple[Any, Any]:
     """A client on a new ``LocalCluster`` of single-threaded worker processes.
 
     Parameters
     ----------
     n_workers : int, optional
         Worker processes (default: the CPU count).
+    dashboard : str, optional
+        Address of the scheduler's dashboard (e.g. ``":8787"``; needs bokeh).
+        Default: no dashboard; the scheduler's plain HTTP endpoints then
+        listen on a free port of 127.0.0.1 (no clash with another cluster's
+        8787).
 
     Returns
     -------
@@ -237,19 +395,25 @@ def local_cluster(n_workers: int | None = None) -> tuple[Any, Any]:
     n = int(n_workers or os.cpu_count() or 1)
     if n < 1:
         raise ConfigurationError(f"--workers must be >= 1; got {n_workers}")
+    http = {} if dashboard is not None else {"dashboard_address": "127.0.0.1:0"}
     with dask.config.set(LOCAL_CLUSTER_CONFIG):
         cluster = LocalCluster(
             n_workers=n,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=dashboard,
+            scheduler_kwargs=http,
             silence_logs=40,
         )
         return Client(cluster), cluster
 
 
 def connect(
-    scheduler: str | None, n_workers: int | None, *, timeout: float = 5.0
+    scheduler: str | None,
+    n_workers: int | None,
+    *,
+    timeout: float = 5.0,
+    dashboard: str | None = None,
 ) -> tuple[Any, Any]:
     """A Dask client on ``scheduler`` or on a new embedded ``LocalCluster``.
 
@@ -263,10 +427,14 @@ def connect(
         ``scheduler``.
     timeout : float
         Seconds to wait for the scheduler to answer.
+    dashboard : str, optional
+        Dashboard address of the embedded cluster (default: none).
 
     Returns
     -------
     (Client, LocalCluster or None)
+        The lean worker settings are registered on the cluster
+        (:func:`orchestrator.batch.workers.register_lean_plugins`).
 
     Raises
     ------
@@ -276,7 +444,7 @@ def connect(
     """
     cluster = None
     if scheduler is None:
-        client, cluster = local_cluster(n_workers)
+        client, cluster = local_cluster(n_workers, dashboard=dashboard)
     else:
         from distributed import Client
 
@@ -307,6 +475,9 @@ def connect(
             f"Dask scheduler {scheduler}: {why}; pythonfmu FMUs need one worker process per "
             "thread (start them with `dask worker --nthreads 1 --nworkers N ...`)"
         )
+    from orchestrator.batch.workers import register_lean_plugins
+
+    register_lean_plugins(client, LOCAL_CLUSTER_CONFIG)
     return client, cluster
 
 
@@ -332,20 +503,24 @@ def run_sweep(
     traces: bool = False,
     csv: bool = False,
     retry_failed: bool = False,
-    flush_every: float = 10.0,
     client: Any = None,
     on_row: Callable[[dict[str, Any]], None] | None = None,
     exec_log: Path | None = None,
-) -> list[dict[str, Any]]:
-    """Run every run of ``spec`` on Dask and write the results table.
+    batch_seconds: float | None = None,
+    tasks_per_worker: int = TASKS_PER_WORKER,
+    dashboard: str | None = None,
+    return_table: bool = True,
+) -> list[dict[str, Any]] | None:
+    """Run every run of ``spec`` on Dask and stream the results to a Parquet dataset.
 
     Parameters
     ----------
     spec : SweepSpec
         From :func:`load_sweep`.
     out_dir : Path
-        Output folder: ``sweep.json``, ``rows.jsonl``, ``results.parquet``
-        (``results.csv`` with ``csv``), ``traces/<run_id>.npz`` with ``traces``.
+        Output folder: ``sweep.json``, ``results.parquet/`` (one part file per
+        batch), ``results.csv`` with ``csv``, ``traces/<run_id>.npz`` with
+        ``traces``.
     fmu_dir : Path
         FMU folder; FMUs named by build name are built there first (in this
         process, before any worker starts).
@@ -357,12 +532,11 @@ def run_sweep(
     progress : bool
         Show a tqdm bar with ETA on stderr.
     traces, csv : bool
-        Also write per-run traces / ``results.csv``.
+        Also write per-run traces / ``results.csv`` (at the end, from the
+        dataset: it holds the whole table in memory).
     retry_failed : bool
         On resume, run again the runs recorded as failed (default: skip
         every recorded run id).
-    flush_every : float
-        Seconds between rewrites of ``results.parquet`` while running.
     client : distributed.Client, optional
         Use this client (its workers must be single-threaded processes)
         instead of ``scheduler``/``n_workers``; it is not closed.
@@ -371,10 +545,20 @@ def run_sweep(
     exec_log : Path, optional
         Every worker appends ``run_id pid`` to this file when it starts a run
         (default: the ``VARGAIN_SWEEP_EXEC_LOG`` environment variable, if set).
+    batch_seconds : float, optional
+        Worker time per task the batches are sized for (default: the spec's
+        ``batch_seconds`` if it has one, else :data:`BATCH_SECONDS`).
+    tasks_per_worker : int
+        Tasks in flight per worker thread.
+    dashboard : str, optional
+        Dashboard address of the embedded cluster (default: none).
+    return_table : bool
+        Return the whole table (rows as dicts, memory linear in the runs);
+        False returns None (the results are in ``out_dir``).
 
     Returns
     -------
-    list of dict
+    list of dict or None
         The whole table (every run of the sweep recorded so far), sorted by
         run id.
 
@@ -384,7 +568,7 @@ def run_sweep(
         Invalid targets or values, a different sweep in ``out_dir``, an
         unreachable scheduler — all before any run starts.
     KeyboardInterrupt
-        After the rows finished so far are written.
+        After the batches finished so far are written.
     """
     out_dir = Path(out_dir)
     spec = validate_targets(spec, Path(fmu_dir))  # builds the FMUs here, once
@@ -398,105 +582,171 @@ def run_sweep(
     exp_key = hashlib.sha256(
         json.dumps([experiment_to_dict(exp), stamp], sort_keys=True).encode()
     ).hexdigest()[:16]
-    runs = expand(spec)
+    table = RunTable(spec)
+    if batch_seconds is None:
+        batch_seconds = float(getattr(spec, "batch_seconds", None) or BATCH_SECONDS)
+    if not (math.isfinite(batch_seconds) and batch_seconds > 0):
+        raise ConfigurationError(f"batch_seconds must be > 0; got {batch_seconds!r}")
     own = client is None
     cluster = None
     # An external scheduler is checked before anything is written.
     if own and scheduler is not None:
         client, cluster = connect(scheduler, n_workers)
     try:
-        _prepare_dir(spec, out_dir, len(runs))
-        rows_path = out_dir / "rows.jsonl"
-        done = {r["run_id"]: r for r in read_rows(rows_path)}
-        if retry_failed:
-            done = {k: r for k, r in done.items() if r.get("status") == "ok"}
-        valid_ids = {r["run_id"] for r in runs}
-        todo = [r for r in runs if r["run_id"] not in done]
-        rows = [r for k, r in done.items() if k in valid_ids]
-        if todo:
-            if own and client is None:
-                client, cluster = connect(None, n_workers)
-            if traces:
-                (out_dir / "traces").mkdir(exist_ok=True)
-            _execute(
-                client,
-                todo,
-                exp,
-                exp_key,
-                spec,
-                out_dir,
-                rows,
-                progress=progress,
-                traces=traces,
-                csv=csv,
-                flush_every=flush_every,
-                on_row=on_row,
-                exec_log=exec_log,
-            )
-        return write_tables(out_dir, rows, spec.targets, csv=csv)
+        _prepare_dir(spec, out_dir, len(table))
+        writer = PartWriter(out_dir, spec.targets)
+        done = done_mask(out_dir, table, retry_failed=retry_failed)
+        n_todo = len(done) - sum(done)
+        try:
+            if n_todo:
+                if own and client is None:
+                    client, cluster = connect(None, n_workers, dashboard=dashboard)
+                if traces:
+                    (out_dir / "traces").mkdir(exist_ok=True)
+                _Execution(
+                    client,
+                    table,
+                    done,
+                    exp,
+                    exp_key,
+                    spec,
+                    out_dir,
+                    writer,
+                    traces=traces,
+                    on_row=on_row,
+                    exec_log=exec_log,
+                    batch_seconds=batch_seconds,
+                    tasks_per_worker=tasks_per_worker,
+                ).run(progress=progress, n_skipped=len(done) - n_todo)
+        finally:
+            if csv:  # also after an interrupt: the rows recorded so far
+                write_csv(out_dir, read_results(out_dir), spec.targets)
+        return read_results(out_dir) if return_table else None
     finally:
         if own:
             close(client, cluster)
 
 
-def _execute(
-    client: Any,
-    todo: list[dict[str, Any]],
-    exp: Experiment,
-    exp_key: str,
-    spec: SweepSpec,
-    out_dir: Path,
-    rows: list[dict[str, Any]],
-    *,
-    progress: bool,
-    traces: bool,
-    csv: bool,
-    flush_every: float,
-    on_row: Callable[[dict[str, Any]], None] | None,
-    exec_log: Path | None = None,
-) -> None:
-    from distributed import as_completed
+class _CostEstimate:
+    """Batch sizes from the median worker time of the last runs."""
 
-    rows_path = out_dir / "rows.jsonl"
-    [exp_future] = client.scatter([exp], broadcast=True, hash=False)
-    futures = {}
-    for r in todo:
-        task = {
-            "run_id": r["run_id"],
-            "point": r["point"],
-            "run": r["run"],
-            "values": r["values"],
-            "overrides": r["overrides"],
+    def __init__(self, batch_seconds: float) -> None:
+        self.batch_seconds = batch_seconds
+        self.times: collections.deque[float] = collections.deque(maxlen=_COST_WINDOW)
+
+    def add(self, rows: list[dict[str, Any]]) -> None:
+        self.times.extend(
+            float(r["task_time_s"]) for r in rows if isinstance(r.get("task_time_s"), float)
+        )
+
+    def size(self, unsubmitted: int, window: int) -> int:
+        """Runs in the next batch: ~``batch_seconds`` of work, 1 until a run was
+        measured, and at most 1/``window`` of what is left (a balanced tail)."""
+        if not self.times:
+            return 1
+        per_run = max(float(np.median(self.times)), 1e-6)
+        want = max(1, int(self.batch_seconds / per_run))
+        tail = max(1, -(-unsubmitted // window))
+        return min(want, tail)
+
+
+class _Execution:
+    """The driver's loop: a window of batches in flight, one part per finished batch."""
+
+    def __init__(
+        self,
+        client: Any,
+        table: RunTable,
+        done: bytearray,
+        exp: Experiment,
+        exp_key: str,
+        spec: SweepSpec,
+        out_dir: Path,
+        writer: PartWriter,
+        *,
+        traces: bool,
+        on_row: Callable[[dict[str, Any]], None] | None,
+        exec_log: Path | None,
+        batch_seconds: float,
+        tasks_per_worker: int,
+    ) -> None:
+        self.client = client
+        self.table = table
+        self.done = done
+        self.spec = spec
+        self.out_dir = out_dir
+        self.writer = writer
+        self.traces = traces
+        self.on_row = on_row
+        self.common = {
             "exp_key": exp_key,
             "stop_time": spec.stop_time,
             "traces": traces,
             "exec_log": str(exec_log) if exec_log else None,
         }
-        fut = client.submit(
-            _run_scattered,
-            task,
-            exp_future,
-            key=f"vargain-sweep-{spec.spec_hash[:10]}-{r['run_id']}-{time.time_ns()}",
+        [self.exp_future] = client.scatter([exp], broadcast=True, hash=False)
+        self.slots = max(1, sum(client.nthreads().values()))
+        self.window = max(1, int(tasks_per_worker) * self.slots)
+        self.cost = _CostEstimate(batch_seconds)
+        self.pending: Iterator[int] = (i for i, d in enumerate(done) if not d)
+        self.unsubmitted = len(done) - sum(done)
+        self.singles: collections.deque[int] = collections.deque()  # split failed batches
+        self.in_flight: dict[Any, list[int]] = {}
+        self.n_failed = 0
+        self.bar: Any = None
+
+    def _submit(self, ac: Any) -> bool:
+        if self.singles:
+            idxs = [self.singles.popleft()]
+        else:
+            size = self.cost.size(self.unsubmitted, self.window)
+            idxs = list(itertools.islice(self.pending, size))
+            self.unsubmitted -= len(idxs)
+        if not idxs:
+            return False
+        runs = [self.table[i] for i in idxs]
+        fut = self.client.submit(
+            run_batch,
+            {**self.common, "runs": runs},
+            self.exp_future,
+            key=(
+                f"vargain-sweep-{self.spec.spec_hash[:10]}-{runs[0]['run_id']}-{len(runs)}-"
+                f"{time.time_ns()}"
+            ),
             pure=False,
         )
-        futures[fut] = r
-    bar = None
-    if progress:
-        from orchestrator.engine.progress import Progress
+        self.in_flight[fut] = idxs
+        ac.add(fut)
+        return True
 
-        bar = Progress(f"sweep {spec.name}", len(todo), "run", line_per_update=True)
-        if rows:
-            bar.set_postfix(skipped=len(rows))
-    last_flush = time.monotonic()
-    n_failed = 0
-    n_skipped = len(rows)
-    try:
-        for fut in as_completed(list(futures)):
-            r = futures.pop(fut)
-            try:
-                row = fut.result()
-            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after retries
-                row = {
+    def _fill(self, ac: Any) -> None:
+        while len(self.in_flight) < self.window and self._submit(ac):
+            pass
+
+    def _record(self, rows: list[dict[str, Any]], idxs: list[int]) -> None:
+        for row in rows:
+            trace = row.pop("_trace", None)
+            if trace is not None:
+                np.savez_compressed(self.out_dir / "traces" / f"{row['run_id']}.npz", **trace)
+        self.writer.write(rows)  # durable from here on
+        for i in idxs:
+            self.done[i] = 1
+        self.cost.add(rows)
+        for row in rows:
+            if row.get("status") != "ok":
+                self.n_failed += 1
+            if self.on_row is not None:
+                self.on_row(row)
+        if self.bar is not None:
+            self.bar.set_postfix(failed=self.n_failed)
+            self.bar.update(len(rows))
+
+    def _failed_rows(self, idxs: list[int], exc: BaseException) -> list[dict[str, Any]]:
+        rows = []
+        for i in idxs:
+            r = self.table[i]
+            rows.append(
+                {
                     "run_id": r["run_id"],
                     "point": r["point"],
                     "run": r["run"],
@@ -505,36 +755,47 @@ def _execute(
                     "completed": False,
                     "error": f"{type(exc).__name__}: {exc}",
                 }
-            trace = row.pop("_trace", None)
-            if trace is not None:
-                np.savez_compressed(out_dir / "traces" / f"{row['run_id']}.npz", **trace)
-            _append_row(rows_path, row)
-            rows.append(row)
-            if row.get("status") != "ok":
-                n_failed += 1
-            if on_row is not None:
-                on_row(row)
-            if bar is not None:
-                bar.set_postfix(skipped=n_skipped, failed=n_failed)
-                bar.update(1)
-            if time.monotonic() - last_flush > flush_every:
-                write_tables(out_dir, rows, spec.targets, csv=csv)
-                last_flush = time.monotonic()
-    finally:
-        if bar is not None:
-            bar.close()
-        for fut in futures:
-            fut.cancel()
-        # rows.jsonl is the durable record: an interrupt that lands after a row
-        # was fsynced there but before it reached ``rows`` must not lose it
-        todo_ids = {r["run_id"] for r in todo}
-        have = {r["run_id"] for r in rows}
-        rows.extend(
-            r for r in read_rows(rows_path) if r["run_id"] in todo_ids and r["run_id"] not in have
-        )
-        if rows:
-            write_tables(out_dir, rows, spec.targets, csv=csv)
+            )
+        return rows
 
+    def run(self, *, progress: bool, n_skipped: int) -> None:
+        from distributed import as_completed
 
-def _run_scattered(task: dict[str, Any], exp: Experiment) -> dict[str, Any]:
-    return run_task({**task, "experiment": exp})
+        if progress:
+            from orchestrator.engine.progress import Progress
+
+            self.bar = Progress(
+                f"sweep {self.spec.name}", self.unsubmitted, "run", line_per_update=True
+            )
+            if n_skipped:
+                self.bar.set_postfix(skipped=n_skipped)
+        ac = as_completed()
+        try:
+            self._fill(ac)
+            for fut in ac:
+                idxs = self.in_flight.pop(fut)
+                try:
+                    rows = fut.result()
+                except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after retries
+                    if len(idxs) > 1:  # find the run that kills its worker: one by one
+                        self.singles.extend(idxs)
+                        rows = None
+                    else:
+                        rows = self._failed_rows(idxs, exc)
+                fut.release()
+                if rows is not None:
+                    self._record(rows, idxs)
+                self._fill(ac)
+        finally:
+            if self.bar is not None:
+                self.bar.close()
+            # batches that finished while the loop was interrupted are written too
+            for fut, idxs in list(self.in_flight.items()):
+                if fut.status == "finished":
+                    try:
+                        self._record(fut.result(), idxs)
+                    except Exception:  # noqa: BLE001, S112 - rerun on resume
+                        continue
+                else:
+                    fut.cancel()
+            self.in_flight.clear()

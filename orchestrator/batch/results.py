@@ -1,10 +1,11 @@
 """Sweep results: rows, parquet/CSV tables, summary and ``report.md``.
 
-Results: ``DIR/rows.jsonl`` gets one JSON line per finished run (flushed and
-fsynced at once), ``DIR/results.parquet`` (and ``results.csv``) is rewritten
-from it periodically and at the end, ``DIR/sweep.json`` holds the spec and its
-hash.  Rerunning the same command resumes: run ids already recorded are
-skipped; a different spec in the same folder is an error.
+Results: ``DIR/results.parquet/`` is a Parquet dataset of part files, one
+appended (fsynced, never rewritten) per finished batch of runs
+(:class:`PartWriter`); ``results.csv`` is written from it at the end;
+``DIR/sweep.json`` holds the spec and its hash.  Rerunning the same command
+resumes: run ids already recorded are skipped (reading only that column); a
+different spec in the same folder is an error.
 """
 
 from __future__ import annotations
@@ -53,8 +54,29 @@ def flatten_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- result files
+#: The results dataset: a folder of Parquet part files (one per batch of runs).
+RESULTS = "results.parquet"
+#: Part file names: ``part-<99999999 - n>.parquet`` for the n-th part of the folder,
+#: so that the newest part sorts first.  Each part carries every column seen so
+#: far in the folder, so a reader that takes the schema from the first file
+#: (``pyarrow.parquet.read_table(DIR)``, ``pandas.read_parquet(DIR)``) sees them all.
+PART_PREFIX = "part-"
+_PART_TOP = 99_999_999
+#: Columns every part has, with fixed types (the targets' types come from the values).
+_IDENTITY = (
+    ("run_id", "string"),
+    ("point", "int64"),
+    ("run", "string"),
+)
+_STATUS = (("status", "string"), ("error", "string"), ("completed", "bool"))
+
+
 def read_rows(path: Path) -> list[dict[str, Any]]:
-    """Rows of ``rows.jsonl`` (last one per run id); a torn last line is dropped and cut off."""
+    """Rows of a ``rows.jsonl`` of the one-file layout (last one per run id).
+
+    A torn last line is dropped and cut off.  Only used to move such a folder to
+    the dataset layout (:func:`migrate_rows`).
+    """
     if not path.is_file():
         return []
     data = path.read_bytes()
@@ -75,11 +97,197 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
     return list(rows.values())
 
 
-def _append_row(path: Path, row: dict[str, Any]) -> None:
-    with open(path, "a") as fh:
-        fh.write(json.dumps(row, allow_nan=True) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
+def part_files(out_dir: Path) -> list[Path]:
+    """The part files of ``DIR/results.parquet``, newest first (an empty list if none)."""
+    root = Path(out_dir) / RESULTS
+    if not root.is_dir():
+        return []
+    return sorted(p for p in root.iterdir() if _part_number(p.name) is not None)
+
+
+def _part_number(name: str) -> int | None:
+    if not (name.startswith(PART_PREFIX) and name.endswith(".parquet")):
+        return None
+    digits = name[len(PART_PREFIX) : -len(".parquet")]
+    return _PART_TOP - int(digits) if digits.isdigit() else None
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _arrow_type(value: Any) -> Any:
+    import pyarrow as pa
+
+    if isinstance(value, bool):
+        return pa.bool_()
+    if isinstance(value, (int, np.integer)):
+        return pa.int64()
+    if isinstance(value, (float, np.floating)):
+        return pa.float64()
+    return pa.string()
+
+
+class PartWriter:
+    """Appends one Parquet part file per batch to ``DIR/results.parquet/``.
+
+    Nothing written is rewritten.  Each part is written to a hidden temporary
+    name, fsynced, renamed into place and the folder fsynced: a part is either
+    complete or absent after a crash.  The schema grows as new columns appear
+    (a column's type is fixed by its first non-null value; values that do not
+    convert to it are stored as null); every part carries the whole schema
+    so far, and the newest part sorts first (see :data:`PART_PREFIX`).
+
+    Parameters
+    ----------
+    out_dir : Path
+        The sweep folder.
+    targets : sequence of str
+        The swept targets (columns after ``run``).
+    """
+
+    def __init__(self, out_dir: Path, targets: Sequence[str]) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        self.root = Path(out_dir) / RESULTS
+        self.root.mkdir(parents=True, exist_ok=True)
+        existing = part_files(out_dir)
+        self.n_parts = max((_part_number(p.name) or 0 for p in existing), default=0)
+        self.schema = pq.read_schema(existing[0]) if existing else pa.schema([])
+        self._targets = list(targets)
+        self.bytes_written = 0
+
+    def _grow(self, rows: Sequence[dict[str, Any]]) -> None:
+        import pyarrow as pa
+
+        fixed = dict(_IDENTITY + _STATUS)
+        names = set(self.schema.names)
+        order = [c for c, _ in _IDENTITY] + self._targets + [c for c, _ in _STATUS]
+        fields = list(self.schema)
+        wanted = order + [k for r in rows for k in r if k not in order]
+        for col in dict.fromkeys(wanted):
+            if col in names:
+                continue
+            if col in fixed:
+                typ = pa.type_for_alias(fixed[col])
+            else:
+                value = next((r[col] for r in rows if r.get(col) is not None), None)
+                if value is None:
+                    continue  # no type yet: stored as null until a value shows one
+                typ = _arrow_type(value)
+            fields.append(pa.field(col, typ))
+            names.add(col)
+        self.schema = pa.schema(fields)
+
+    def table(self, rows: Sequence[dict[str, Any]]) -> Any:
+        """The rows as an Arrow table of the (grown) schema."""
+        import pyarrow as pa
+
+        self._grow(rows)
+        arrays = []
+        for field in self.schema:
+            vals = [r.get(field.name) for r in rows]
+            try:
+                arrays.append(pa.array(vals, type=field.type))
+            except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError):
+                arrays.append(pa.array([_convert(v, field.type) for v in vals], type=field.type))
+        return pa.Table.from_arrays(arrays, schema=self.schema)
+
+    def write(self, rows: Sequence[dict[str, Any]]) -> Path:
+        """Write the rows as the next part file (durable when this returns)."""
+        import pyarrow.parquet as pq
+
+        table = self.table(rows)
+        n = self.n_parts + 1
+        path = self.root / f"{PART_PREFIX}{_PART_TOP - n:08d}.parquet"
+        tmp = self.root / f".{path.name}.tmp"
+        with open(tmp, "wb") as fh:
+            pq.write_table(table, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        tmp.replace(path)
+        _fsync_dir(self.root)
+        self.n_parts = n
+        self.bytes_written += path.stat().st_size
+        return path
+
+
+def _convert(value: Any, typ: Any) -> Any:
+    import pyarrow as pa
+
+    try:
+        return pa.scalar(value, type=typ).as_py()
+    except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError, TypeError, ValueError):
+        return str(value) if pa.types.is_string(typ) else None
+
+
+def dataset(out_dir: Path) -> Any:
+    """``pyarrow.dataset`` over the part files, with the newest part's (whole) schema."""
+    import pyarrow.dataset as ds
+    import pyarrow.parquet as pq
+
+    parts = part_files(out_dir)
+    if not parts:
+        return None
+    return ds.dataset([str(p) for p in parts], schema=pq.read_schema(parts[0]), format="parquet")
+
+
+def read_columns(out_dir: Path, columns: Sequence[str]) -> dict[str, list[Any]]:
+    """Some columns of the results (one row per run id: the newest part's), as lists.
+
+    Reads only those columns of every part; a column no part has is all None.
+    """
+    data = dataset(out_dir)
+    cols = list(dict.fromkeys(["run_id", *columns]))
+    if data is None:
+        return {c: [] for c in cols}
+    have = [c for c in cols if c in data.schema.names]
+    out: dict[str, list[Any]] = {c: [] for c in cols}
+    seen: set[str] = set()
+    for frag in data.get_fragments():  # newest first: its row of a run id wins
+        part = frag.to_table(columns=have, schema=data.schema).to_pydict()
+        keep = []
+        for i, run_id in enumerate(part["run_id"]):
+            if run_id not in seen:
+                seen.add(run_id)
+                keep.append(i)
+        for c in cols:
+            values = part.get(c)
+            out[c].extend([None] * len(keep) if values is None else [values[i] for i in keep])
+    return out
+
+
+def read_results(out_dir: Path) -> list[dict[str, Any]]:
+    """Every row of ``DIR/results.parquet`` as dicts sorted by run id (one per run id)."""
+    data = dataset(out_dir)
+    if data is None:
+        return []
+    cols = read_columns(out_dir, data.schema.names)
+    names = list(cols)
+    rows = [dict(zip(names, vals, strict=True)) for vals in zip(*cols.values(), strict=True)]
+    return sorted(rows, key=lambda r: r["run_id"])
+
+
+def migrate_rows(out_dir: Path, targets: Sequence[str]) -> bool:
+    """Move a folder of the one-file layout (``rows.jsonl`` + a ``results.parquet``
+    file) to the dataset layout: its rows become the first part.  True if it did."""
+    out_dir = Path(out_dir)
+    old = out_dir / RESULTS
+    rows_path = out_dir / "rows.jsonl"
+    if not rows_path.is_file() or old.is_dir():
+        return False
+    rows = read_rows(rows_path)
+    if old.is_file():
+        old.unlink()
+    if rows:
+        PartWriter(out_dir, targets).write(rows)
+    rows_path.rename(out_dir / "rows.jsonl.migrated")
+    return True
 
 
 def _columns(rows: Sequence[dict[str, Any]], targets: Sequence[str]) -> list[str]:
@@ -94,51 +302,51 @@ def _columns(rows: Sequence[dict[str, Any]], targets: Sequence[str]) -> list[str
     return first + rest
 
 
-def write_tables(
-    out_dir: Path, rows: Sequence[dict[str, Any]], targets: Sequence[str], *, csv: bool = False
-) -> list[dict[str, Any]]:
-    """Write ``results.parquet`` (and ``results.csv``) atomically; return the table.
-
-    Rows are sorted by run id; every row has every column (missing → None).
-    """
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+def write_csv(out_dir: Path, rows: Sequence[dict[str, Any]], targets: Sequence[str]) -> None:
+    """Write ``DIR/results.csv`` (sorted by run id) atomically."""
+    import csv as _csv
 
     cols = _columns(rows, targets)
-    table = [{c: r.get(c) for c in cols} for r in sorted(rows, key=lambda r: r["run_id"])]
-    arrays = {}
-    for c in cols:
-        vals = [r[c] for r in table]
-        try:
-            arrays[c] = pa.array(vals)
-        except (pa.ArrowInvalid, pa.ArrowTypeError):
-            arrays[c] = pa.array([None if v is None else str(v) for v in vals], pa.string())
-    tmp = out_dir / "results.parquet.tmp"
-    pq.write_table(pa.table(arrays), tmp)
-    tmp.replace(out_dir / "results.parquet")
-    if csv:
-        import csv as _csv
-
-        tmpc = out_dir / "results.csv.tmp"
-        with open(tmpc, "w", newline="") as fh:
-            w = _csv.DictWriter(fh, fieldnames=cols)
-            w.writeheader()
-            for r in table:
-                w.writerow({k: ("" if v is None else v) for k, v in r.items()})
-        tmpc.replace(out_dir / "results.csv")
-    return table
-
-
-def read_results(out_dir: Path) -> list[dict[str, Any]]:
-    """The rows of ``DIR/results.parquet`` as a list of dicts."""
-    import pyarrow.parquet as pq
-
-    return pq.read_table(Path(out_dir) / "results.parquet").to_pylist()
+    tmpc = Path(out_dir) / "results.csv.tmp"
+    with open(tmpc, "w", newline="") as fh:
+        w = _csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        for r in sorted(rows, key=lambda r: r["run_id"]):
+            w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in cols})
+    tmpc.replace(Path(out_dir) / "results.csv")
 
 
 # ---------------------------------------------------------------------- report
-def summarize(spec: SweepSpec, table: Sequence[dict[str, Any]]) -> dict[str, Any]:
+#: Columns the summary and the report read.
+_REPORT_COLUMNS = ("run_id", "point", "run", "status", "error", "l2")
+
+
+def report_columns(
+    spec: SweepSpec, table: Sequence[dict[str, Any]] | None, out_dir: Path | None = None
+) -> dict[str, list[Any]]:
+    """The columns :func:`summarize` and :func:`write_report` need (and the first target).
+
+    From ``table`` (rows as dicts) or, when it is None, read from the dataset
+    in ``out_dir`` (only those columns: memory linear in the runs, a few
+    values per run).
+    """
+    cols = [*_REPORT_COLUMNS, spec.parameters[0].target]
+    if table is None:
+        assert out_dir is not None
+        return read_columns(out_dir, cols)
+    return {c: [r.get(c) for r in table] for c in cols}
+
+
+def summarize(
+    spec: SweepSpec, table: Sequence[dict[str, Any]] | dict[str, list[Any]]
+) -> dict[str, Any]:
     """Per-run L2 statistics and pairwise wins of the first run over the others.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    table : list of dict or dict of lists
+        The rows, or their :func:`report_columns`.
 
     Returns
     -------
@@ -147,25 +355,30 @@ def summarize(spec: SweepSpec, table: Sequence[dict[str, Any]]) -> dict[str, Any
         ``min`` (L2, rad); ``pairs``: per other run ``compared`` (points where
         both completed), ``wins`` (first run's L2 strictly smaller), ``losses``.
     """
+    cols = table if isinstance(table, dict) else report_columns(spec, table)
     stats: dict[str, Any] = {}
     by_point: dict[int, dict[str, float]] = {}
+    l2_of: dict[str, list[float]] = {run: [] for run in spec.runs}
+    n_of = dict.fromkeys(spec.runs, 0)
+    for run, status, l2, point in zip(
+        cols["run"], cols["status"], cols["l2"], cols["point"], strict=True
+    ):
+        if run not in n_of:
+            continue
+        n_of[run] += 1
+        if status == "ok" and l2 is not None:
+            by_point.setdefault(int(point), {})[run] = float(l2)
+            if math.isfinite(l2):
+                l2_of[run].append(float(l2))
     for run in spec.runs:
-        rs = [r for r in table if r["run"] == run]
-        l2 = [
-            float(r["l2"])
-            for r in rs
-            if r.get("status") == "ok" and r.get("l2") is not None and math.isfinite(r["l2"])
-        ]
+        l2 = l2_of[run]
         stats[run] = {
-            "n": len(rs),
+            "n": n_of[run],
             "ok": len(l2),
             "median": float(np.median(l2)) if l2 else math.nan,
             "max": float(np.max(l2)) if l2 else math.nan,
             "min": float(np.min(l2)) if l2 else math.nan,
         }
-        for r in rs:
-            if r.get("status") == "ok" and r.get("l2") is not None:
-                by_point.setdefault(int(r["point"]), {})[run] = float(r["l2"])
     pairs: dict[str, Any] = {}
     a = spec.runs[0]
     for b in spec.runs[1:]:
@@ -182,18 +395,31 @@ def summarize(spec: SweepSpec, table: Sequence[dict[str, Any]]) -> dict[str, Any
     return {"runs": stats, "pairs": pairs, "n_points": len(points(spec))}
 
 
-def write_report(spec: SweepSpec, table: Sequence[dict[str, Any]], out_dir: Path) -> dict[str, Any]:
-    """Write ``DIR/l2_distribution.png`` and ``DIR/report.md``; return :func:`summarize`."""
+def write_report(
+    spec: SweepSpec, table: Sequence[dict[str, Any]] | None, out_dir: Path
+) -> dict[str, Any]:
+    """Write ``DIR/l2_distribution.png`` and ``DIR/report.md``; return :func:`summarize`.
+
+    ``table`` None reads the needed columns from ``DIR/results.parquet``.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out_dir = Path(out_dir)
-    summary = summarize(spec, table)
+    cols = report_columns(spec, table, out_dir)
+    n_recorded = len(cols["run_id"])
+    summary = summarize(spec, cols)
     labels = {c.name: c.label or c.name for c in spec.experiment.controllers}
-    ok = [r for r in table if r.get("status") == "ok" and r.get("l2") is not None]
     first = spec.parameters[0]
+    ok = [
+        {"run": run, "l2": l2, first.target: x}
+        for run, status, l2, x in zip(
+            cols["run"], cols["status"], cols["l2"], cols[first.target], strict=True
+        )
+        if status == "ok" and l2 is not None
+    ]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     data = [[float(r["l2"]) for r in ok if r["run"] == run] for run in spec.runs]
     ax = axes[0]
@@ -236,7 +462,7 @@ def write_report(spec: SweepSpec, table: Sequence[dict[str, Any]], out_dir: Path
     lines += [
         f"Experiment `{spec.experiment.name}` ({spec.experiment.robot}), runs "
         f"{', '.join(spec.runs)}, stop time {spec.stop_time:g} s, mode `{spec.mode}`, "
-        f"{summary['n_points']} parameter points, {len(table)} runs recorded.",
+        f"{summary['n_points']} parameter points, {n_recorded} runs recorded.",
         "",
         "Varied parameters:",
         "",
@@ -274,10 +500,14 @@ def write_report(spec: SweepSpec, table: Sequence[dict[str, Any]], out_dir: Path
             f"{100 * pr['max_ratio']:.1f} %)."
         )
         lines.append("")
-    failed = [r for r in table if r.get("status") != "ok"]
+    failed = [
+        (run_id, error)
+        for run_id, status, error in zip(cols["run_id"], cols["status"], cols["error"], strict=True)
+        if status != "ok"
+    ]
     if failed:
         lines += [f"{len(failed)} run(s) failed:", ""]
-        lines += [f"- `{r['run_id']}`: {r.get('error')}" for r in failed[:20]]
+        lines += [f"- `{run_id}`: {error}" for run_id, error in sorted(failed)[:20]]
         lines.append("")
     if spec.claim:
         lines += ["## Claim", "", f"> {spec.claim}", ""]
@@ -305,3 +535,15 @@ def write_report(spec: SweepSpec, table: Sequence[dict[str, Any]], out_dir: Path
     lines += ["![L2 distribution](l2_distribution.png)", ""]
     (out_dir / "report.md").write_text("\n".join(lines))
     return summary
+
+
+def write_tables(
+    out_dir: Path, rows: Sequence[dict[str, Any]], targets: Sequence[str], *, csv: bool = False
+) -> list[dict[str, Any]]:
+    """Append ``rows`` to ``DIR/results.parquet`` as one part (and write ``results.csv``
+    from them with ``csv``); return them sorted by run id."""
+    if rows:
+        PartWriter(out_dir, targets).write(rows)
+    if csv:
+        write_csv(out_dir, rows, targets)
+    return sorted(rows, key=lambda r: r["run_id"])

@@ -1,0 +1,80 @@
+"""Dask plugins that give every worker of a sweep the lean settings.
+
+:data:`orchestrator.batch.execution.LOCAL_CLUSTER_CONFIG` is what the embedded
+cluster starts with.  Workers of an external cluster were started with their
+own configuration; :func:`register_lean_plugins` (called by
+:func:`~orchestrator.batch.execution.connect`) registers
+:class:`LeanWorkerPlugin` and :class:`LeanNannyPlugin`, which set the same
+values in every worker (and nanny) process, already running or joining
+later, and re-time the periodic callbacks those settings drive (they were
+created at start-up): the event-loop watchdog (``admin.tick``), the psutil
+system monitor, the memory monitor; the statistical profiler is stopped.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from distributed.diagnostics.plugin import NannyPlugin, WorkerPlugin
+
+
+def _retime(server: Any, name: str, seconds: float) -> None:
+    pc = server.periodic_callbacks.get(name)
+    if pc is not None:
+        pc.callback_time = 1000.0 * seconds  # tornado reads it for every next call
+
+
+def apply_lean(server: Any, config: dict[str, Any]) -> None:
+    """Set ``config`` in this process and re-time ``server``'s periodic callbacks."""
+    import dask
+    from dask.utils import parse_timedelta
+
+    dask.config.set(config)  # for everything the process creates from now on
+    tick = config.get("distributed.admin.tick.interval")
+    if tick:
+        seconds = parse_timedelta(tick, default="ms")
+        _retime(server, "tick", seconds)
+        if hasattr(server, "_tick_interval"):
+            server._tick_interval = seconds
+    monitor = config.get("distributed.admin.system-monitor.interval")
+    if monitor:
+        _retime(server, "monitor", parse_timedelta(monitor))
+    memory = config.get("distributed.worker.memory.monitor-interval")
+    if memory:
+        _retime(server, "memory_monitor", parse_timedelta(memory))
+    if config.get("distributed.worker.profile.enabled") is False:
+        for name in ("profile", "profile-cycle"):
+            pc = server.periodic_callbacks.pop(name, None)
+            if pc is not None:
+                pc.stop()
+
+
+class LeanWorkerPlugin(WorkerPlugin):
+    """Applies the lean settings inside a worker process."""
+
+    name = "vargain-lean-worker"
+
+    def __init__(self, config: dict[str, Any]) -> None:
+        self.config = dict(config)
+
+    def setup(self, worker: Any) -> None:
+        apply_lean(worker, self.config)
+
+
+class LeanNannyPlugin(NannyPlugin):
+    """Applies the lean settings inside a nanny process (its memory check)."""
+
+    name = "vargain-lean-nanny"
+    restart = False
+
+    def __init__(self, config: dict[str, Any]) -> None:
+        self.config = dict(config)
+
+    def setup(self, nanny: Any) -> None:
+        apply_lean(nanny, self.config)
+
+
+def register_lean_plugins(client: Any, config: dict[str, Any]) -> None:
+    """Register both plugins on ``client``'s cluster (now and for workers joining later)."""
+    client.register_plugin(LeanWorkerPlugin(config))
+    client.register_plugin(LeanNannyPlugin(config))
