@@ -688,8 +688,10 @@ class System:
         (``fmi2GetFMUstate``, FMUs that declare ``canGetAndSetFMUstate`` only);
         from then on, while its values stay the same and its last run did not
         fail, it is restored with ``fmi2SetFMUstate`` instead of ``fmi2Reset``
-        and a new initialization.  In a sweep over plant parameters the
-        controller and the reference are restored, the plant is reset.
+        and a new initialization.  Any reset drops the kept state (it is only
+        ever restored into the instance it was taken from).  In a sweep over
+        plant parameters the controller and the reference are restored, the
+        plant is reset.
         """
         parameters = parameters or {}
         for comp in self.spec.components:
@@ -716,6 +718,10 @@ class System:
                     f.instantiate()
                 else:
                     f.log.clear()
+                    # a kept state belongs to the instance it was taken from: pythonfmu's
+                    # fmi2Reset builds a new slave object, into which an old state does
+                    # not restore everything
+                    f.drop_snapshot()
                     f.slave.reset()
                 f.failed = False
                 f.fatal = False

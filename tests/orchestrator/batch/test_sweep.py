@@ -1,5 +1,10 @@
 """Parameter sweeps (orchestrator.batch): spec validation, expansion, Dask runs,
-resume after an interruption, failures, equality with a run done alone."""
+resume after an interruption, failures, equality with a run done alone.
+
+The interruption tests hold the sweep with a Dask worker preload
+(``distributed.worker.preload``, set through the environment of the
+subprocess): runs from a given point on wait until a gate file exists, so the
+sweep cannot finish before the signal, whatever the machine's speed."""
 
 from __future__ import annotations
 
@@ -16,13 +21,13 @@ from typing import Any
 import pytest
 
 from orchestrator.batch.execution import LOCAL_CLUSTER_CONFIG, run_sweep
-from orchestrator.batch.results import flatten_metrics, read_results, read_rows, write_report
+from orchestrator.batch.results import flatten_metrics, part_files, read_results, write_report
 from orchestrator.batch.spec import expand, load_sweep, sweep_from_dict, validate_targets
 from orchestrator.studies.experiments import load_experiment
 from vargain.errors import ConfigurationError
 
 #: Columns that legitimately differ between two executions of the same run.
-VOLATILE = {"wall_time_s", "cpu_time_s", "worker_pid"}
+VOLATILE = {"wall_time_s", "cpu_time_s", "task_time_s", "worker_pid"}
 
 
 def _spec(**over: Any) -> dict[str, Any]:
@@ -237,9 +242,14 @@ def _same(a: Any, b: Any) -> bool:
     return type(a) is type(b) and a == b
 
 
-def _same_rows(a: dict[str, Any], b: dict[str, Any]) -> bool:
+def _row_diff(a: dict[str, Any], b: dict[str, Any]) -> dict[str, tuple[Any, Any]]:
+    """The non-volatile columns where two rows differ, with both values."""
     keys = (set(a) | set(b)) - VOLATILE
-    return all(_same(a.get(k), b.get(k)) for k in keys)
+    return {k: (a.get(k), b.get(k)) for k in sorted(keys) if not _same(a.get(k), b.get(k))}
+
+
+def _same_rows(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    return not _row_diff(a, b)
 
 
 def _exec_log(path: Path) -> list[str]:
@@ -387,23 +397,49 @@ def test_sweep_end_to_end_on_dask_with_a_failing_run(
     assert "2 run(s) failed" in (out / "report.md").read_text()
     assert summary["runs"]["sofpd"]["ok"] == 4
 
-    # resume: deleting rows and tearing the last line re-runs exactly those runs
-    rows_path = out / "rows.jsonl"
-    lines = rows_path.read_text().splitlines(keepends=True)
-    kept, dropped = lines[:3], [json.loads(x)["run_id"] for x in lines[3:]]
-    rows_path.write_text("".join(kept) + lines[3][:25])  # torn line, as after a kill
+    # streaming: one part per batch, every part with every column so far; the
+    # folder reads as one table with pyarrow (what pandas.read_parquet calls)
+    import pyarrow.parquet as pq
+
+    parts = part_files(out)
+    assert 1 <= len(parts) <= 6
+    whole = pq.read_table(out / "results.parquet")
+    assert whole.num_rows == 6 and set(whole.column_names) == set(stored[0])
+
+    # resume: removing parts (and a torn temporary part, as after a kill during a
+    # write) re-runs exactly the runs of those parts
+    import pyarrow.dataset as ds
+
+    dropped = [
+        rid for p in parts[:-1] for rid in ds.dataset(str(p)).to_table()["run_id"].to_pylist()
+    ]
+    (out / "results.parquet" / f".{parts[0].name}.tmp").write_bytes(b"PAR1 torn")
+    for p in parts[:-1]:
+        p.unlink()
     log.unlink()
     table2 = run_sweep(
         spec, out, fmu_dir=fmu_dir, client=cluster_client, progress=False, exec_log=log
     )
     assert sorted(_exec_log(log)) == sorted(dropped)
     assert [r["run_id"] for r in table2] == [r["run_id"] for r in table]
-    assert all(map(_same_rows, table, table2))  # same results as the first time
-    assert len(read_rows(rows_path)) == 6
+    assert [_row_diff(a, b) for a, b in zip(table, table2, strict=True)] == [{}] * 6
+    assert len(read_results(out)) == 6
     # a third run does nothing
     log.unlink()
     run_sweep(spec, out, fmu_dir=fmu_dir, client=cluster_client, progress=False, exec_log=log)
     assert _exec_log(log) == []
+    # retry_failed runs the two failed runs again, and their newest rows win
+    run_sweep(
+        spec,
+        out,
+        fmu_dir=fmu_dir,
+        client=cluster_client,
+        progress=False,
+        exec_log=log,
+        retry_failed=True,
+    )
+    assert sorted(_exec_log(log)) == sorted(r["run_id"] for r in failed)
+    assert [r["run_id"] for r in read_results(out)] == [r["run_id"] for r in table]
 
     # a different spec into the same folder is an error, before any run
     other = _load(tmp_path, _spec(stop_time=0.25), name="other.toml")
@@ -412,65 +448,105 @@ def test_sweep_end_to_end_on_dask_with_a_failing_run(
     assert _exec_log(log) == []
 
 
-@pytest.mark.fmu
-@pytest.mark.slow
-def test_killed_cli_sweep_resumes_without_redoing_recorded_runs(
-    fmu_dir: Path, tmp_path: Path
-) -> None:
-    """Start ``vargain sweep`` in a subprocess, SIGKILL it (and its workers) after a
-    few rows exist, rerun: every run is in the table exactly once, and no run
-    recorded before the kill is executed again."""
+#: Worker preload of the interruption tests: runs of points >= VARGAIN_TEST_HOLD_FROM wait
+#: until the file VARGAIN_TEST_GATE exists (never, unless the test creates it).
+_GATE = """
+import os
+import time
+from pathlib import Path
+
+
+def dask_setup(worker):
+    from orchestrator.batch import execution
+
+    real = execution.run_task
+    gate = Path(os.environ["VARGAIN_TEST_GATE"])
+    hold_from = int(os.environ["VARGAIN_TEST_HOLD_FROM"])
+
+    def gated(task):
+        while task["point"] >= hold_from and not gate.exists():
+            time.sleep(0.05)
+        return real(task)
+
+    execution.run_task = gated
+"""
+
+
+def _held_sweep(tmp_path: Path, fmu_dir: Path, name: str, hold_from: int) -> tuple[list, dict]:
+    """The command and environment of a 10-run CLI sweep whose runs of points >=
+    ``hold_from`` cannot finish (they wait for a gate file that is never created)."""
     import tomli_w
 
     spec_path = _write(
-        tmp_path / "kill.toml",
+        tmp_path / f"{name}.toml",
         tomli_w.dumps(
             _spec(
-                name="kill",
+                name=name,
                 stop_time=1.0,
                 parameters=[{"target": "plant.payload", "values": [0.1 * i for i in range(10)]}],
             )
         ),
     )
     out = tmp_path / "out"
-    cmd = [
-        sys.executable,
-        "-m",
-        "orchestrator.cli",
-        "sweep",
-        str(spec_path),
-        "--out",
-        str(out),
-        "--fmus",
-        str(fmu_dir),
-        "--workers",
-        "2",
-        "--quiet",
-    ]
+    cmd = [sys.executable, "-m", "orchestrator.cli", "sweep", str(spec_path), "--out", str(out)]
+    cmd += ["--fmus", str(fmu_dir), "--workers", "2", "--quiet"]
+    gate = _write(tmp_path / "gate_preload.py", _GATE)
+    root = Path(__file__).resolve().parents[3]
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
+        "DASK_DISTRIBUTED__WORKER__PRELOAD": json.dumps([str(gate)]),
+        "VARGAIN_TEST_GATE": str(tmp_path / "never"),
+        "VARGAIN_TEST_HOLD_FROM": str(hold_from),
+    }
+    return cmd, env
+
+
+def _wait_for_runs(out: Path, n: int, proc: subprocess.Popen, timeout: float = 300) -> set[str]:
+    """Wait until ``out``'s dataset records ``n`` runs (or the process ends)."""
+    deadline = time.monotonic() + timeout
+    ids: set[str] = set()
+    while time.monotonic() < deadline and proc.poll() is None:
+        ids = {r["run_id"] for r in read_results(out)} if part_files(out) else set()
+        if len(ids) >= n:
+            break
+        time.sleep(0.05)
+    return ids
+
+
+@pytest.mark.fmu
+@pytest.mark.slow
+def test_killed_cli_sweep_resumes_without_redoing_recorded_runs(
+    fmu_dir: Path, tmp_path: Path
+) -> None:
+    """SIGKILL ``vargain sweep`` (and its workers) once its first batches are written,
+    while the other runs cannot finish; rerun: every run is in the table exactly
+    once, and no run recorded before the kill is executed again."""
+    cmd, env = _held_sweep(tmp_path, fmu_dir, "kill", hold_from=2)
+    out = tmp_path / "out"
     log1, log2 = tmp_path / "exec1.log", tmp_path / "exec2.log"
     proc = subprocess.Popen(
         cmd,
-        env={**os.environ, "VARGAIN_SWEEP_EXEC_LOG": str(log1)},
+        env={**env, "VARGAIN_SWEEP_EXEC_LOG": str(log1)},
         start_new_session=True,  # its own process group: the kill reaches the workers too
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )
-    rows_path = out / "rows.jsonl"
-    deadline = time.monotonic() + 120
     try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            if rows_path.is_file() and len(rows_path.read_text().splitlines()) >= 3:
-                break
-            time.sleep(0.05)
+        # the first window holds four one-run batches: points 0 and 1 finish, 2 and 3 wait
+        seen = _wait_for_runs(out, 2, proc)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate(timeout=60)
-    before = [r["run_id"] for r in read_rows(rows_path)]
-    assert 3 <= len(before) < 10, "the sweep was not interrupted mid-way"
+        _, err = proc.communicate(timeout=60)
+    assert seen == {"r00000-sofpd", "r00001-sofpd"}, err
+    before = [r["run_id"] for r in read_results(out)]
+    assert before == ["r00000-sofpd", "r00001-sofpd"]  # the killed batches left nothing
+    assert not (out / "results.csv").exists()
+    del env["DASK_DISTRIBUTED__WORKER__PRELOAD"]
     rerun = subprocess.run(
         cmd,
-        env={**os.environ, "VARGAIN_SWEEP_EXEC_LOG": str(log2)},
+        env={**env, "VARGAIN_SWEEP_EXEC_LOG": str(log2)},
         capture_output=True,
         text=True,
         timeout=300,
@@ -490,70 +566,63 @@ def test_killed_cli_sweep_resumes_without_redoing_recorded_runs(
 @pytest.mark.fmu
 @pytest.mark.slow
 def test_ctrl_c_keeps_the_rows_written_so_far(fmu_dir: Path, tmp_path: Path) -> None:
-    """SIGINT (KeyboardInterrupt) to ``vargain sweep``: exit status 130, and
-    results.parquet holds every row finished before the interruption."""
-    import tomli_w
-
-    spec_path = _write(
-        tmp_path / "int.toml",
-        tomli_w.dumps(
-            _spec(
-                name="int",
-                stop_time=1.0,
-                parameters=[{"target": "plant.payload", "values": [0.1 * i for i in range(10)]}],
-            )
-        ),
-    )
+    """SIGINT (KeyboardInterrupt) to ``vargain sweep`` while runs cannot finish: exit
+    status 130, and results.parquet holds every row finished before the interruption."""
+    cmd, env = _held_sweep(tmp_path, fmu_dir, "int", hold_from=2)
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "orchestrator.cli", "sweep", str(spec_path), "--out", str(out)]
-    cmd += ["--fmus", str(fmu_dir), "--workers", "2", "--quiet"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    rows_path = out / "rows.jsonl"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if rows_path.is_file() and len(rows_path.read_text().splitlines()) >= 2:
-            break
-        time.sleep(0.05)
-    if proc.poll() is None:
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = _wait_for_runs(out, 2, proc)
+        assert proc.poll() is None, "the held sweep ended by itself"
         os.kill(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    rows = read_rows(rows_path)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
     assert proc.returncode == 130, err
     assert "vargain: interrupted" in err
-    assert 2 <= len(rows) < 10
-    assert sorted(r["run_id"] for r in read_results(out)) == sorted(r["run_id"] for r in rows)
+    assert seen == {"r00000-sofpd", "r00001-sofpd"}
+    assert sorted(r["run_id"] for r in read_results(out)) == sorted(seen)
 
 
 @pytest.mark.fmu
 @pytest.mark.slow
-def test_interrupt_right_after_a_row_is_fsynced_keeps_it_in_the_results(
+def test_interrupt_right_after_a_part_is_written_keeps_it_in_the_results(
     fmu_dir: Path, tmp_path: Path, cluster_client: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The narrowest interrupt window: the second row is durable in rows.jsonl,
-    then KeyboardInterrupt arrives before the sweep's own bookkeeping sees it;
-    results.parquet must still hold every row of rows.jsonl."""
-    import orchestrator.batch.execution as sweep_mod  # the module that calls _append_row
+    """The narrowest interrupt window: a part is durable, then KeyboardInterrupt
+    arrives before the sweep's own bookkeeping sees it; the dataset holds every
+    part written, and a rerun runs only what no part holds."""
+    from orchestrator.batch.results import PartWriter
 
     spec = _load(
         tmp_path,
         _spec(parameters=[{"target": "plant.payload", "values": [0.0, 0.5, 1.0, 1.5]}]),
     )
-    real_append = sweep_mod._append_row
-    appended: list[str] = []
+    real_write = PartWriter.write
+    written: list[str] = []
 
-    def append_then_interrupt(path: Path, row: dict[str, Any]) -> None:
-        real_append(path, row)
-        appended.append(row["run_id"])
-        if len(appended) == 2:
+    def write_then_interrupt(self: PartWriter, rows: list[dict[str, Any]]) -> Path:
+        path = real_write(self, rows)
+        written.extend(r["run_id"] for r in rows)
+        if len(written) == len(rows):  # the first part only
             raise KeyboardInterrupt
+        return path
 
-    monkeypatch.setattr(sweep_mod, "_append_row", append_then_interrupt)
+    monkeypatch.setattr(PartWriter, "write", write_then_interrupt)
     out = tmp_path / "out"
     with pytest.raises(KeyboardInterrupt):
         run_sweep(spec, out, fmu_dir=fmu_dir, client=cluster_client, progress=False)
-    on_disk = sorted(r["run_id"] for r in read_rows(out / "rows.jsonl"))
-    assert on_disk == sorted(appended) and len(on_disk) == 2
-    assert sorted(r["run_id"] for r in read_results(out)) == on_disk
+    on_disk = sorted(r["run_id"] for r in read_results(out))
+    assert on_disk == sorted(written) and len(on_disk) >= 1
+    monkeypatch.setattr(PartWriter, "write", real_write)
+    log = tmp_path / "exec.log"
+    table = run_sweep(
+        spec, out, fmu_dir=fmu_dir, client=cluster_client, progress=False, exec_log=log
+    )
+    assert sorted(_exec_log(log)) == sorted(set(r["run_id"] for r in table) - set(on_disk))
+    assert len(table) == 4
 
 
 _CLUSTER_PROBE = """
@@ -592,7 +661,10 @@ def test_embedded_cluster_runs_with_the_lean_dask_settings_in_every_worker(
     script = tmp_path / "probe.py"
     script.write_text(_CLUSTER_PROBE)
     root = Path(__file__).resolve().parents[3]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
+    }
     p = subprocess.run(
         [sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env,
         check=False,

@@ -1,0 +1,54 @@
+"""A System reused run after run, as a sweep worker does, gives every run's numbers
+bit for bit as a freshly loaded System, whatever the sequence of start values
+(reset, or restored from a kept fmi2FMUstate when a component's values repeat)."""
+
+from __future__ import annotations
+
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.studies.experiments import load_experiment
+from vargain.errors import SimulationError
+
+#: (payload, k_pu) points; k_pu = 100 fails (k_pl = 150 must be < k_pu).
+POINTS = [(p, k) for p in (0.0, 1.5) for k in (1100.0, 900.0, 100.0)]
+
+
+@pytest.mark.fmu
+def test_reused_system_equals_a_fresh_one_for_every_run(fmu_dir: Path) -> None:
+    """40 runs in a seeded random order of the points: values repeat, alternate and
+    fail; every completed run equals the fresh run of its point."""
+    from orchestrator.engine.master import System
+    from orchestrator.studies.runs import system_spec
+
+    exp = load_experiment("sofpd-vs-pd")
+    spec = system_spec(exp, "sofpd", fmu_dir)
+
+    def overrides(point: tuple[float, float]) -> dict[str, dict[str, float]]:
+        return {"plant": {"payload": point[0]}, "controller": {"k_pu": point[1]}}
+
+    fresh = {}
+    for point in POINTS:
+        if point[1] > 150.0:
+            with System(spec) as system:
+                fresh[point] = system.run(0.25, parameters=overrides(point)).values
+    rng = random.Random(1)
+    sequence = [rng.choice(POINTS) for _ in range(40)]
+    restored = 0
+    with System(spec) as reused:
+        for j, point in enumerate(sequence):
+            if point[1] < 150.0:
+                with pytest.raises(SimulationError, match="k_pl must be < k_pu"):
+                    reused.run(0.25, parameters=overrides(point))
+                continue
+            kept = {n: f.snapshot for n, f in reused.fmus.items()}
+            got = reused.run(0.25, parameters=overrides(point))
+            restored += sum(
+                1 for n, f in reused.fmus.items() if kept[n] is not None and f.snapshot is kept[n]
+            )
+            assert got.completed
+            assert np.array_equal(got.values, fresh[point]), (j, point, sequence[max(0, j - 4) : j])
+    assert restored > 0  # some components were restored, not reset
