@@ -24,12 +24,13 @@ def _retime(server: Any, name: str, seconds: float) -> None:
         pc.callback_time = 1000.0 * seconds  # tornado reads it for every next call
 
 
-def apply_lean(server: Any, config: dict[str, Any]) -> None:
-    """Set ``config`` in this process and re-time ``server``'s periodic callbacks."""
+def apply_lean(server: Any, config: dict[str, Any], *, set_config: bool = True) -> None:
+    """Re-time ``server``'s periodic callbacks to ``config`` (and set it in this process)."""
     import dask
     from dask.utils import parse_timedelta
 
-    dask.config.set(config)  # for everything the process creates from now on
+    if set_config:
+        dask.config.set(config)  # for everything the process creates from now on
     tick = config.get("distributed.admin.tick.interval")
     if tick:
         seconds = parse_timedelta(tick, default="ms")
@@ -71,7 +72,8 @@ class LeanNannyPlugin(NannyPlugin):
         self.config = dict(config)
 
     def setup(self, nanny: Any) -> None:
-        apply_lean(nanny, self.config)
+        # an embedded cluster's nannies live in the driver: its configuration stays
+        apply_lean(nanny, self.config, set_config=False)
 
 
 def register_lean_plugins(client: Any, config: dict[str, Any]) -> None:

@@ -440,6 +440,7 @@ def test_sweep_end_to_end_on_dask_with_a_failing_run(
     )
     assert sorted(_exec_log(log)) == sorted(r["run_id"] for r in failed)
     assert [r["run_id"] for r in read_results(out)] == [r["run_id"] for r in table]
+    log.unlink()
 
     # a different spec into the same folder is an error, before any run
     other = _load(tmp_path, _spec(stop_time=0.25), name="other.toml")
