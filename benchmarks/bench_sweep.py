@@ -20,6 +20,11 @@ one invocation.  For every sweep it reports
     minus its stepping in the sweep's workers (median; the mean, which counts
     loading the FMUs, is in the JSON; the previous engine times no task); and
     all in, ``cost_overhead_ms`` = workers x wall / runs - stepping per run;
+``cpu_efficiency``, ``cpu_overhead_ms``
+    the same on CPU time, which a shared machine's load does not distort:
+    N x (stepping CPU per run, from the ideal sample) / CPU used by the driver,
+    the scheduler and the workers (with their nannies) during the sweep; and
+    that CPU per run minus the stepping CPU per run;
 ``first_row_s``
     from the call of ``run_sweep`` to the first row in the driver;
 ``driver_rss_mb``, ``scheduler_rss_mb``
@@ -83,19 +88,49 @@ def _ideal(args: argparse.Namespace) -> dict[str, Any]:
     for run in spec.runs:  # warm: loading is neither stepping nor per-run overhead
         systems[run] = System(system_spec(exp, run, Path(".")))
         systems[run].run(spec.stop_time)
-    t0 = time.perf_counter()
+    stepping_cpu = 0.0
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         for r in sample:
+            w1, c1 = time.perf_counter(), time.process_time()
             res = systems[r["run"]].run(spec.stop_time, parameters=r["overrides"])
+            wall, cpu = time.perf_counter() - w1, time.process_time() - c1
             stepping += res.wall_time
+            stepping_cpu += cpu * res.wall_time / wall  # the stepping's share of the run's CPU
     finally:
         for s in systems.values():
             s.close()
     return {
         "sample": k,
         "stepping_per_run_s": stepping / k,
+        "stepping_cpu_per_run_s": stepping_cpu / k,
         "init_overhead_s": (time.perf_counter() - t0 - stepping) / k,
+        "init_overhead_cpu_s": (time.process_time() - c0 - stepping_cpu) / k,
     }
+
+
+def _tree_cpu_s(roots: list[int]) -> float:
+    """CPU seconds of some processes and all their descendants (those alive now)."""
+    import psutil
+
+    seen: set[int] = set()
+    total = 0.0
+    for pid in roots:
+        try:
+            root = psutil.Process(pid)
+            procs = [root, *root.children(recursive=True)]
+        except psutil.Error:
+            continue
+        for proc in procs:
+            if proc.pid in seen:
+                continue
+            seen.add(proc.pid)
+            try:
+                t = proc.cpu_times()
+            except psutil.Error:
+                continue
+            total += t.user + t.system
+    return total
 
 
 # ---------------------------------------------------------------------- child: sweep
@@ -190,9 +225,12 @@ def _sweep(args: argparse.Namespace) -> dict[str, Any]:
         if "return_table" in inspect.signature(execution.run_sweep).parameters:
             kwargs["return_table"] = False
         out = tmp / "out"
+        roots = [os.getpid(), *(p.pid for p in procs)]
+        cpu0 = _tree_cpu_s(roots)
         t0 = time.perf_counter()
         execution.run_sweep(spec, out, fmu_dir=Path(args.fmus), **kwargs)
         wall = time.perf_counter() - t0
+        tree_cpu = _tree_cpu_s(roots) - cpu0
         mem = peak.stop()
         client.close()
         if cluster is not None:
@@ -206,6 +244,7 @@ def _sweep(args: argparse.Namespace) -> dict[str, Any]:
             except subprocess.TimeoutExpired:
                 p.kill()
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    parts = len(list(out.glob("results.parquet/part-*.parquet")))
     shutil.rmtree(tmp, ignore_errors=True)
     failed = sum(1 for r in rows if r["status"] != "ok")
     n = len(rows)
@@ -226,6 +265,8 @@ def _sweep(args: argparse.Namespace) -> dict[str, Any]:
         "run_overhead_median_ms": None if run_over_median is None else 1e3 * run_over_median,
         "cost_overhead_ms": 1e3 * (args.workers * wall / n - stepping / n),
         "output_mb": size / 2**20,
+        "parts": parts,
+        "tree_cpu_s": tree_cpu,
         **mem,
     }
 
@@ -285,6 +326,12 @@ def main(argv: list[str] | None = None) -> int:
             efficiency_rows=res["ideal_rows_s"] / res["wall_s"],
             ideal_stepping_per_run_ms=1e3 * ideal["stepping_per_run_s"],
             init_overhead_ms=1e3 * ideal["init_overhead_s"],
+            init_overhead_cpu_ms=1e3 * ideal["init_overhead_cpu_s"],
+            cpu_efficiency=ideal["stepping_cpu_per_run_s"] * res["runs"] / res["tree_cpu_s"],
+            cpu_per_run_ms=1e3 * res["tree_cpu_s"] / res["runs"],
+            cpu_overhead_ms=1e3
+            * (res["tree_cpu_s"] / res["runs"] - ideal["stepping_cpu_per_run_s"]),
+            stepping_cpu_per_run_ms=1e3 * ideal["stepping_cpu_per_run_s"],
             load_before=load0,
             load_after=os.getloadavg()[0],
         )
@@ -303,7 +350,9 @@ def main(argv: list[str] | None = None) -> int:
         ("efficiency", "eff", "5.2f"),
         ("efficiency_rows", "eff(rows)", "9.2f"),
         ("first_row_s", "1st row s", "9.2f"),
-        ("init_overhead_ms", "init ms", "7.2f"),
+        ("cpu_efficiency", "cpu eff", "7.2f"),
+        ("cpu_overhead_ms", "cpu ovh ms", "10.2f"),
+        ("init_overhead_cpu_ms", "init cpu ms", "11.2f"),
         ("run_overhead_median_ms", "run ovh ms", "10.2f"),
         ("cost_overhead_ms", "all ovh ms", "10.2f"),
         ("ideal_stepping_per_run_ms", "step ms", "7.2f"),
