@@ -138,6 +138,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--dashboard", default=None, metavar="ADDR", help="embedded cluster's dashboard (:8787)"
     )
+    p.add_argument(
+        "--batch-seconds", type=float, default=None, metavar="S",
+        help="worker time per task the runs are batched to (default 2)",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=_cmd_sweep)
 

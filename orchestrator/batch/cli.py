@@ -31,6 +31,7 @@ def sweep_cli(args: Any) -> int:
         traces=args.traces,
         csv=args.csv,
         dashboard=getattr(args, "dashboard", None),
+        batch_seconds=getattr(args, "batch_seconds", None),
         return_table=False,
     )
     summary = write_report(spec, None, out)
