@@ -71,6 +71,8 @@ BATCH_SECONDS = 2.0
 TASKS_PER_WORKER = 2
 #: Per-run costs the batch size is estimated from (the median of the last ones).
 _COST_WINDOW = 256
+#: Seconds between two looks at the cluster's worker threads (the window follows them).
+_RESIZE_EVERY = 5.0
 
 
 # ---------------------------------------------------------------------- worker side
@@ -685,8 +687,10 @@ class _Execution:
             "exec_log": str(exec_log) if exec_log else None,
         }
         [self.exp_future] = client.scatter([exp], broadcast=True, hash=False)
-        self.slots = max(1, sum(client.nthreads().values()))
-        self.window = max(1, int(tasks_per_worker) * self.slots)
+        self.tasks_per_worker = max(1, int(tasks_per_worker))
+        self.window = 1
+        self._sized_at = -math.inf
+        self._resize()
         self.cost = _CostEstimate(batch_seconds)
         self.pending: Iterator[int] = (i for i, d in enumerate(done) if not d)
         self.unsubmitted = len(done) - sum(done)
@@ -719,7 +723,18 @@ class _Execution:
         ac.add(fut)
         return True
 
+    def _resize(self) -> None:
+        """The window from the worker threads now (workers may join or leave: adaptive
+        clusters, dask-jobqueue), asked at most every :data:`_RESIZE_EVERY` s."""
+        now = time.monotonic()
+        if now - self._sized_at < _RESIZE_EVERY:
+            return
+        self._sized_at = now
+        slots = max(1, sum(self.client.nthreads().values()))
+        self.window = self.tasks_per_worker * slots
+
     def _fill(self, ac: Any) -> None:
+        self._resize()
         while len(self.in_flight) < self.window and self._submit(ac):
             pass
 
