@@ -199,10 +199,6 @@ def run_batch(batch: dict[str, Any], exp: Experiment) -> list[dict[str, Any]]:
     return rows
 
 
-def _run_scattered(task: dict[str, Any], exp: Experiment) -> dict[str, Any]:
-    return run_task({**task, "experiment": exp})
-
-
 # ---------------------------------------------------------------------- the runs
 class RunTable:
     """The runs of a sweep by index, without holding them all.
