@@ -39,6 +39,7 @@ from orchestrator.batch.results import (
 )
 from orchestrator.batch.spec import SweepSpec, resolved_experiment, validate_targets
 from orchestrator.studies.experiments import Experiment, experiment_to_dict
+from orchestrator.studies.parameters import complete
 from vargain.errors import ConfigurationError, SimulationError
 
 #: Lean Dask settings for the workers (and the embedded cluster's scheduler).
@@ -203,13 +204,14 @@ def run_batch(batch: dict[str, Any], exp: Experiment) -> list[dict[str, Any]]:
 class RunTable:
     """The runs of a sweep by index, without holding them all.
 
-    ``table[i]`` equals ``expand(spec)[i]`` (tested), but is computed on
-    demand: a grid keeps its value lists, a list or random sweep its value
-    columns.  Run ``i`` is point ``i // len(runs)``, controller run
+    ``table[i]`` equals ``expand(spec)[i]`` (tested), derived controller
+    parameters included, but is computed on demand: a grid keeps its value
+    lists, a list or random sweep its value columns.  Run ``i`` is point ``i // len(runs)``, controller run
     ``runs[i % len(runs)]``.
     """
 
     def __init__(self, spec: SweepSpec) -> None:
+        self.spec = spec
         self.runs = tuple(spec.runs)
         self.targets = list(spec.targets)
         self.grid = spec.mode == "grid"
@@ -246,6 +248,17 @@ class RunTable:
             comp, _, var = target.partition(".")
             overrides.setdefault(comp, {})[var] = value
         run = self.runs[k]
+        if "controller" in overrides:  # a varied k_pu carries its derived scale_kp along
+            ctrl = self.spec.experiment.controller(run)
+            given = {**ctrl.parameters, **overrides["controller"]}
+            base = complete(ctrl.fmu, dict(ctrl.parameters))
+            overrides["controller"].update(
+                {
+                    name: value
+                    for name, value in complete(ctrl.fmu, given).items()
+                    if name not in given and value != base.get(name)
+                }
+            )
         return {
             "run_id": f"r{point:0{self.width}d}-{run}",
             "point": point,

@@ -171,6 +171,13 @@ def test_a_folder_of_the_one_file_layout_moves_to_parts(tmp_path: Path) -> None:
             ],
         },
         {
+            "runs": ["sofpd"],
+            "parameters": [
+                {"target": "plant.payload", "values": [0.0, 1.0]},
+                {"target": "controller.k_pu", "values": [900.0, 1100.0, 1300.0]},
+            ],
+        },
+        {
             "mode": "random",
             "samples": 7,
             "seed": 3,
