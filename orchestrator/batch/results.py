@@ -207,7 +207,14 @@ class PartWriter:
         path = self.root / f"{PART_PREFIX}{_PART_TOP - n:08d}.parquet"
         tmp = self.root / f".{path.name}.tmp"
         with open(tmp, "wb") as fh:
-            pq.write_table(table, fh)
+            # statistics and dictionaries only where they pay: a part's footer carries
+            # them per column, a third of a small part's bytes otherwise
+            pq.write_table(
+                table,
+                fh,
+                write_statistics=["run_id", "point"],
+                use_dictionary=["run", "status", "error"],
+            )
             fh.flush()
             os.fsync(fh.fileno())
         tmp.replace(path)
