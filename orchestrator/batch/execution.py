@@ -706,6 +706,8 @@ class _Execution:
         self.singles: collections.deque[int] = collections.deque()  # split failed batches
         self.in_flight: dict[Any, list[int]] = {}
         self.n_failed = 0
+        self.n_submitted = 0
+        self.group = f"vargain-sweep-{spec.spec_hash[:10]}-{time.time_ns()}"
         self.bar: Any = None
 
     def _submit(self, ac: Any) -> bool:
@@ -718,14 +720,12 @@ class _Execution:
         if not idxs:
             return False
         runs = [self.table[i] for i in idxs]
+        self.n_submitted += 1
         fut = self.client.submit(
             run_batch,
             {**self.common, "runs": runs},
             self.exp_future,
-            key=(
-                f"vargain-sweep-{self.spec.spec_hash[:10]}-{runs[0]['run_id']}-{len(runs)}-"
-                f"{time.time_ns()}"
-            ),
+            key=(self.group, self.n_submitted),  # one Dask task group for the sweep
             pure=False,
         )
         self.in_flight[fut] = idxs
