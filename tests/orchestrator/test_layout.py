@@ -26,7 +26,12 @@ ENGINE = {
     "orchestrator.engine.extraction",
     "orchestrator.engine.progress",
 }
-BUILD = {"orchestrator.fmu_build", "orchestrator.fmu_build.fmus", "orchestrator.fmu_build.native"}
+BUILD = {
+    "orchestrator.fmu_build",
+    "orchestrator.fmu_build.fmus",
+    "orchestrator.fmu_build.native",
+    "orchestrator.fmu_build.fmu_loader",
+}
 #: The only modules at the top of ``orchestrator/``: the command and the record formatter
 #: (every other module lives in its package; no re-export modules at old paths).
 TOP_LEVEL = {"orchestrator", "orchestrator.cli", "orchestrator.tomlcheck"}
@@ -203,3 +208,19 @@ def test_fmu_packages_never_import_host_tooling() -> None:
                 if top in ("orchestrator", "pydantic", "msgspec", "cattrs"):
                     bad.append(f"{mod} -> {m}")
     assert bad == []
+
+
+def test_the_fmu_loader_imports_the_standard_library_only() -> None:
+    """Its source heads every FMU's entry script, which runs before any vendored package."""
+    import ast
+    import sys
+
+    path = ROOT / "orchestrator" / "fmu_build" / "fmu_loader.py"
+    tops = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            tops |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0
+            tops.add((node.module or "").split(".")[0])
+    assert tops and tops <= set(sys.stdlib_module_names) | {"__future__"}, tops
