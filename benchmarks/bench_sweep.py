@@ -85,6 +85,10 @@ def _ideal(args: argparse.Namespace) -> dict[str, Any]:
     sample = [runs[(i * len(runs)) // k] for i in range(k)]
     systems: dict[str, Any] = {}
     stepping = 0.0
+    if args.fmu_kind != "pythonfmu":
+        from orchestrator.batch.execution import _experiment_of_kind
+
+        exp = _experiment_of_kind(spec, exp, Path(args.fmus), args.fmu_kind)
     for run in spec.runs:  # warm: loading is neither stepping nor per-run overhead
         systems[run] = System(system_spec(exp, run, Path(".")))
         systems[run].run(spec.stop_time)
@@ -224,6 +228,8 @@ def _sweep(args: argparse.Namespace) -> dict[str, Any]:
         kwargs: dict[str, Any] = {"client": client, "progress": False, "on_row": on_row}
         if "return_table" in inspect.signature(execution.run_sweep).parameters:
             kwargs["return_table"] = False
+        if args.fmu_kind != "pythonfmu":
+            kwargs["fmu_kind"] = args.fmu_kind
         out = tmp / "out"
         roots = [os.getpid(), *(p.pid for p in procs)]
         cpu0 = _tree_cpu_s(roots)
@@ -288,6 +294,8 @@ def _child(tree: Path, mode: str, args: argparse.Namespace) -> dict[str, Any]:
            "--ideal-sample", str(args.ideal_sample)]  # fmt: skip
     if args.external:
         cmd.append("--external")
+    if args.fmu_kind != "pythonfmu":
+        cmd += ["--fmu-kind", args.fmu_kind]
     p = subprocess.run(cmd, env=env, cwd=str(tree), capture_output=True, text=True, check=False)
     if p.returncode != 0:
         raise RuntimeError(f"{mode} in {tree} failed:\n{p.stderr[-3000:]}")
@@ -302,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stop-time", type=float, default=1.0)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--external", action="store_true", help="dask scheduler + dask worker")
+    parser.add_argument("--fmu-kind", default="pythonfmu", choices=("pythonfmu", "standalone"))
     parser.add_argument("--ideal-sample", type=int, default=100, help="runs stepped for ideal")
     parser.add_argument("--trees", nargs="+", default=["."], help="engine trees to compare")
     parser.add_argument("--json", action="store_true")

@@ -521,6 +521,7 @@ def run_sweep(
     tasks_per_worker: int = TASKS_PER_WORKER,
     dashboard: str | None = None,
     return_table: bool = True,
+    fmu_kind: str = "pythonfmu",
 ) -> list[dict[str, Any]] | None:
     """Run every run of ``spec`` on Dask and stream the results to a Parquet dataset.
 
@@ -566,6 +567,9 @@ def run_sweep(
     return_table : bool
         Return the whole table (rows as dicts, memory linear in the runs);
         False returns None (the results are in ``out_dir``).
+    fmu_kind : str
+        ``"standalone"`` runs the standalone FMUs where a component has one
+        (:func:`orchestrator.studies.runs.resolve_fmu`); default pythonfmu.
 
     Returns
     -------
@@ -584,6 +588,8 @@ def run_sweep(
     out_dir = Path(out_dir)
     spec = validate_targets(spec, Path(fmu_dir))  # builds the FMUs here, once
     exp = resolved_experiment(spec, Path(fmu_dir))
+    if fmu_kind != "pythonfmu":
+        exp = _experiment_of_kind(spec, exp, Path(fmu_dir), fmu_kind)
     # Worker cache key: the experiment with its FMU files (a rebuilt FMU is a new system).
     assert exp.reference is not None and exp.plant is not None
     fmu_files = sorted(
@@ -636,6 +642,32 @@ def run_sweep(
     finally:
         if own:
             close(client, cluster)
+
+
+def _experiment_of_kind(spec: SweepSpec, exp: Experiment, fmu_dir: Path, kind: str) -> Experiment:
+    """``exp`` with the FMUs of ``kind`` where a component has one (built here, once)."""
+    import dataclasses
+
+    from orchestrator.studies.runs import resolve_fmu
+
+    if kind not in ("pythonfmu", "standalone"):
+        raise ConfigurationError(f"fmu_kind must be pythonfmu or standalone; got {kind!r}")
+    named = spec.experiment
+    assert named.reference is not None and named.plant is not None
+    assert exp.reference is not None and exp.plant is not None
+
+    def res(name: str) -> str:
+        return str(Path(resolve_fmu(name, fmu_dir, kind)).resolve())
+
+    return dataclasses.replace(
+        exp,
+        reference=dataclasses.replace(exp.reference, fmu=res(named.reference.fmu)),
+        plant=dataclasses.replace(exp.plant, fmu=res(named.plant.fmu)),
+        controllers=tuple(
+            dataclasses.replace(c, fmu=res(n.fmu)) if c.name in spec.runs else c
+            for c, n in zip(exp.controllers, named.controllers, strict=True)
+        ),
+    )
 
 
 class _CostEstimate:
