@@ -156,6 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", action="store_true", help="also write results.csv")
     p.add_argument("--traces", action="store_true", help="also write per-run traces")
     p.add_argument("--quiet", action="store_true")
+    _fmu_kind_option(p)
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("tune", help="tune FMU parameters of one experiment run (Optuna on Dask)")
@@ -183,6 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip re-running the best point and the defaults for the figure",
     )
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    _fmu_kind_option(p)
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("export-ssp", help="write an experiment as an SSP 1.0 package")
@@ -204,6 +206,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="SECONDS",
         help="instead: one long run (e.g. 3600 = 1 h, 1.44 M steps) with RSS sampling",
+    )
+    _fmu_kind_option(p)
+    p.add_argument(
+        "--baseline",
+        default=None,
+        metavar="JSON",
+        help="a previous `vargain bench --json` output: pythonfmu / previous beside the floor",
     )
     p.set_defaults(func=_cmd_bench)
     return parser

@@ -25,6 +25,7 @@ def sweep_cli(args: Any) -> int:
         progress=not args.quiet,
         traces=args.traces,
         csv=args.csv,
+        fmu_kind=getattr(args, "fmu_kind", "pythonfmu"),
     )
     summary = write_report(spec, table, out)
     print(f"results written to {out}/ ({len(table)} runs)")

@@ -173,7 +173,9 @@ def write_meta(meta_path: Path, meta: dict[str, Any]) -> None:
     tmp.replace(meta_path)
 
 
-def _prepare_dir(spec: SweepSpec, out_dir: Path, n_runs: int) -> None:
+def _prepare_dir(
+    spec: SweepSpec, out_dir: Path, n_runs: int, fmus: dict[str, Any] | None = None
+) -> None:
     if resumes(out_dir, "sweep.json", spec.spec_hash, "results of a different sweep"):
         return
     if (out_dir / "rows.jsonl").exists():
@@ -188,6 +190,7 @@ def _prepare_dir(spec: SweepSpec, out_dir: Path, n_runs: int) -> None:
             "spec_hash": spec.spec_hash,
             "n_runs": n_runs,
             "spec": spec.to_dict(),
+            **(fmus or {}),
         },
     )
 
@@ -336,6 +339,7 @@ def run_sweep(
     client: Any = None,
     on_row: Callable[[dict[str, Any]], None] | None = None,
     exec_log: Path | None = None,
+    fmu_kind: str = "pythonfmu",
 ) -> list[dict[str, Any]]:
     """Run every run of ``spec`` on Dask and write the results table.
 
@@ -371,6 +375,8 @@ def run_sweep(
     exec_log : Path, optional
         Every worker appends ``run_id pid`` to this file when it starts a run
         (default: the ``VARGAIN_SWEEP_EXEC_LOG`` environment variable, if set).
+    fmu_kind : {"pythonfmu", "standalone"}
+        Which FMUs the runs load (standalone where a component has one).
 
     Returns
     -------
@@ -387,8 +393,8 @@ def run_sweep(
         After the rows finished so far are written.
     """
     out_dir = Path(out_dir)
-    spec = validate_targets(spec, Path(fmu_dir))  # builds the FMUs here, once
-    exp = resolved_experiment(spec, Path(fmu_dir))
+    spec = validate_targets(spec, Path(fmu_dir), fmu_kind)  # builds the FMUs here, once
+    exp = resolved_experiment(spec, Path(fmu_dir), fmu_kind)
     # Worker cache key: the experiment with its FMU files (a rebuilt FMU is a new system).
     assert exp.reference is not None and exp.plant is not None
     fmu_files = sorted(
@@ -405,7 +411,7 @@ def run_sweep(
     if own and scheduler is not None:
         client, cluster = connect(scheduler, n_workers)
     try:
-        _prepare_dir(spec, out_dir, len(runs))
+        _prepare_dir(spec, out_dir, len(runs), {"fmu_kind": fmu_kind, "fmu_files": fmu_files})
         rows_path = out_dir / "rows.jsonl"
         done = {r["run_id"]: r for r in read_rows(rows_path)}
         if retry_failed:

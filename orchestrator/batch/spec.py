@@ -486,11 +486,13 @@ def _fmu_names(spec: SweepSpec) -> dict[str, list[str]]:
     }
 
 
-def resolved_experiment(spec: SweepSpec, fmu_dir: Path) -> Experiment:
+def resolved_experiment(spec: SweepSpec, fmu_dir: Path, fmu_kind: str = "pythonfmu") -> Experiment:
     """The experiment with every FMU given by its built file path.
 
     Builds the FMUs named by build name into ``fmu_dir`` (once, in the
-    calling process), so that workers never build or check sources.
+    calling process), so that workers never build or check sources;
+    ``fmu_kind="standalone"`` takes the standalone FMUs where they exist
+    (:func:`orchestrator.studies.runs.resolve_fmu`).
     """
     from orchestrator.studies.runs import resolve_fmu
 
@@ -500,7 +502,7 @@ def resolved_experiment(spec: SweepSpec, fmu_dir: Path) -> Experiment:
 
     def res(name: str) -> str:
         if name not in cache:
-            cache[name] = str(Path(resolve_fmu(name, fmu_dir)).resolve())
+            cache[name] = str(Path(resolve_fmu(name, fmu_dir, fmu_kind)).resolve())
         return cache[name]
 
     return dataclasses.replace(
@@ -514,7 +516,7 @@ def resolved_experiment(spec: SweepSpec, fmu_dir: Path) -> Experiment:
     )
 
 
-def validate_targets(spec: SweepSpec, fmu_dir: Path) -> SweepSpec:
+def validate_targets(spec: SweepSpec, fmu_dir: Path, fmu_kind: str = "pythonfmu") -> SweepSpec:
     """Check every target against the model descriptions of the FMUs.
 
     A ``controller.*`` target must be a parameter of every selected run's
@@ -535,7 +537,7 @@ def validate_targets(spec: SweepSpec, fmu_dir: Path) -> SweepSpec:
     """
     from fmpy import read_model_description
 
-    exp = resolved_experiment(spec, fmu_dir)
+    exp = resolved_experiment(spec, fmu_dir, fmu_kind)
     assert exp.reference is not None and exp.plant is not None
     files = {
         "reference": [("reference", exp.reference.fmu)],

@@ -40,12 +40,14 @@ CASES = (("sofpd-vs-pd", "sofpd"), ("regulation", "sinhv"))
 
 
 # ---------------------------------------------------------------------- helpers
-def _spec(exp_name: str, run: str, fmu_dir: Path, mode: str | None = None) -> Any:
+def _spec(
+    exp_name: str, run: str, fmu_dir: Path, mode: str | None = None, fmu_kind: str = "pythonfmu"
+) -> Any:
     from orchestrator.studies.experiments import load_experiment
     from orchestrator.studies.runs import system_spec
 
     exp = load_experiment(exp_name)
-    return exp, system_spec(exp, run, fmu_dir, mode=mode)
+    return exp, system_spec(exp, run, fmu_dir, mode=mode, fmu_kind=fmu_kind)
 
 
 def _rss_mb() -> float:
@@ -62,11 +64,17 @@ def _peak_rss_mb() -> float:
 
 # ---------------------------------------------------------------------- RTF
 def bench_rtf(
-    exp_name: str, run: str, mode: str, fmu_dir: Path, repeats: int, stop: float | None = None
+    exp_name: str,
+    run: str,
+    mode: str,
+    fmu_dir: Path,
+    repeats: int,
+    stop: float | None = None,
+    fmu_kind: str = "pythonfmu",
 ) -> dict[str, Any]:
     from orchestrator.engine.master import System
 
-    exp, spec = _spec(exp_name, run, fmu_dir, mode)
+    exp, spec = _spec(exp_name, run, fmu_dir, mode, fmu_kind)
     stop = exp.stop_time if stop is None else stop
     walls = []
     with System(spec) as system:
@@ -90,11 +98,13 @@ def bench_rtf(
 
 
 # ---------------------------------------------------------------------- breakdown
-def bench_breakdown(exp_name: str, run: str, fmu_dir: Path, stop: float) -> dict[str, Any]:
+def bench_breakdown(
+    exp_name: str, run: str, fmu_dir: Path, stop: float, fmu_kind: str = "pythonfmu"
+) -> dict[str, Any]:
     """Instrumented copy of the sampled loop of :meth:`System.run`."""
     from orchestrator.engine.master import System
 
-    exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
+    exp, spec = _spec(exp_name, run, fmu_dir, "sampled", fmu_kind)
     pc = time.perf_counter
     import ctypes
 
@@ -248,11 +258,16 @@ def plain_loop(plant: Any, law: Any, ref: Any, h: float, n_steps: int) -> tuple[
 
 
 def bench_boundary(
-    exp_name: str, run: str, fmu_dir: Path, repeats: int, stop: float | None = None
+    exp_name: str,
+    run: str,
+    fmu_dir: Path,
+    repeats: int,
+    stop: float | None = None,
+    fmu_kind: str = "pythonfmu",
 ) -> dict[str, Any]:
     from orchestrator.engine.master import System
 
-    exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
+    exp, spec = _spec(exp_name, run, fmu_dir, "sampled", fmu_kind)
     stop = exp.stop_time if stop is None else stop
     n_steps = round(stop / spec.step_size)
     plain, fmu = [], []
@@ -276,93 +291,109 @@ def bench_boundary(
 
 
 # ---------------------------------------------------------------------- fmpy loop
-def bench_fmpy_loop(
-    exp_name: str, run: str, fmu_dir: Path, repeats: int, stop: float | None = None
-) -> dict[str, Any]:
-    """A hand-written fmpy loop on the same FMUs, against our master (sampled).
+def fmpy_loop_once(spec: Any, system: Any, stop: float) -> tuple[float, np.ndarray]:
+    """One run of a hand-written fmpy loop on the FMUs of ``spec``: (wall s, values).
 
     fmpy's ``FMU2Slave`` convenience methods (``getReal``/``setReal``/``doStep``
     with Python lists), the sampled sweep of :class:`System` (reference, plant,
     then the controller's inputs and outputs, then the plant's torque), every
     connected and recorded output read once per step into a preallocated array.
+    ``system`` (a :class:`System` of ``spec``) gives the order, the transfers
+    and the start values.
     """
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from orchestrator.engine.master import LoadedFmu, System
+    from orchestrator.engine.master import LoadedFmu
 
-    exp, spec = _spec(exp_name, run, fmu_dir, "sampled")
-    stop = exp.stop_time if stop is None else stop
     h = spec.step_size
     n_steps = round(stop / h)
-    with System(spec) as system:  # only for the order, the transfers and the parameters
-        order, needed = system.order, system.out_names
-        fmus = {c.name: c for c in spec.components}
-        md = {n: read_model_description(str(c.fmu)) for n, c in fmus.items()}
-        vr = {n: {v.name: v.valueReference for v in md[n].modelVariables} for n in fmus}
-        conns = {d: [c for c in spec.connections if c.dst == d] for d in fmus}
-        names = [f"{n}.{v}" for n in fmus for v in needed[n]]
-        walls = []
-        for _ in range(repeats):
-            slaves = {}
-            dirs = []
-            for n, c in fmus.items():
-                d = extract(str(c.fmu))
-                dirs.append(d)
-                s = FMU2Slave(
-                    guid=md[n].guid,
-                    unzipDirectory=d,
-                    modelIdentifier=md[n].coSimulation.modelIdentifier,
-                    instanceName=n,
+    order, needed = system.order, system.out_names
+    fmus = {c.name: c for c in spec.components}
+    md = {n: read_model_description(str(c.fmu)) for n, c in fmus.items()}
+    vr = {n: {v.name: v.valueReference for v in md[n].modelVariables} for n in fmus}
+    conns = {d: [c for c in spec.connections if c.dst == d] for d in fmus}
+    names = [f"{n}.{v}" for n in fmus for v in needed[n]]
+    slaves = {}
+    dirs = []
+    for n, c in fmus.items():
+        d = extract(str(c.fmu))
+        dirs.append(d)
+        s = FMU2Slave(
+            guid=md[n].guid,
+            unzipDirectory=d,
+            modelIdentifier=md[n].coSimulation.modelIdentifier,
+            instanceName=n,
+        )
+        s.instantiate()
+        s.setupExperiment(startTime=0.0, stopTime=stop)
+        s.enterInitializationMode()
+        loaded = system.fmus[n]
+        shim = type("Start", (), {"slave": s, "variables": loaded.variables})()
+        LoadedFmu.set_start_values(shim, c.parameters)  # type: ignore[arg-type]
+        s.exitInitializationMode()
+        slaves[n] = s
+    out_vrs = {n: [vr[n][v] for v in needed[n]] for n in fmus}
+    rank = {n: i for i, n in enumerate(order)}
+    in_plans = {}
+    for d in fmus:
+        for part in ("early", "late"):
+            cs = [c for c in conns[d] if (rank[c.src] < rank[d]) == (part == "early")]
+            if cs:
+                in_plans[(d, part)] = (
+                    [vr[d][c.dst_var] for c in cs],
+                    [(c.src, needed[c.src].index(c.src_var)) for c in cs],
                 )
-                s.instantiate()
-                s.setupExperiment(startTime=0.0, stopTime=stop)
-                s.enterInitializationMode()
-                loaded = system.fmus[n]
-                shim = type("Start", (), {"slave": s, "variables": loaded.variables})()
-                LoadedFmu.set_start_values(shim, c.parameters)  # type: ignore[arg-type]
-                s.exitInitializationMode()
-                slaves[n] = s
-            out_vrs = {n: [vr[n][v] for v in needed[n]] for n in fmus}
-            rank = {n: i for i, n in enumerate(order)}
-            in_plans = {}
-            for d in fmus:
-                for part in ("early", "late"):
-                    cs = [c for c in conns[d] if (rank[c.src] < rank[d]) == (part == "early")]
-                    if cs:
-                        in_plans[(d, part)] = (
-                            [vr[d][c.dst_var] for c in cs],
-                            [(c.src, needed[c.src].index(c.src_var)) for c in cs],
-                        )
-            values = np.empty((n_steps + 1, len(names)))
-            cur: dict[str, list[float]] = {n: [] for n in fmus}
-            t0 = time.perf_counter()
-            for k in range(n_steps + 1):
-                t = k * h
-                for n in order:
-                    plan = in_plans.get((n, "early"))
-                    if plan is not None:
-                        slaves[n].setReal(plan[0], [cur[s][i] for s, i in plan[1]])
-                    if out_vrs[n]:
-                        cur[n] = slaves[n].getReal(out_vrs[n])
-                for (n, part), plan in in_plans.items():
-                    if part == "late":
-                        slaves[n].setReal(plan[0], [cur[s][i] for s, i in plan[1]])
-                values[k] = [x for n in fmus for x in cur[n]]
-                if k == n_steps:
-                    break
-                for n in order:
-                    slaves[n].doStep(t, h)
-            walls.append(time.perf_counter() - t0)
-            for s in slaves.values():
-                s.terminate()
-                s.freeInstance()
-            for d in dirs:
-                shutil.rmtree(d, ignore_errors=True)
+    values = np.empty((n_steps + 1, len(names)))
+    cur: dict[str, list[float]] = {n: [] for n in fmus}
+    t0 = time.perf_counter()
+    for k in range(n_steps + 1):
+        t = k * h
+        for n in order:
+            plan = in_plans.get((n, "early"))
+            if plan is not None:
+                slaves[n].setReal(plan[0], [cur[s][i] for s, i in plan[1]])
+            if out_vrs[n]:
+                cur[n] = slaves[n].getReal(out_vrs[n])
+        for (n, part), plan in in_plans.items():
+            if part == "late":
+                slaves[n].setReal(plan[0], [cur[s][i] for s, i in plan[1]])
+        values[k] = [x for n in fmus for x in cur[n]]
+        if k == n_steps:
+            break
+        for n in order:
+            slaves[n].doStep(t, h)
+    wall = time.perf_counter() - t0
+    for s in slaves.values():
+        s.terminate()
+        s.freeInstance()
+    for d in dirs:
+        shutil.rmtree(d, ignore_errors=True)
+    return wall, values
+
+
+def bench_fmpy_loop(
+    exp_name: str,
+    run: str,
+    fmu_dir: Path,
+    repeats: int,
+    stop: float | None = None,
+    fmu_kind: str = "pythonfmu",
+) -> dict[str, Any]:
+    """:func:`fmpy_loop_once` against our master (sampled) on the same FMUs."""
+    from orchestrator.engine.master import System
+
+    exp, spec = _spec(exp_name, run, fmu_dir, "sampled", fmu_kind)
+    stop = exp.stop_time if stop is None else stop
+    walls = []
+    with System(spec) as system:
+        for _ in range(repeats):
+            wall, values = fmpy_loop_once(spec, system, stop)
+            walls.append(wall)
         ours = system.run(stop)
     same = bool(np.array_equal(ours.values, values))
     wall = statistics.median(walls)
-    master = bench_rtf(exp_name, run, "sampled", fmu_dir, repeats, stop)
+    master = bench_rtf(exp_name, run, "sampled", fmu_dir, repeats, stop, fmu_kind)
     return {
         "experiment": exp_name,
         "run": run,
@@ -383,9 +414,9 @@ from pathlib import Path
 from libcosimpy.CosimExecution import CosimExecution
 from libcosimpy.CosimSlave import CosimLocalSlave
 from orchestrator.benchmarks.harness import _spec
-exp_name, run, fmu_dir, stop, repeats = sys.argv[1:6]
+exp_name, run, fmu_dir, stop, repeats, fmu_kind = sys.argv[1:7]
 stop = float(stop)
-exp, spec = _spec(exp_name, run, Path(fmu_dir), "jacobi")
+exp, spec = _spec(exp_name, run, Path(fmu_dir), "jacobi", fmu_kind)
 h = spec.step_size
 walls = []
 for _ in range(int(repeats)):
@@ -421,9 +452,14 @@ print(json.dumps({"walls": walls, "ok": bool(ok)}))
 """
 
 
-def bench_libcosim(
-    exp_name: str, run: str, fmu_dir: Path, repeats: int, stop: float
+def libcosim_walls(
+    exp_name: str, run: str, fmu_dir: Path, repeats: int, stop: float, fmu_kind: str = "pythonfmu"
 ) -> dict[str, Any]:
+    """libcosim's wall times (all steps but the first) in a child process.
+
+    ``{"walls": [...]}``, or ``{"error": ...}`` (with ``available`` false when
+    libcosimpy is not installed).
+    """
     try:
         import libcosimpy  # noqa: F401
     except ImportError as exc:
@@ -438,6 +474,7 @@ def bench_libcosim(
             str(fmu_dir),
             str(stop),
             str(repeats),
+            fmu_kind,
         ],
         capture_output=True,
         text=True,
@@ -446,9 +483,17 @@ def bench_libcosim(
     )
     if proc.returncode != 0:
         return {"available": True, "error": (proc.stderr or proc.stdout)[-2000:]}
-    data = json.loads(proc.stdout.strip().splitlines()[-1])
+    return {"available": True, **json.loads(proc.stdout.strip().splitlines()[-1])}
+
+
+def bench_libcosim(
+    exp_name: str, run: str, fmu_dir: Path, repeats: int, stop: float, fmu_kind: str = "pythonfmu"
+) -> dict[str, Any]:
+    data = libcosim_walls(exp_name, run, fmu_dir, repeats, stop, fmu_kind)
+    if "walls" not in data:
+        return data
     lib = statistics.median(data["walls"]) * (round(stop / 0.0025)) / (round(stop / 0.0025) - 1)
-    ours = bench_rtf(exp_name, run, "jacobi", fmu_dir, repeats, stop)
+    ours = bench_rtf(exp_name, run, "jacobi", fmu_dir, repeats, stop, fmu_kind)
     return {
         "available": True,
         "experiment": exp_name,
@@ -462,11 +507,128 @@ def bench_libcosim(
     }
 
 
-# ---------------------------------------------------------------------- memory
-def bench_memory(fmu_dir: Path, runs: int = 100, stop: float = 1.0) -> dict[str, Any]:
+# ---------------------------------------------------------------------- floor vs systems
+#: The rows of :func:`bench_systems`, in the order they are measured in each repeat.
+SYSTEM_ROWS = ("floor", "pythonfmu", "standalone", "libcosim", "fmpy_loop")
+
+
+def _load() -> dict[str, float]:
+    one, five, fifteen = os.getloadavg()
+    return {"load_1min": one, "load_5min": five, "load_15min": fifteen}
+
+
+def _previous_pythonfmu_us(baseline: dict[str, Any], exp_name: str, run: str) -> float | None:
+    """µs per step of the pythonfmu system in a previous ``vargain bench --json``."""
+    for row in baseline.get("systems", []):
+        if row.get("experiment") == exp_name and row.get("run") == run:
+            return row["rows"]["pythonfmu"]["us_per_step"]
+    for row in baseline.get("rtf", []):
+        if (row.get("experiment"), row.get("run"), row.get("mode")) == (exp_name, run, "sampled"):
+            return row["us_per_step"]
+    return None
+
+
+def bench_systems(
+    exp_name: str,
+    run: str,
+    fmu_dir: Path,
+    repeats: int,
+    stop: float,
+    baseline: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The floor, both kinds through our master, libcosim and an fmpy loop, side by side.
+
+    Each repeat measures every row once, in the order of :data:`SYSTEM_ROWS`
+    (so the machine's load falls on all rows alike); the figures are medians
+    of µs per step (sampled mode; libcosim: its fixed-step algorithm, in a
+    child process, one per repeat).  libcosim and the fmpy loop run the
+    standalone FMUs.  The floor is :mod:`orchestrator.benchmarks.floor`: the
+    standalone components' cores in a C loop; its final plant ``q`` is
+    compared with the standalone system's.
+    """
+    import tempfile
+
+    from orchestrator.benchmarks.floor import build_floor, run_floor
     from orchestrator.engine.master import System
 
-    _, spec = _spec("sofpd-vs-pd", "sofpd", fmu_dir)
+    exp = None
+    specs = {}
+    for kind in ("pythonfmu", "standalone"):
+        exp, specs[kind] = _spec(exp_name, run, fmu_dir, "sampled", kind)
+    h = specs["standalone"].step_size
+    n_steps = round(stop / h)
+    us: dict[str, list[float]] = {k: [] for k in SYSTEM_ROWS}
+    errors: dict[str, str] = {}
+    load_before = _load()
+    systems = {k: System(specs[k]) for k in ("pythonfmu", "standalone")}
+    try:
+        with tempfile.TemporaryDirectory(prefix="vargain-floor-") as tmp:
+            floor = build_floor(specs["standalone"], Path(tmp))
+            for _ in range(repeats):
+                fl = run_floor(floor, n_steps, h)
+                us["floor"].append(fl["us_per_step"])
+                for kind, system in systems.items():
+                    r = system.run(stop)
+                    if not r.completed:
+                        raise RuntimeError(f"{exp_name}/{run} ({kind}) failed: {r.error}")
+                    us[kind].append(r.wall_time / n_steps * 1e6)
+                lib = libcosim_walls(exp_name, run, fmu_dir, 1, stop, "standalone")
+                if "walls" in lib:
+                    us["libcosim"].append(lib["walls"][0] / (n_steps - 1) * 1e6)
+                else:
+                    errors["libcosim"] = str(lib.get("error", ""))[:500]
+                wall, _ = fmpy_loop_once(specs["standalone"], systems["standalone"], stop)
+                us["fmpy_loop"].append(wall / n_steps * 1e6)
+        q_diff = None
+        if "plant" in floor.components:
+            n = len([k for k in fl["final"] if k.startswith("plant.q[")])
+            q_end = r.signal("plant", "q", n)[-1]
+            q_floor = np.array([fl["final"][f"plant.q[{i + 1}]"] for i in range(n)])
+            q_diff = float(np.max(np.abs(q_end - q_floor)))
+    finally:
+        for system in systems.values():
+            system.close()
+    rows = {
+        k: {"us_per_step": statistics.median(v), "samples_us": v} if v else {"error": errors.get(k)}
+        for k, v in us.items()
+    }
+    floor_us = rows["floor"]["us_per_step"]
+    ratios = {
+        f"{k}/floor": rows[k]["us_per_step"] / floor_us
+        for k in SYSTEM_ROWS[1:]
+        if "us_per_step" in rows[k]
+    }
+    ratios["pythonfmu/standalone"] = (
+        rows["pythonfmu"]["us_per_step"] / rows["standalone"]["us_per_step"]
+    )
+    previous = _previous_pythonfmu_us(baseline, exp_name, run) if baseline else None
+    if previous:
+        ratios["pythonfmu/previous"] = rows["pythonfmu"]["us_per_step"] / previous
+    return {
+        "experiment": exp_name,
+        "run": run,
+        "stop_time": stop,
+        "steps": n_steps,
+        "repeats": repeats,
+        "rows": rows,
+        "ratios": ratios,
+        "goal_standalone_over_floor": 3.0,
+        "floor_components": list(floor.components),
+        "floor_missing": list(floor.missing),
+        "floor_vs_standalone_max_abs_q": q_diff,
+        "previous_pythonfmu_us_per_step": previous,
+        "load_before": load_before,
+        "load_after": _load(),
+    }
+
+
+# ---------------------------------------------------------------------- memory
+def bench_memory(
+    fmu_dir: Path, runs: int = 100, stop: float = 1.0, fmu_kind: str = "pythonfmu"
+) -> dict[str, Any]:
+    from orchestrator.engine.master import System
+
+    _, spec = _spec("sofpd-vs-pd", "sofpd", fmu_dir, fmu_kind=fmu_kind)
     with System(spec) as system:
         system.run(stop)
         gc.collect()
@@ -485,7 +647,9 @@ def bench_memory(fmu_dir: Path, runs: int = 100, stop: float = 1.0) -> dict[str,
     }
 
 
-def bench_long_run(fmu_dir: Path, stop: float = 3600.0, record_every: int = 400) -> dict[str, Any]:
+def bench_long_run(
+    fmu_dir: Path, stop: float = 3600.0, record_every: int = 400, fmu_kind: str = "pythonfmu"
+) -> dict[str, Any]:
     """One long run of sofpd-vs-pd/sofpd (default 1 h simulated, 1.44 M steps).
 
     Records every ``record_every``-th point (1 s by default) and samples the
@@ -493,7 +657,7 @@ def bench_long_run(fmu_dir: Path, stop: float = 3600.0, record_every: int = 400)
     """
     from orchestrator.engine.master import System
 
-    _, spec = _spec("sofpd-vs-pd", "sofpd", fmu_dir)
+    _, spec = _spec("sofpd-vs-pd", "sofpd", fmu_dir, fmu_kind=fmu_kind)
     samples: list[tuple[float, float]] = []
     with System(spec) as system:
         system.run(1.0)  # warm-up: imports, caches

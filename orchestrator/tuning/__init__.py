@@ -55,6 +55,7 @@ def tune_cli(args: Any) -> int:
             n_workers=args.workers,
             progress=not args.quiet,
             storage=args.storage,
+            fmu_kind=getattr(args, "fmu_kind", "pythonfmu"),
         )
     except KeyboardInterrupt:
         # every finished trial is in the storage; write what there is, then exit 130
@@ -65,7 +66,14 @@ def tune_cli(args: Any) -> int:
         except Exception:  # noqa: BLE001, S110 - best effort while interrupted
             pass
         raise
-    summary = _write(spec, study, out, fmu_dir=fmus, simulate=not args.no_simulate)
+    summary = _write(
+        spec,
+        study,
+        out,
+        fmu_dir=fmus,
+        simulate=not args.no_simulate,
+        fmu_kind=getattr(args, "fmu_kind", "pythonfmu"),
+    )
     c = summary["counts"]
     print(
         f"results written to {out}/ ({summary['trials']} trials: {c['feasible']} feasible, "

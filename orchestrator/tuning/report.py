@@ -237,7 +237,13 @@ def _fmt(v: Any) -> str:
 
 
 def write_outputs(
-    spec: TuneSpec, study: Any, out_dir: Path, *, fmu_dir: Path, simulate: bool = True
+    spec: TuneSpec,
+    study: Any,
+    out_dir: Path,
+    *,
+    fmu_dir: Path,
+    simulate: bool = True,
+    fmu_kind: str = "pythonfmu",
 ) -> dict[str, Any]:
     """Write the trial table, best.toml/json, figures and report.md; return a summary.
 
@@ -254,7 +260,7 @@ def write_outputs(
         for s in ("feasible", "infeasible", "failed", "interrupted")
     }
     best = best_feasible(study, spec)
-    exp = validate_against_fmus(spec, Path(fmu_dir))
+    exp = validate_against_fmus(spec, Path(fmu_dir), fmu_kind)
     labels = constraint_labels(spec)
     summary: dict[str, Any] = {
         "name": spec.name,
@@ -264,6 +270,12 @@ def write_outputs(
         "direction": spec.direction,
         "trials": len(table),
         "counts": counts,
+        "fmu_kind": fmu_kind,
+        "fmu_files": {
+            "reference": exp.reference.fmu,
+            "plant": exp.plant.fmu,
+            "controller": exp.controller(spec.run).fmu,
+        },
         "best": None,
         "default": None,
     }

@@ -85,7 +85,7 @@ def _as_sweep(spec: TuneSpec, params: tuple[Any, ...] | None = None) -> SweepSpe
     )
 
 
-def validate_against_fmus(spec: TuneSpec, fmu_dir: Path) -> Experiment:
+def validate_against_fmus(spec: TuneSpec, fmu_dir: Path, fmu_kind: str = "pythonfmu") -> Experiment:
     """Check every target against the built FMUs; return the resolved experiment.
 
     Builds missing or stale FMUs into ``fmu_dir`` (in this process, once).  A
@@ -103,7 +103,7 @@ def validate_against_fmus(spec: TuneSpec, fmu_dir: Path) -> Experiment:
 
     for p in spec.parameters:  # existence and causality, with the sweep engine's messages
         try:
-            validate_targets(_as_sweep(spec, (p,)), Path(fmu_dir))
+            validate_targets(_as_sweep(spec, (p,)), Path(fmu_dir), fmu_kind)
         except ConfigurationError as exc:
             msg = str(exc)
             if msg.startswith(f"sweep {spec.name}: parameter {p.target} ("):
@@ -112,7 +112,7 @@ def validate_against_fmus(spec: TuneSpec, fmu_dir: Path) -> Experiment:
             msg = msg.replace("only parameters can be swept", "only parameters can be tuned")
             raise ConfigurationError(msg) from None
     sweep = _as_sweep(spec)
-    exp = resolved_experiment(sweep, Path(fmu_dir))
+    exp = resolved_experiment(sweep, Path(fmu_dir), fmu_kind)
     assert exp.reference is not None and exp.plant is not None
     fmus = {
         "reference": exp.reference.fmu,
@@ -340,6 +340,7 @@ def run_tune(
     client: Any = None,
     storage: str | None = None,
     on_trial: Callable[[Any], None] | None = None,
+    fmu_kind: str = "pythonfmu",
 ) -> Any:
     """Run (or continue) the study of ``spec`` until ``trials`` trials have finished.
 
@@ -364,6 +365,8 @@ def run_tune(
         An Optuna storage URL instead of ``sqlite:///DIR/study.db``.
     on_trial : callable, optional
         Called with each finished ``FrozenTrial`` (in this process).
+    fmu_kind : {"pythonfmu", "standalone"}
+        Which FMUs the trials load (standalone where a component has one).
 
     Returns
     -------
@@ -383,7 +386,7 @@ def run_tune(
     total = spec.trials if trials is None else int(trials)
     if total < 1:
         raise ConfigurationError(f"--trials must be >= 1; got {total}")
-    exp = validate_against_fmus(spec, Path(fmu_dir))
+    exp = validate_against_fmus(spec, Path(fmu_dir), fmu_kind)
     exp_key = experiment_key(exp, spec.run)
     own = client is None
     cluster = None

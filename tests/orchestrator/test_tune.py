@@ -406,3 +406,41 @@ def test_samplers_and_distributions_follow_the_spec() -> None:
     ]:
         over = {"sampler": name} if name == "nsga2" else {"sampler": name, "constraints": []}
         assert isinstance(make_sampler(tune_from_dict(_spec(**over))), cls)
+
+
+def test_tune_fmu_kind_standalone_loads_the_standalone_fmus_and_gives_the_same_trials(
+    fmu_dir: Path, tmp_path: Path
+) -> None:
+    """`vargain tune --fmu-kind standalone`: best.json names the standalone FMUs and
+    the trials (same seed, one worker) equal the pythonfmu study's within 1e-12."""
+    import json
+
+    import tomli_w
+
+    from orchestrator.tuning.study import read_trials
+
+    spec_path = tmp_path / "kind.toml"
+    data = _spec(name="kind", experiment="sofpd-vs-pd", run="pd", stop_time=0.25, trials=2)
+    data.pop("constraints")
+    spec_path.write_text(tomli_w.dumps(data))
+    rows, best = {}, {}
+    for kind in ("pythonfmu", "standalone"):
+        out = tmp_path / kind
+        cmd = [sys.executable, "-m", "orchestrator.cli", "tune", str(spec_path), "--out", str(out)]
+        cmd += ["--fmus", str(fmu_dir), "--workers", "1", "--quiet", "--fmu-kind", kind]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
+        assert proc.returncode == 0, proc.stderr
+        rows[kind] = sorted(read_trials(out), key=lambda r: r["trial"])
+        best[kind] = json.loads((out / "best.json").read_text())
+    assert best["standalone"]["fmu_kind"] == "standalone"
+    files = best["standalone"]["fmu_files"]
+    assert Path(files["controller"]).parent.name == "standalone"
+    assert Path(files["reference"]).parent.name == "standalone"
+    assert Path(best["pythonfmu"]["fmu_files"]["controller"]).parent.name != "standalone"
+    assert len(rows["pythonfmu"]) == len(rows["standalone"]) == 2
+    for a, b in zip(rows["pythonfmu"], rows["standalone"], strict=True):
+        assert a["controller.Kp[1]"] == b["controller.Kp[1]"]
+        assert abs(a["value"] - b["value"]) <= 1e-12
+    assert (
+        abs(best["pythonfmu"]["default"]["value"] - best["standalone"]["default"]["value"]) <= 1e-12
+    )
