@@ -214,6 +214,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="JSON",
         help="a previous `vargain bench --json` output: pythonfmu / previous beside the floor",
     )
+    p.add_argument(
+        "--only",
+        default=None,
+        metavar="SECTIONS",
+        help="comma-separated sections (systems, rtf, breakdown, boundary, fmpy_loop, "
+        "libcosim, bridge_floor, memory; default: all)",
+    )
     p.set_defaults(func=_cmd_bench)
     return parser
 

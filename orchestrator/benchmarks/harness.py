@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from vargain.errors import ConfigurationError
+
 CASES = (("sofpd-vs-pd", "sofpd"), ("regulation", "sinhv"))
 
 
@@ -89,6 +91,9 @@ def bench_rtf(
         "experiment": exp_name,
         "run": run,
         "mode": mode,
+        "fmu_kind": fmu_kind,
+        "fmus": {c.name: str(c.fmu) for c in spec.components},
+        "last_row": dict(zip(r.names, map(float, r.values[-1]), strict=True)),
         "stop_time": stop,
         "wall_s": wall,
         "rtf": stop / wall,
@@ -855,42 +860,128 @@ def machine_info() -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- CLI
-def run_all(fmu_dir: Path, repeats: int = 5, quick: bool = False) -> dict[str, Any]:
+#: The sections of :func:`run_all` (``vargain bench --only``).
+SECTIONS = (
+    "systems",
+    "rtf",
+    "breakdown",
+    "boundary",
+    "fmpy_loop",
+    "libcosim",
+    "bridge_floor",
+    "memory",
+)
+
+
+def run_all(
+    fmu_dir: Path,
+    repeats: int = 5,
+    quick: bool = False,
+    fmu_kind: str = "pythonfmu",
+    baseline: dict[str, Any] | None = None,
+    only: tuple[str, ...] = SECTIONS,
+) -> dict[str, Any]:
+    """The figures of ``only``; ``fmu_kind`` for all but ``systems`` (both kinds)."""
     from orchestrator.fmu_build import build_all
+    from orchestrator.fmu_build.standalone import build_all_standalone
 
     build_all(Path(fmu_dir))
+    build_all_standalone(Path(fmu_dir))
     short = 2.0 if quick else None
-    out: dict[str, Any] = {
-        "machine": machine_info(),
-        "rtf": [],
-        "breakdown": [],
-        "boundary": [],
-        "libcosim": [],
-    }
+    out: dict[str, Any] = {"machine": machine_info(), "fmu_kind": fmu_kind}
+    if "systems" in only:
+        out["systems"] = [
+            bench_systems("sofpd-vs-pd", "sofpd", fmu_dir, repeats, short or 5.0, baseline)
+        ]
     for exp_name, run in CASES:
-        for mode in ("sampled", "jacobi"):
-            out["rtf"].append(bench_rtf(exp_name, run, mode, fmu_dir, repeats, short))
-        out["breakdown"].append(bench_breakdown(exp_name, run, fmu_dir, short or 5.0))
-        out["boundary"].append(bench_boundary(exp_name, run, fmu_dir, repeats, short))
-    out["fmpy_loop"] = [bench_fmpy_loop("sofpd-vs-pd", "sofpd", fmu_dir, repeats, short)]
-    out["libcosim"].append(
-        bench_libcosim("sofpd-vs-pd", "sofpd", fmu_dir, min(repeats, 3), short or 5.0)
-    )
-    out["bridge_floor"] = bench_bridge_floor(5000 if quick else 20000)
-    out["memory"] = bench_memory(fmu_dir, runs=20 if quick else 100)
+        if "rtf" in only:
+            for mode in ("sampled", "jacobi"):
+                out.setdefault("rtf", []).append(
+                    bench_rtf(exp_name, run, mode, fmu_dir, repeats, short, fmu_kind)
+                )
+        if "breakdown" in only:
+            out.setdefault("breakdown", []).append(
+                bench_breakdown(exp_name, run, fmu_dir, short or 5.0, fmu_kind)
+            )
+        if "boundary" in only:
+            out.setdefault("boundary", []).append(
+                bench_boundary(exp_name, run, fmu_dir, repeats, short, fmu_kind)
+            )
+    if "fmpy_loop" in only:
+        out["fmpy_loop"] = [
+            bench_fmpy_loop("sofpd-vs-pd", "sofpd", fmu_dir, repeats, short, fmu_kind)
+        ]
+    if "libcosim" in only:
+        out["libcosim"] = [
+            bench_libcosim("sofpd-vs-pd", "sofpd", fmu_dir, min(repeats, 3), short or 5.0, fmu_kind)
+        ]
+    if "bridge_floor" in only:
+        out["bridge_floor"] = bench_bridge_floor(5000 if quick else 20000)
+    if "memory" in only:
+        out["memory"] = bench_memory(fmu_dir, runs=20 if quick else 100, fmu_kind=fmu_kind)
+    out["machine"]["load_end"] = _load()
     return out
+
+
+def format_systems(row: dict[str, Any]) -> list[str]:
+    """The side-by-side rows of :func:`bench_systems` as text lines."""
+    lb, la = row["load_before"], row["load_after"]
+    lines = [
+        f"{row['experiment']}/{row['run']}, {row['steps']} steps of 2.5 ms, median of "
+        f"{row['repeats']} interleaved repeats; load average {lb['load_1min']:.1f} -> "
+        f"{la['load_1min']:.1f} (1 min)",
+        f"  {'row':<40}{'us/step':>9}{'/ floor':>9}",
+    ]
+    labels = {
+        "floor": "floor: cores in a C loop, no FMI",
+        "pythonfmu": "pythonfmu system, our master",
+        "standalone": "standalone system, our master",
+        "libcosim": "libcosim, standalone FMUs",
+        "fmpy_loop": "naive fmpy loop, standalone FMUs",
+    }
+    for key in SYSTEM_ROWS:
+        r = row["rows"][key]
+        if "us_per_step" not in r:
+            lines.append(f"  {labels[key]:<40}  not measured ({r.get('error')})")
+            continue
+        ratio = 1.0 if key == "floor" else row["ratios"][f"{key}/floor"]
+        lines.append(f"  {labels[key]:<40}{r['us_per_step']:>9.1f}{ratio:>8.2f}x")
+    goal = row["goal_standalone_over_floor"]
+    verdict = "met" if row["ratios"]["standalone/floor"] <= goal else "NOT met"
+    lines.append(
+        f"  standalone / floor {row['ratios']['standalone/floor']:.2f}x (goal <= {goal:g}x: "
+        f"{verdict}); pythonfmu / standalone {row['ratios']['pythonfmu/standalone']:.2f}x"
+    )
+    if "pythonfmu/previous" in row["ratios"]:
+        lines.append(
+            f"  pythonfmu / previous {row['ratios']['pythonfmu/previous']:.2f}x (previous "
+            f"{row['previous_pythonfmu_us_per_step']:.1f} us/step, another run)"
+        )
+    if row["floor_missing"]:
+        lines.append(
+            f"  the floor leaves out {', '.join(row['floor_missing'])} (no standalone model)"
+        )
+    else:
+        lines.append(
+            f"  floor vs standalone system: max |q| difference at the end "
+            f"{row['floor_vs_standalone_max_abs_q']:.1e} rad"
+        )
+    return lines
 
 
 def format_table(res: dict[str, Any]) -> str:
     m = res["machine"]
     lines = [f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}", ""]
+    for row in res.get("systems", []):
+        lines += [*format_systems(row), ""]
+    lines.append(f"the figures below: {res.get('fmu_kind', 'pythonfmu')} FMUs")
     lines.append(f"{'case':<28}{'mode':<9}{'stop s':>7}{'wall s':>9}{'RTF':>8}{'us/step':>9}")
-    for r in res["rtf"]:
+    for r in res.get("rtf", []):
         lines.append(
             f"{r['experiment'] + '/' + r['run']:<28}{r['mode']:<9}{r['stop_time']:>7g}"
             f"{r['wall_s']:>9.3f}{r['rtf']:>8.1f}{r['us_per_step']:>9.1f}"
         )
-    for b in res["breakdown"]:
+    for b in res.get("breakdown", []):
         lines += [
             "",
             f"per-step breakdown, {b['experiment']}/{b['run']} (sampled), "
@@ -902,7 +993,7 @@ def format_table(res: dict[str, Any]) -> str:
             "  calls: " + ", ".join(f"{k} {v:.1f}" for k, v in b["calls_us_per_step"].items())
         )
     lines.append("")
-    for b in res["boundary"]:
+    for b in res.get("boundary", []):
         lines.append(
             f"FMU boundary {b['experiment']}/{b['run']}: FMU {b['fmu_wall_s']:.3f} s / "
             f"plain {b['plain_wall_s']:.3f} s = {b['ratio']:.2f}x "
@@ -937,7 +1028,7 @@ def format_table(res: dict[str, Any]) -> str:
                 f"{ff['getReal_us']:.2f}, setReal {ff['setReal_us']:.2f}, doStep "
                 f"{ff['doStep_us']:.2f} us per call = {ff['per_step_us']:.1f} us per 3-FMU step"
             )
-    for c in res["libcosim"]:
+    for c in res.get("libcosim", []):
         if "speedup" in c:
             lines.append(
                 f"libcosim {c['experiment']}/{c['run']} ({c['stop_time']:g} s): "
@@ -946,7 +1037,9 @@ def format_table(res: dict[str, Any]) -> str:
             )
         else:
             lines.append(f"libcosim: not measured ({c.get('error', '')[:300]})")
-    mm = res["memory"]
+    mm = res.get("memory")
+    if mm is None:
+        return "\n".join(lines)
     lines.append(
         f"memory: {mm['runs']} x {mm['stop_time']:g} s runs: RSS "
         f"{mm['rss_start_mb']:.1f} -> {mm['rss_end_mb']:.1f} MB "
@@ -955,13 +1048,27 @@ def format_table(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _sections(only: str | None) -> tuple[str, ...]:
+    if not only:
+        return SECTIONS
+    names = tuple(n.strip() for n in only.split(",") if n.strip())
+    bad = [n for n in names if n not in SECTIONS]
+    if bad or not names:
+        raise ConfigurationError(
+            f"--only takes a comma-separated list of {', '.join(SECTIONS)}; got {only!r}"
+        )
+    return names
+
+
 def bench_cli(args: Any) -> int:
-    """``vargain bench [--json] [--repeats N] [--quick] [--fmus DIR] [--long S]``."""
+    """``vargain bench [--json] [--repeats N] [--quick] [--fmus DIR] [--long S]
+    [--fmu-kind K] [--baseline JSON]``."""
+    kind = getattr(args, "fmu_kind", "pythonfmu")
     if getattr(args, "long", None):
         from orchestrator.fmu_build import build_all
 
         build_all(Path(args.fmus))
-        res = bench_long_run(Path(args.fmus), stop=float(args.long))
+        res = bench_long_run(Path(args.fmus), stop=float(args.long), fmu_kind=kind)
         if args.json:
             print(json.dumps(res, indent=1))
         else:
@@ -976,7 +1083,23 @@ def bench_cli(args: Any) -> int:
     repeats = max(1, int(args.repeats))
     if args.quick:
         repeats = min(repeats, 2)
-    res = run_all(Path(args.fmus), repeats=repeats, quick=bool(args.quick))
+    baseline = None
+    if getattr(args, "baseline", None):
+        try:
+            baseline = json.loads(Path(args.baseline).read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigurationError(
+                f"--baseline must be a `vargain bench --json` output; cannot read "
+                f"{args.baseline}: {exc}"
+            ) from None
+    res = run_all(
+        Path(args.fmus),
+        repeats=repeats,
+        quick=bool(args.quick),
+        fmu_kind=kind,
+        baseline=baseline,
+        only=_sections(getattr(args, "only", None)),
+    )
     if args.json:
         print(json.dumps(res, indent=1))
     else:

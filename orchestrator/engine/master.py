@@ -761,6 +761,7 @@ class System:
         move = _MEMMOVE
         absolute, reduce_max = np.abs, np.maximum.reduce
         limit = self.spec.divergence_limit
+        limit_sq, dot = limit * limit, np.dot
         error: str | None = None
         k = 0
         t = start_time
@@ -779,8 +780,12 @@ class System:
                     if st > 1:
                         raise _FmuCallError(op[3], op[4], t, st)
                 op = None
-                # max |x| <= limit for every signal; a NaN makes the max NaN, so fails too
-                if not reduce_max(absolute(out, out=magnitude)) <= limit:
+                # max |x| <= limit for every signal.  sum x^2 <= limit^2 implies it
+                # (one dot product, half the cost of abs + max); where the sum is
+                # larger, or NaN, the exact check decides (a NaN fails both).
+                if not dot(out, out) <= limit_sq and not (
+                    reduce_max(absolute(out, out=magnitude)) <= limit
+                ):
                     raise _SignalError(self._bad_signal(out, limit), t)
                 if recording:
                     values[j] = out

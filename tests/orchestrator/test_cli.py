@@ -188,3 +188,24 @@ def test_bad_experiment_inputs_on_the_cli(tmp_path, fmu_dir, mutate, code, messa
     assert proc.returncode == code, proc.stderr
     assert message in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("cmd", ["run", "export-ssp", "sweep", "tune", "bench"])
+def test_every_command_that_loads_fmus_takes_fmu_kind(cmd):
+    from orchestrator.cli import build_parser
+
+    first = {"run": ["x"], "export-ssp": ["x", "--out", "x.ssp"], "sweep": ["x"], "tune": ["x"]}
+    argv = [cmd, *first.get(cmd, [])]
+    parser = build_parser()
+    assert parser.parse_args(argv).fmu_kind == "pythonfmu"
+    assert parser.parse_args([*argv, "--fmu-kind", "standalone"]).fmu_kind == "standalone"
+    proc = _run(*argv, "--fmu-kind", "compiled")
+    assert proc.returncode == 2
+    assert "invalid choice: 'compiled' (choose from" in proc.stderr
+
+
+def test_bench_only_refuses_an_unknown_section(tmp_path):
+    proc = _run("bench", "--only", "systems,speed", "--fmus", str(tmp_path / "fmus"), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "--only takes a comma-separated list of systems, rtf," in proc.stderr
+    assert "got 'systems,speed'" in proc.stderr and "Traceback" not in proc.stderr
