@@ -3,6 +3,7 @@ system checks, bad input, faults and determinism."""
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import zipfile
 from pathlib import Path
@@ -290,3 +291,26 @@ def test_record_every_decimates_the_traces_not_the_simulation(integrator_fmu, fm
     rows = list(range(0, 201, 7)) + [200]  # every 7th point and the last one
     np.testing.assert_array_equal(every.time, full.time[rows])
     np.testing.assert_array_equal(every.values, full.values[rows])
+
+
+@pytest.mark.fmu
+def test_divergence_limit_is_max_abs_not_the_sum_of_squares(fmu_dir):
+    """The loop's quick check (sum of squares <= limit^2) only ever passes rows that the
+    exact one (max |x| <= limit) passes: a run whose every signal stays below the limit
+    while the sum of squares exceeds limit^2 completes, and the first row above it stops."""
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.runs import system_spec
+
+    spec = system_spec(load_experiment("sofpd-vs-pd"), "sofpd", fmu_dir)
+    with System(spec) as system:
+        free = system.run(0.5)
+    peak = float(np.max(np.abs(free.values)))
+    assert np.max(np.sum(free.values**2, axis=1)) > (peak * (1 + 1e-9)) ** 2  # both paths run
+    for limit, completed in ((peak * (1 + 1e-9), True), (peak * (1 - 1e-9), False)):
+        with System(dataclasses.replace(spec, divergence_limit=limit)) as system:
+            res = system.run(0.5)
+        assert res.completed is completed, res.error
+        if not completed:
+            first = int(np.argmax(np.max(np.abs(free.values), axis=1) > limit))
+            assert len(res.time) == first + 1 and "diverged" in res.error
+            np.testing.assert_array_equal(res.values, free.values[: first + 1])
