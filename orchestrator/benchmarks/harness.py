@@ -606,6 +606,12 @@ def bench_systems(
     ratios["pythonfmu/standalone"] = (
         rows["pythonfmu"]["us_per_step"] / rows["standalone"]["us_per_step"]
     )
+    # the median over repeats of each repeat's ratio (rows measured moments apart)
+    paired = {
+        f"{k}/floor": statistics.median(a / f for a, f in zip(us[k], us["floor"], strict=False))
+        for k in SYSTEM_ROWS[1:]
+        if us[k] and len(us[k]) == len(us["floor"])
+    }
     previous = _previous_pythonfmu_us(baseline, exp_name, run) if baseline else None
     if previous:
         ratios["pythonfmu/previous"] = rows["pythonfmu"]["us_per_step"] / previous
@@ -617,6 +623,7 @@ def bench_systems(
         "repeats": repeats,
         "rows": rows,
         "ratios": ratios,
+        "paired_ratios": paired,
         "goal_standalone_over_floor": 3.0,
         "floor_components": list(floor.components),
         "floor_missing": list(floor.missing),
@@ -952,6 +959,12 @@ def format_systems(row: dict[str, Any]) -> list[str]:
         f"  standalone / floor {row['ratios']['standalone/floor']:.2f}x (goal <= {goal:g}x: "
         f"{verdict}); pythonfmu / standalone {row['ratios']['pythonfmu/standalone']:.2f}x"
     )
+    paired = row.get("paired_ratios", {})
+    if paired:
+        lines.append(
+            "  median of the per-repeat ratios to the floor: "
+            + ", ".join(f"{k} {v:.2f}x" for k, v in paired.items())
+        )
     if "pythonfmu/previous" in row["ratios"]:
         lines.append(
             f"  pythonfmu / previous {row['ratios']['pythonfmu/previous']:.2f}x (previous "

@@ -87,6 +87,7 @@ def test_bench_json_systems_has_every_row_side_by_side(fmu_dir, tmp_path):
     for key in SYSTEM_ROWS[1:]:
         ratio = row["rows"][key]["us_per_step"] / row["rows"]["floor"]["us_per_step"]
         assert row["ratios"][f"{key}/floor"] == pytest.approx(ratio)
+        assert row["paired_ratios"][f"{key}/floor"] == pytest.approx(ratio)  # one repeat
     assert row["ratios"]["pythonfmu/previous"] == pytest.approx(
         row["rows"]["pythonfmu"]["us_per_step"] / 50.0
     )
