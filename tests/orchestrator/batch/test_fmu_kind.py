@@ -16,8 +16,9 @@ from orchestrator.batch.results import read_results
 
 pytestmark = pytest.mark.fmu
 
-#: Columns that legitimately differ between two executions of the same run.
-VOLATILE = {"wall_time_s", "cpu_time_s", "worker_pid"}
+#: Columns that legitimately differ between two executions of the same run
+#: (with every other ``*_time_s`` and ``*_pid`` column).
+VOLATILE = {"wall_time_s", "cpu_time_s", "task_time_s", "worker_pid"}
 
 
 def _sweep(spec: Path, out: Path, fmu_dir: Path, kind: str) -> list[dict]:
@@ -52,7 +53,8 @@ def test_sweep_fmu_kind_standalone_loads_the_standalone_fmus_and_gives_the_same_
     for a, b in zip(rows["pythonfmu"], rows["standalone"], strict=True):
         assert a["status"] == b["status"] == "ok"
         for key, value in a.items():
-            if key in VOLATILE or not isinstance(value, float) or math.isnan(value):
+            volatile = key in VOLATILE or key.endswith(("_time_s", "_pid"))
+            if volatile or not isinstance(value, float) or math.isnan(value):
                 continue
             assert abs(value - b[key]) <= 1e-12, (a["run_id"], key, value, b[key])
             compared += 1
