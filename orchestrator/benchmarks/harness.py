@@ -987,8 +987,10 @@ def format_table(res: dict[str, Any]) -> str:
     lines = [f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}", ""]
     for row in res.get("systems", []):
         lines += [*format_systems(row), ""]
-    lines.append(f"the figures below: {res.get('fmu_kind', 'pythonfmu')} FMUs")
-    lines.append(f"{'case':<28}{'mode':<9}{'stop s':>7}{'wall s':>9}{'RTF':>8}{'us/step':>9}")
+    if set(res) - {"machine", "fmu_kind", "systems"}:
+        lines.append(f"the figures below: {res.get('fmu_kind', 'pythonfmu')} FMUs")
+    if res.get("rtf"):
+        lines.append(f"{'case':<28}{'mode':<9}{'stop s':>7}{'wall s':>9}{'RTF':>8}{'us/step':>9}")
     for r in res.get("rtf", []):
         lines.append(
             f"{r['experiment'] + '/' + r['run']:<28}{r['mode']:<9}{r['stop_time']:>7g}"
