@@ -163,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="worker time per task the runs are batched to (default 2)",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true")
+    _fmu_kind_option(p)
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("tune", help="tune FMU parameters of one experiment run (Optuna on Dask)")
@@ -190,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="skip re-running the best point and the defaults for the figure",
     )
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    _fmu_kind_option(p)
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("export-ssp", help="write an experiment as an SSP 1.0 package")
@@ -211,6 +213,20 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="SECONDS",
         help="instead: one long run (e.g. 3600 = 1 h, 1.44 M steps) with RSS sampling",
+    )
+    _fmu_kind_option(p)
+    p.add_argument(
+        "--baseline",
+        default=None,
+        metavar="JSON",
+        help="a previous `vargain bench --json` output: pythonfmu / previous beside the floor",
+    )
+    p.add_argument(
+        "--only",
+        default=None,
+        metavar="SECTIONS",
+        help="comma-separated sections (systems, rtf, breakdown, boundary, fmpy_loop, "
+        "libcosim, bridge_floor, memory; default: all)",
     )
     p.set_defaults(func=_cmd_bench)
     return parser
