@@ -340,6 +340,13 @@ def _prepare_dir(
     spec: SweepSpec, out_dir: Path, n_runs: int, fmus: dict[str, Any] | None = None
 ) -> None:
     if resumes(out_dir, "sweep.json", spec.spec_hash, "results of a different sweep"):
+        kind = (fmus or {}).get("fmu_kind")
+        held = json.loads((out_dir / "sweep.json").read_text()).get("fmu_kind", "pythonfmu")
+        if kind is not None and kind != held:
+            raise ConfigurationError(
+                f"{out_dir} holds results of fmu_kind={held!r}; this sweep asks for "
+                f"fmu_kind={kind!r}: resume with --fmu-kind {held} or use another --out folder"
+            )
         migrate_rows(out_dir, spec.targets)  # a folder of the one-file layout
         return
     if (out_dir / "rows.jsonl").exists() or (out_dir / "results.parquet").exists():

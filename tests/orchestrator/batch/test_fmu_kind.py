@@ -59,3 +59,19 @@ def test_sweep_fmu_kind_standalone_loads_the_standalone_fmus_and_gives_the_same_
             assert abs(value - b[key]) <= 1e-12, (a["run_id"], key, value, b[key])
             compared += 1
     assert compared > 10
+
+
+def test_resuming_a_sweep_with_the_other_fmu_kind_is_refused(tmp_path: Path) -> None:
+    """A folder of pythonfmu rows never gets standalone rows appended (and back)."""
+    from types import SimpleNamespace
+
+    from orchestrator.batch.execution import _prepare_dir
+    from vargain.errors import ConfigurationError
+
+    spec = SimpleNamespace(
+        name="s", source="s.toml", spec_hash="h" * 64, targets=[], to_dict=lambda: {}
+    )
+    _prepare_dir(spec, tmp_path, 3, {"fmu_kind": "pythonfmu", "fmu_files": []})
+    _prepare_dir(spec, tmp_path, 3, {"fmu_kind": "pythonfmu", "fmu_files": []})  # resumes
+    with pytest.raises(ConfigurationError, match=r"fmu_kind='pythonfmu'.*--fmu-kind pythonfmu"):
+        _prepare_dir(spec, tmp_path, 3, {"fmu_kind": "standalone", "fmu_files": []})
