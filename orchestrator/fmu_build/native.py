@@ -25,6 +25,7 @@ Host-side build tooling only: nothing here runs inside an FMU.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 import subprocess
@@ -98,6 +99,8 @@ def compile_teardown_shim(out: Path) -> Path:
 
     if not sys.platform.startswith("linux"):
         raise ShimUnavailableError(f"the front library is built on Linux only; got {sys.platform}")
+    stock = stock_library()
+    digest = hashlib.sha256(stock.read_bytes()).hexdigest() if stock.is_file() else ""
     cmd = [
         compiler(),
         "-shared",
@@ -105,12 +108,13 @@ def compile_teardown_shim(out: Path) -> Path:
         "-O2",
         "-fvisibility=hidden",
         f"-I{fmi2_include_dir()}",
+        # the stock library's digest: the name of its one per-process copy
+        f'-DVARGAIN_STOCK_SHA256="{digest}"',
         "-o",
         str(out),
         str(SHIM_SOURCE),
         "-ldl",
         "-pthread",
-        "-Wl,-z,nodelete",
         "-Wl,--no-undefined",
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
