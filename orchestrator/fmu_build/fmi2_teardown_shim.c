@@ -27,7 +27,8 @@
  *     in, first out, so it resets the shared_ptr while it is alive and the two later
  *     steps find it empty.  This library itself can therefore be unloaded.
  *  3. messages as data.  pythonfmu passes each log message as the printf format with
- *     no arguments; every message reaches the host's logger as ("%s", message).  The
+ *     no arguments; every message reaches the host's logger as a format in which each
+ *     '%' is doubled, so that the host's printf reads no argument (to_host).  The
  *     front keeps pythonfmu's logging on and filters itself: fmi2Warning or worse
  *     always reaches the host, the rest only while the host asked for debug logging
  *     (and, if it named categories, only those).
@@ -398,7 +399,39 @@ static int wanted(const front_instance* inst, fmi2Status status, fmi2String cate
   return 0;
 }
 
-/* A message of the front itself: always as data, with the declared categories. */
+/* Hand `message` to the host's logger as data.  The FMI logger's message is a printf
+ * format; the host gets the message with every '%' doubled and no arguments, so no
+ * conversion of the host's printf reads an argument, a host that formats it (a C
+ * vfprintf logger, fmpy's default logger) prints the message exactly, and a host that
+ * cannot format (a ctypes logger without a varargs proxy) still reads the text.
+ * (Passing ("%s", message) would be as safe, but such a host would read only "%s".) */
+static void to_host(const fmi2CallbackFunctions* host, fmi2String name, fmi2Status status,
+                    fmi2String category, const char* message) {
+  if (!message) message = "";
+  size_t percents = 0, n = 0;
+  for (const char* p = message; *p; ++p, ++n) percents += *p == '%';
+  if (percents == 0) {
+    host->logger(host->componentEnvironment, name, status, category, message);
+    return;
+  }
+  char small[2048];
+  char* text = n + percents < sizeof small ? small : (char*)malloc(n + percents + 1);
+  if (!text) {
+    host->logger(host->componentEnvironment, name, status, category,
+                 "(a message with '%%' that could not be copied: out of memory)");
+    return;
+  }
+  char* q = text;
+  for (const char* p = message; *p; ++p) {
+    if (*p == '%') *q++ = '%';
+    *q++ = *p;
+  }
+  *q = '\0';
+  host->logger(host->componentEnvironment, name, status, category, text);
+  if (text != small) free(text);
+}
+
+/* A message of the front itself, with the declared categories. */
 static void front_log(const fmi2CallbackFunctions* host, const char* name, fmi2Status status,
                       const char* fmt, ...) {
   if (!host || !host->logger) return;
@@ -407,14 +440,15 @@ static void front_log(const fmi2CallbackFunctions* host, const char* name, fmi2S
   va_start(ap, fmt);
   vsnprintf(text, sizeof text, fmt, ap);
   va_end(ap);
-  host->logger(host->componentEnvironment, name ? name : "?", status,
-               status >= fmi2Error ? "logStatusError"
-               : status == fmi2Warning ? "logStatusWarning" : "logInfo",
-               "%s", text);
+  to_host(host, name ? name : "?", status,
+          status >= fmi2Error ? "logStatusError"
+          : status == fmi2Warning ? "logStatusWarning" : "logInfo",
+          text);
 }
 
 /* The stock library's logger: pythonfmu passes each message as the format string, with
- * no arguments.  It reaches the host as data, never as a format. */
+ * no arguments (the text of a Python exception, state bytes included).  It reaches the
+ * host as data (to_host), never as a format. */
 static void front_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
                          fmi2String category, fmi2String message, ...) {
   front_instance* inst = (front_instance*)env;
@@ -428,8 +462,7 @@ static void front_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Stat
     if (!inst->host_logging) return;
   }
   if (!wanted(inst, status, category)) return;
-  inst->host.logger(inst->host.componentEnvironment, name, status, category, "%s",
-                    message ? message : "");
+  to_host(&inst->host, name, status, category, message);
 }
 
 /* The instance of `c` if the call may be forwarded, else NULL (after logging why). */

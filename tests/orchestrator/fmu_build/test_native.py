@@ -61,7 +61,9 @@ def test_front_library_forwards_every_fmi2_function_of_the_stock_library(tmp_pat
     flags = subprocess.run(
         ["readelf", "-d", str(shim)], capture_output=True, text=True, check=True
     ).stdout
-    assert "NODELETE" in flags  # dlclose must never run the exit handler early
+    # the exit handler lives in the stock library, so the front library itself can be
+    # unloaded (a host that loads it from a new folder per run does not keep copies)
+    assert "NODELETE" not in flags
 
 
 @pytest.mark.fmu
