@@ -281,10 +281,13 @@ def build_fmu(
         # compiled cores, each beside its source (where vargain.native looks first)
         shipped_cores = native_cores(spec, cores)
         shipped: dict[str, str | None] = {}
+        digests: dict[str, str] = {}  # library (relative to resources/) -> its SHA-256
         for rel, lib in sorted(shipped_cores.items()):
             if isinstance(lib, Path):
-                shutil.copy2(lib, stage / Path(rel).parent / lib.name)
+                shipped_as = f"{Path(rel).parent.as_posix()}/{lib.name}"
+                shutil.copy2(lib, stage / shipped_as)
                 shipped[rel] = lib.name
+                digests[shipped_as] = runtime_native.file_sha256(stage / shipped_as)
             else:
                 shipped[rel] = None
                 warnings.warn(
@@ -304,6 +307,8 @@ def build_fmu(
                     "source_hash": source_hash(spec),
                     "linux64_binary": "vargain-front" if shim is not None else "pythonfmu-stock",
                     "native_cores": shipped,
+                    # vargain.native loads a shipped library only if its file has this digest
+                    "native_sha256": digests,
                 },
                 indent=2,
             )
@@ -360,12 +365,19 @@ def fmu_problem(path: Path, spec: FmuSpec) -> str | None:
     needed = ["modelDescription.xml", binary]
     if info.get("linux64_binary") == "vargain-front":
         needed.append(f"binaries/{native.PLATFORM}/{native.STOCK_LIBRARY}")
+    libraries = []
     for rel, lib in (info.get("native_cores") or {}).items():
         if lib is not None:
-            needed.append(f"resources/{Path(rel).parent.as_posix()}/{lib}")
+            libraries.append(f"{Path(rel).parent.as_posix()}/{lib}")
+    needed += [f"resources/{lib}" for lib in libraries]
     for name in needed:
         if name not in names:
             return f"lacks {name}"
+    digests = info.get("native_sha256") or {}
+    with zipfile.ZipFile(path) as zf:
+        for lib in libraries:
+            if hashlib.sha256(zf.read(f"resources/{lib}")).hexdigest() != digests.get(lib):
+                return f"resources/{lib} does not match its recorded SHA-256"
     if info.get("source_hash") != source_hash(spec):
         return "built from other sources"
     return None
@@ -415,8 +427,7 @@ def build_all(
                 if not (cache / runtime_native.library_name(source)).is_file():
                     slow = " (C++ with pinocchio: about 2 minutes)" if source.suffix == ".cpp" else ""
                     print(
-                        f"compiling core {source.name} into {cache}, once per source "
-                        f"version{slow}",
+                        f"compiling core {source.name} into {cache}, once per source version{slow}",
                         file=sys.stderr,
                         flush=True,
                     )

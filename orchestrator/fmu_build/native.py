@@ -344,11 +344,36 @@ def compile_core(
     return out
 
 
+def digest_path(library: Path) -> Path:
+    """The sidecar file holding the SHA-256 of ``library`` (``<library>.sha256``)."""
+    return library.with_name(library.name + runtime.DIGEST_SUFFIX)
+
+
+def write_digest(library: Path, sidecar: Path | None = None) -> str:
+    """Record the SHA-256 of ``library`` in its sidecar (atomically) and return it.
+
+    :func:`vargain.native.load_library` loads a library outside an FMU only if its
+    bytes still have this digest.
+    """
+    sidecar = digest_path(library) if sidecar is None else sidecar
+    digest = runtime.file_sha256(library)
+    part = sidecar.with_name(f".{sidecar.name}.{os.getpid()}.{os.urandom(4).hex()}.part")
+    try:
+        part.write_text(digest + "\n")
+        os.replace(part, sidecar)
+    finally:
+        part.unlink(missing_ok=True)
+    return digest
+
+
 def cached_core(source: Path, cache: Path | None = None, *, retry: bool = False) -> Path:
     """The library of ``source`` in ``cache`` (default :func:`vargain.native.cache_dir`).
 
     Compiled (:func:`compile_core`) only if no library of the current digest is
     there; written under a temporary name and renamed, so concurrent builds are safe.
+    The SHA-256 of the library's file is recorded beside it (:func:`write_digest`;
+    for a library found without one, on first use here), and the run-time loader
+    checks it before loading.
     A failed compilation leaves ``<library>.failed`` (the compiler's message) beside
     it, so that later builds of the same sources do not spend minutes failing again;
     ``retry=True`` (``vargain build --force``) compiles anyway.
@@ -363,6 +388,8 @@ def cached_core(source: Path, cache: Path | None = None, *, retry: bool = False)
     name = runtime.library_name(source)
     target = cache / name
     if target.is_file():
+        if not digest_path(target).is_file():  # compiled before digests were recorded
+            write_digest(target)
         return target
     failed = cache / f"{name}.failed"
     if failed.is_file() and not retry:
@@ -374,6 +401,7 @@ def cached_core(source: Path, cache: Path | None = None, *, retry: bool = False)
     part = cache / f".{name}.{os.getpid()}.{os.urandom(4).hex()}.part"
     try:
         compile_core(source, part)
+        write_digest(part, digest_path(target))  # the digest first: never a library without
         os.replace(part, target)
     except CoreCompileError as exc:
         failed.write_text(str(exc) + "\n")

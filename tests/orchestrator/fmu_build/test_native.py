@@ -9,7 +9,9 @@ processes that do not exit cleanly.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -234,15 +236,19 @@ def test_build_without_a_compiler_falls_back_to_the_stock_binary(
     messages = [str(w.message) for w in caught]
     assert any("stock Linux binary: no C compiler found" in m for m in messages)
     # the compiled cores are left out too: the FMU runs their Python path
-    assert any("shipping reference_fmu/native/table3_core.c without its compiled library" in m
-               for m in messages)
+    assert any(
+        "shipping reference_fmu/native/table3_core.c without its compiled library" in m
+        for m in messages
+    )
     with zipfile.ZipFile(path) as zf:
         names = set(zf.namelist())
         record = zf.read("resources/vargain_build.json").decode()
     assert "binaries/linux64/libpythonfmu-export.so" not in names
     assert '"linux64_binary": "pythonfmu-stock"' in record
-    assert not any(n.startswith("resources/reference_fmu/native/table3_core.") and
-                   n.endswith(".so") for n in names)
+    assert not any(
+        n.startswith("resources/reference_fmu/native/table3_core.") and n.endswith(".so")
+        for n in names
+    )
     assert json.loads(record)["native_cores"] == {"reference_fmu/native/table3_core.c": None}
     assert build.fmu_is_current(path, build.spec_by_name("reference_setpoint2"))
 
@@ -307,3 +313,80 @@ def test_a_plant_built_without_a_cxx_compiler_ships_no_core(tmp_path: Path, monk
     assert "resources/plant_fmu/native/plant_core.cpp" in names
     assert not any(n.endswith(".so") for n in names if n.startswith("resources/"))
     assert build.fmu_is_current(path, build.spec_by_name("plant_cicese2"))
+
+
+_SIMULATE = r"""
+import json, sys
+from fmpy import simulate_fmu
+res = simulate_fmu(sys.argv[1], stop_time=0.5, output_interval=0.0025)
+print(json.dumps([list(map(float, row)) for row in res]))
+"""
+
+
+def _damaged_copy(fmu: Path, where: Path, how: str) -> tuple[Path, str]:
+    """A copy of ``fmu`` whose shipped compiled library is truncated or has a bit flipped."""
+    record = json.loads(zipfile.ZipFile(fmu).read("resources/vargain_build.json"))
+    (member,) = (f"resources/{lib}" for lib in record["native_sha256"])
+    out = where / fmu.name
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == member:
+                data = bytearray(data)
+                if how == "truncate":
+                    data = data[: len(data) // 2]
+                else:
+                    data[len(data) // 2] ^= 0x10
+                data = bytes(data)
+            dst.writestr(info, data)
+    return out, member.rsplit("/", 1)[-1]
+
+
+@pytest.mark.fmu
+@pytest.mark.parametrize("how", ["truncate", "flip"])
+@pytest.mark.parametrize("name", ["reference_table3", "sofpd2"])
+def test_a_damaged_core_in_a_built_fmu_is_refused_and_the_python_path_runs(
+    fmu_dir: Path, tmp_path: Path, name: str, how: str
+) -> None:
+    """fmpy.simulate_fmu in a subprocess: exit 0, the outputs of the VARGAIN_NATIVE=0 run
+    of the intact FMU, one warning naming the library (before: SIGBUS/SIGSEGV/SIGILL)."""
+    damaged, library = _damaged_copy(fmu_dir / f"{name}.fmu", tmp_path, how)
+
+    def simulate(path: Path, **env: str) -> tuple[list, str]:
+        p = subprocess.run(
+            [sys.executable, "-c", _SIMULATE, str(path)],
+            capture_output=True,
+            text=True,
+            env={**os.environ, **env},
+            timeout=300,
+            check=False,
+        )
+        assert p.returncode == 0, p.stderr[-3000:]
+        return json.loads(p.stdout.splitlines()[-1]), p.stderr
+
+    rows, stderr = simulate(damaged)
+    python, _ = simulate(fmu_dir / f"{name}.fmu", VARGAIN_NATIVE="0")
+    assert len(rows) == 201 and rows == python
+    assert stderr.count("not loading the compiled core") == 1, stderr[-3000:]
+    assert library in stderr and "SHA-256" in stderr
+
+
+@pytest.mark.fmu
+def test_every_shipped_core_has_its_digest_recorded(fmu_dir: Path) -> None:
+    from vargain import native as runtime
+
+    for spec in build.fmu_specs():
+        path = fmu_dir / f"{spec.name}.fmu"
+        with zipfile.ZipFile(path) as zf:
+            record = json.loads(zf.read("resources/vargain_build.json"))
+            shipped = {
+                f"{Path(rel).parent.as_posix()}/{lib}"
+                for rel, lib in record["native_cores"].items()
+                if lib is not None
+            }
+            assert set(record["native_sha256"]) == shipped, spec.name
+            for lib, digest in record["native_sha256"].items():
+                data = zf.read(f"resources/{lib}")
+                assert hashlib.sha256(data).hexdigest() == digest
+                assert runtime.DIGEST_SUFFIX not in lib
+        assert build.fmu_problem(path, spec) is None
