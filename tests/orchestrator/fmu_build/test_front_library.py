@@ -50,7 +50,8 @@ def front_host(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 _PROBE = '''
 """A probe FMU for the front library tests: its step fails on request."""
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Status, Fmi2Variability, Real
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu.enums import Fmi2Status
 
 _KEEP = []
 
@@ -267,7 +268,8 @@ def test_calls_out_of_sequence_and_bad_arguments_are_errors_in_the_front(
         "fmi2SetReal is not allowed in state Terminated",
     ):
         assert text in p.stderr, text
-    assert p.stderr.count("fmi2SetFMUstate: FMUstate 0x") == 2  # garbage, then freed
+    assert p.stderr.count("fmi2SetFMUstate: FMUstate 0x") == 1  # the garbage pointer
+    assert p.stderr.count("fmi2SetFMUstate: FMUstate (nil)") == 2  # NULL; freed (set to NULL)
 
 
 # ---------------------------------------------------------------- status and lost instances
@@ -412,3 +414,40 @@ def test_simulate_fmu_in_a_loop_keeps_one_stock_copy_and_bounded_memory(
     r0, r1, s0, s1, f0, f1 = (int(words[i]) for i in (1, 2, 4, 5, 7, 8))
     assert s1 == s0 and f1 == f0 == 0, p.stdout  # the front library is unloaded after each run
     assert r1 - r0 <= RSS_PER_CALL_KIB * n, p.stdout
+
+
+_FATAL_THEN_CYCLES = r"""
+import gc, sys
+import fmu_helpers as fh
+fmu = sys.argv[1]
+s = fh.open_slave(fmu, "bad")
+fh.initialize(s)
+try:
+    s.getReal([99999])  # no such value reference
+except Exception as exc:  # noqa: BLE001
+    print("getReal:", exc)
+s.freeInstance()
+for k in range(30):
+    t = fh.open_slave(fmu, f"ok{k}", unzipdir=s.unzipdir)
+    fh.initialize(t)
+    for i in range(20):
+        t.doStep(i * 0.0025, 0.0025)
+    fh.free(t)
+    gc.collect()
+print("done")
+"""
+
+
+def test_instances_after_a_failed_call_and_its_free_run_in_a_sound_process(
+    fmu_dir: Path,
+) -> None:
+    """The issue's case through fmpy: getReal of an unknown value reference, free, then
+    30 ordinary cycles in the same process (before: 17 of 20 processes segfaulted in
+    Python's garbage collector).  Three fresh processes, each must exit 0."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    for _ in range(3):
+        p = subprocess.run(
+            [sys.executable, "-c", _FATAL_THEN_CYCLES, str(fmu_dir / "pd2.fmu")],
+            capture_output=True, text=True, env=env, timeout=300, check=False,
+        )  # fmt: skip
+        assert p.returncode == 0 and p.stdout.rstrip().endswith("done"), p.stderr[-3000:]
