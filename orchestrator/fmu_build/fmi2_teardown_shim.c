@@ -650,11 +650,12 @@ static const char* guid_problem(const char* folder, const char* guid, char* why,
   char* text = md ? (char*)realloc(md, n + 1) : NULL;
   if (!text) return free(md), NULL;
   text[n] = '\0';
-  const char* at = strstr(text, " guid=\"");
-  const char* end = at ? strchr(at + 7, '"') : NULL;
+  const char* at = text;
+  while ((at = strstr(at, "guid=\"")) && at > text && !strchr(" \t\r\n", at[-1])) at += 6;
+  const char* end = at ? strchr(at + 6, '"') : NULL;
   const char* result = NULL;
   if (end) {
-    at += 7;
+    at += 6;
     size_t len = (size_t)(end - at);
     if (strlen(guid) != len || strncmp(at, guid, len) != 0) {
       snprintf(why, size, "fmuGUID \"%.200s\" is not this FMU's \"%.*s\"", guid, (int)len, at);
