@@ -27,8 +27,8 @@
  *     in, first out, so it resets the shared_ptr while it is alive and the two later
  *     steps find it empty.  This library itself can therefore be unloaded.
  *  3. messages as data.  pythonfmu passes each log message as the printf format with
- *     no arguments; every message reaches the host's logger as a format in which each
- *     '%' is doubled, so that the host's printf reads no argument (to_host).  The
+ *     no arguments; every message reaches the host's logger as a format whose only
+ *     conversions are "%%", so that the host's printf reads no argument (to_host).  The
  *     front keeps pythonfmu's logging on and filters itself: fmi2Warning or worse
  *     always reaches the host, the rest only while the host asked for debug logging
  *     (and, if it named categories, only those).
@@ -399,31 +399,34 @@ static int wanted(const front_instance* inst, fmi2Status status, fmi2String cate
   return 0;
 }
 
-/* Hand `message` to the host's logger as data.  The FMI logger's message is a printf
- * format; the host gets the message with every '%' doubled and no arguments, so no
- * conversion of the host's printf reads an argument, a host that formats it (a C
- * vfprintf logger, fmpy's default logger) prints the message exactly, and a host that
- * cannot format (a ctypes logger without a varargs proxy) still reads the text.
- * (Passing ("%s", message) would be as safe, but such a host would read only "%s".) */
+/* Hand `message`, a printf format without arguments (pythonfmu's convention), to the
+ * host's logger as data.  It is rendered as printf would render it with no arguments,
+ * except that a conversion that would read an argument is kept as text: "%%" stays
+ * one '%' (the vargain adapter escapes its messages so), any other '%' is a literal
+ * '%' (pythonfmu's Fatal report repeats an exception's text, e.g. the bytes of a
+ * garbage state).  The host gets that text as a format in which each '%' is written
+ * "%%", with no arguments: its printf reads no argument, a host that formats (a C
+ * vfprintf logger, fmpy's default logger) prints the text exactly, and a host that
+ * cannot format varargs (a ctypes logger) still reads it, with "%%" for '%'.
+ * (("%s", text) would be as safe for C hosts, but such a host would read only "%s".) */
 static void to_host(const fmi2CallbackFunctions* host, fmi2String name, fmi2Status status,
                     fmi2String category, const char* message) {
   if (!message) message = "";
-  size_t percents = 0, n = 0;
-  for (const char* p = message; *p; ++p, ++n) percents += *p == '%';
-  if (percents == 0) {
-    host->logger(host->componentEnvironment, name, status, category, message);
-    return;
-  }
+  size_t n = 0;
+  for (const char* p = message; *p; ++p) n += *p == '%' ? 2 : 1;
   char small[2048];
-  char* text = n + percents < sizeof small ? small : (char*)malloc(n + percents + 1);
+  char* text = n < sizeof small ? small : (char*)malloc(n + 1);
   if (!text) {
     host->logger(host->componentEnvironment, name, status, category,
-                 "(a message with '%%' that could not be copied: out of memory)");
+                 "(a message that could not be copied: out of memory)");
     return;
   }
   char* q = text;
   for (const char* p = message; *p; ++p) {
-    if (*p == '%') *q++ = '%';
+    if (*p == '%') {
+      *q++ = '%';
+      if (p[1] == '%') ++p; /* "%%": one literal '%' */
+    }
     *q++ = *p;
   }
   *q = '\0';

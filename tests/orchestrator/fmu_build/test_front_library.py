@@ -68,7 +68,8 @@ class Probe(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         if self.mode == 1.0:  # on purpose: log the reason, keep the instance usable, raise
-            self.log("step refused on purpose: HOSTILE", Fmi2Status.error, "logStatusError")
+            # a printf format without arguments, as pythonfmu passes it on: "%%" is one '%'
+            self.log("step refused (100%% sure): HOSTILE", Fmi2Status.error, "logStatusError")
             _KEEP.append((self, type(self), self.log_queue))
             raise RuntimeError("deliberate")
         if self.mode == 2.0:  # a bare exception: pythonfmu releases the instance's objects
@@ -161,7 +162,7 @@ def test_a_message_with_printf_conversions_reaches_a_vfprintf_host_as_text(
          "inst", "setup", "enter", "exit", "sr:{mode}=2", "step:0:0.1", "free"],
     )  # fmt: skip
     _ok(p)
-    assert f"3 logStatusError: step refused on purpose: {HOSTILE}" in p.stderr
+    assert f"3 logStatusError: step refused (100% sure): {HOSTILE}\n" in p.stderr
     assert f"lost {HOSTILE}" in p.stderr  # pythonfmu's "Fatal py exception" text
 
 
