@@ -682,11 +682,16 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
   if (!functions || !functions->logger) return NULL; /* nowhere to say why */
   const char* name = instanceName ? instanceName : "?";
-#define VARGAIN_NO(...) \
-  do { front_log(functions, name, fmi2Error, "fmi2Instantiate: " __VA_ARGS__); return NULL; } while (0)
-  if (!p_fmi2Instantiate) VARGAIN_NO("%s", load_error[0] ? load_error : "fmi2Instantiate not found");
+#define VARGAIN_NO(...)                                                          \
+  do {                                                                           \
+    front_log(functions, name, fmi2Error, "fmi2Instantiate: " __VA_ARGS__);      \
+    return NULL;                                                                 \
+  } while (0)
+  if (!p_fmi2Instantiate)
+    VARGAIN_NO("%s", load_error[0] ? load_error : "fmi2Instantiate not found");
   if (!instanceName || !*instanceName) VARGAIN_NO("instanceName must be a non-empty string");
-  if (fmuType != fmi2CoSimulation) VARGAIN_NO("this FMU supports co-simulation only (fmuType = fmi2CoSimulation)");
+  if (fmuType != fmi2CoSimulation)
+    VARGAIN_NO("this FMU supports co-simulation only (fmuType = fmi2CoSimulation)");
   if (!guid) VARGAIN_NO("fmuGUID must not be NULL");
   if (!resources) VARGAIN_NO("fmuResourceLocation must not be NULL");
   char folder[4096], why[4600];
@@ -769,6 +774,50 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
   return finish(inst, "fmi2SetDebugLogging", p_fmi2SetDebugLogging(c, fmi2True, 0, NULL));
 }
 
+/* fmi2SetString: every value is UTF-8 text (pythonfmu would fail to decode it). */
+static fmi2Status check_strings(front_instance* inst, const fmi2ValueReference vr[], size_t n,
+                                const fmi2String value[]) {
+  for (size_t i = 0; i < n; ++i) {
+    if (!value[i])
+      return refuse(inst, "fmi2SetString: the value of value reference %u is NULL", vr[i]);
+    if (!valid_utf8((const unsigned char*)value[i]))
+      return refuse(inst, "fmi2SetString: the value of value reference %u is not valid UTF-8",
+                    vr[i]);
+  }
+  return fmi2OK;
+}
+
+/* fmi2GetFMUstate done with status s: register the new state; a non-NULL *FMUstate was a
+ * state to overwrite (FMI 2.0), so the old one is freed. */
+static void got_state(front_instance* inst, fmi2Component c, fmi2Status s, fmi2FMUstate old,
+                      fmi2FMUstate* FMUstate) {
+  if (s > fmi2Warning || !*FMUstate) {
+    *FMUstate = old;
+    return;
+  }
+  if (old == *FMUstate) return;
+  if (old) {
+    remove_state(old);
+    p_fmi2FreeFMUstate(c, &old);
+  }
+  add_state(inst, *FMUstate);
+}
+
+/* fmi2SerializeFMUstate: the state's size in *needed; a smaller buffer is refused (pythonfmu
+ * would read past the state's bytes for a larger `size`, so it gets *needed). */
+static fmi2Status serialized_size(front_instance* inst, fmi2Component c, fmi2FMUstate state,
+                                  size_t size, size_t* needed) {
+  fmi2Status s = finish(inst, "fmi2SerializeFMUstate",
+                        p_fmi2SerializedFMUstateSize(c, state, needed));
+  if (s > fmi2Warning) return s;
+  if (size < *needed)
+    return refuse(inst,
+                  "fmi2SerializeFMUstate: the buffer has %zu bytes; the state needs %zu "
+                  "(fmi2SerializedFMUstateSize)",
+                  size, *needed);
+  return fmi2OK;
+}
+
 /* One forwarding function: `checks` may refuse (return) before the call, `after` sees the
  * host's status in `s`. */
 #define VARGAIN_FORWARD(name, mask, params, args, checks, after)    \
@@ -786,6 +835,11 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n,
     return refuse(inst, "%s: %s is NULL with nvr = %zu", __func__, #p, (size_t)(n));
 #define POINTER(p) \
   if (!(p)) return refuse(inst, "%s: %s must not be NULL", __func__, #p);
+#define NONZERO(n) \
+  if ((n) == 0) return refuse(inst, "%s: %s is 0", __func__, #n);
+#define STRINGS(vr, n, value) \
+  if (check_strings(inst, vr, n, value) != fmi2OK) return fmi2Error;
+#define KNOWN_STATE(state) REFUSE_STATE(inst, __func__, state)
 #define MOVE_TO(st) \
   if (s <= fmi2Warning) inst->state = (st);
 
@@ -819,7 +873,8 @@ VARGAIN_FORWARD(fmi2GetString, GETTERS,
                 (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String value[]),
                 (c, vr, n, value), ARRAY(vr, n) ARRAY(value, n), NONE)
 VARGAIN_FORWARD(fmi2SetReal, SETTERS,
-                (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real value[]),
+                (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                 const fmi2Real value[]),
                 (c, vr, n, value), ARRAY(vr, n) ARRAY(value, n), NONE)
 VARGAIN_FORWARD(fmi2SetInteger, SETTERS,
                 (fmi2Component c, const fmi2ValueReference vr[], size_t n,
@@ -829,50 +884,37 @@ VARGAIN_FORWARD(fmi2SetBoolean, SETTERS,
                 (fmi2Component c, const fmi2ValueReference vr[], size_t n,
                  const fmi2Boolean value[]),
                 (c, vr, n, value), ARRAY(vr, n) ARRAY(value, n), NONE)
-VARGAIN_FORWARD(
-    fmi2SetString, SETTERS,
-    (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String value[]),
-    (c, vr, n, value), ARRAY(vr, n) ARRAY(value, n) for (size_t i = 0; i < n; ++i) {
-      if (!value[i]) return refuse(inst, "fmi2SetString: the value of value reference %u is NULL", vr[i]);
-      if (!valid_utf8((const unsigned char*)value[i]))
-        return refuse(inst, "fmi2SetString: the value of value reference %u is not valid UTF-8", vr[i]);
-    },
-    NONE)
-VARGAIN_FORWARD(
-    fmi2GetFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate* FMUstate), (c, FMUstate),
-    POINTER(FMUstate) fmi2FMUstate old = *FMUstate;
-    if (old) REFUSE_STATE(inst, "fmi2GetFMUstate", old),
-    if (s <= fmi2Warning && *FMUstate) {
-      if (old && old != *FMUstate) {
-        remove_state(old);
-        p_fmi2FreeFMUstate(c, &old); /* FMI: a non-NULL *FMUstate is overwritten */
-      }
-      if (old != *FMUstate) add_state(inst, *FMUstate);
-    } else {
-      *FMUstate = old;
-    })
-VARGAIN_FORWARD(fmi2SetFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate FMUstate), (c, FMUstate),
-                REFUSE_STATE(inst, "fmi2SetFMUstate", FMUstate), NONE)
-VARGAIN_FORWARD(fmi2FreeFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate* FMUstate), (c, FMUstate),
-                POINTER(FMUstate) if (!*FMUstate) return fmi2OK; /* FMI: freeing NULL does nothing */
-                REFUSE_STATE(inst, "fmi2FreeFMUstate", *FMUstate) remove_state(*FMUstate),
+VARGAIN_FORWARD(fmi2SetString, SETTERS,
+                (fmi2Component c, const fmi2ValueReference vr[], size_t n,
+                 const fmi2String value[]),
+                (c, vr, n, value), ARRAY(vr, n) ARRAY(value, n) STRINGS(vr, n, value), NONE)
+VARGAIN_FORWARD(fmi2GetFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate* FMUstate),
+                (c, FMUstate), POINTER(FMUstate) fmi2FMUstate old = *FMUstate;
+                if (old) KNOWN_STATE(old), got_state(inst, c, s, old, FMUstate))
+VARGAIN_FORWARD(fmi2SetFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate FMUstate),
+                (c, FMUstate), KNOWN_STATE(FMUstate), NONE)
+VARGAIN_FORWARD(fmi2FreeFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate* FMUstate),
+                (c, FMUstate),
+                POINTER(FMUstate) if (!*FMUstate) return fmi2OK; /* FMI: freeing NULL: nothing */
+                KNOWN_STATE(*FMUstate) remove_state(*FMUstate),
                 if (s <= fmi2Warning) *FMUstate = NULL)
 VARGAIN_FORWARD(fmi2SerializedFMUstateSize, ST_ANY,
                 (fmi2Component c, fmi2FMUstate FMUstate, size_t* size), (c, FMUstate, size),
-                POINTER(size) REFUSE_STATE(inst, "fmi2SerializedFMUstateSize", FMUstate), NONE)
-VARGAIN_FORWARD(
-    fmi2SerializeFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size),
-    (c, FMUstate, serializedState, needed), POINTER(serializedState) REFUSE_STATE(inst, "fmi2SerializeFMUstate", FMUstate) size_t needed = 0;
-    fmi2Status sized = finish(inst, "fmi2SerializeFMUstate", p_fmi2SerializedFMUstateSize(c, FMUstate, &needed));
-    if (sized > fmi2Warning) return sized;
-    if (size < needed)
-      return refuse(inst, "fmi2SerializeFMUstate: the buffer has %zu bytes; the state needs %zu (fmi2SerializedFMUstateSize)", size, needed),
-    NONE)
-VARGAIN_FORWARD(
-    fmi2DeSerializeFMUstate, ST_ANY,
-    (fmi2Component c, const fmi2Byte serializedState[], size_t size, fmi2FMUstate* FMUstate), (c, serializedState, size, FMUstate),
-    POINTER(serializedState) POINTER(FMUstate) if (size == 0) return refuse(inst, "fmi2DeSerializeFMUstate: size is 0");
-    *FMUstate = NULL, if (s <= fmi2Warning && *FMUstate) add_state(inst, *FMUstate); else *FMUstate = NULL)
+                POINTER(size) KNOWN_STATE(FMUstate), NONE)
+VARGAIN_FORWARD(fmi2SerializeFMUstate, ST_ANY,
+                (fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
+                 size_t size),
+                (c, FMUstate, serializedState, needed),
+                POINTER(serializedState) KNOWN_STATE(FMUstate) size_t needed = 0;
+                fmi2Status sized = serialized_size(inst, c, FMUstate, size, &needed);
+                if (sized != fmi2OK) return sized, NONE)
+VARGAIN_FORWARD(fmi2DeSerializeFMUstate, ST_ANY,
+                (fmi2Component c, const fmi2Byte serializedState[], size_t size,
+                 fmi2FMUstate* FMUstate),
+                (c, serializedState, size, FMUstate),
+                POINTER(serializedState) POINTER(FMUstate) NONZERO(size) *FMUstate = NULL,
+                if (s <= fmi2Warning && *FMUstate) add_state(inst, *FMUstate);
+                else *FMUstate = NULL)
 VARGAIN_FORWARD(fmi2GetDirectionalDerivative, GETTERS,
                 (fmi2Component c, const fmi2ValueReference u[], size_t nu,
                  const fmi2ValueReference z[], size_t nz, const fmi2Real dz[], fmi2Real du[]),
@@ -887,11 +929,11 @@ VARGAIN_FORWARD(fmi2GetRealOutputDerivatives, ST_STEP_COMPLETE | ST_TERMINATED,
                 (c, vr, n, order, value), NONE, NONE)
 VARGAIN_FORWARD(fmi2CancelStep, ST_STEP_COMPLETE, (fmi2Component c), (c), NONE, NONE)
 VARGAIN_FORWARD(fmi2GetStatus, ST_STEP_COMPLETE | ST_TERMINATED,
-                (fmi2Component c, const fmi2StatusKind k, fmi2Status* value), (c, k, value), POINTER(value),
-                NONE)
+                (fmi2Component c, const fmi2StatusKind k, fmi2Status* value), (c, k, value),
+                POINTER(value), NONE)
 VARGAIN_FORWARD(fmi2GetRealStatus, ST_STEP_COMPLETE | ST_TERMINATED,
-                (fmi2Component c, const fmi2StatusKind k, fmi2Real* value), (c, k, value), POINTER(value),
-                NONE)
+                (fmi2Component c, const fmi2StatusKind k, fmi2Real* value), (c, k, value),
+                POINTER(value), NONE)
 VARGAIN_FORWARD(fmi2GetIntegerStatus, ST_STEP_COMPLETE | ST_TERMINATED,
                 (fmi2Component c, const fmi2StatusKind k, fmi2Integer* value), (c, k, value),
                 POINTER(value), NONE)
