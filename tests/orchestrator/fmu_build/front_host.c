@@ -8,7 +8,8 @@
  * setup | enter | exit | step:T:H | term | reset | free | gr:VR | sr:VR=V |
  * gr:null | ss:VR=HEX (raw bytes) | ss:VR=null | gst | sst | fst | sst:garbage |
  * sst:null | gst:null | ser (prints the size) | ser:null | ser:small |
- * des:HEX | des:null | des:0 | garbage:gr | freed:gr | loop:N:CALL... (the rest N times).
+ * des:HEX | des:null | des:0 | garbage:gr | freed:gr | rss (prints VmRSS in kB) |
+ * loop:N:CALL... (the rest N times).
  *
  * The logger is the usual vfprintf one (the message is the format): a message that
  * reaches it as a format with '%' directives in it makes it read garbage varargs.
@@ -150,6 +151,13 @@ static void call(const char* a, const char* guid, const char* uri, const char* n
     vr = 0;
     memset(junk, 0x5a, sizeof junk);
     s = F(fmi2GetReal)((fmi2Component)junk, &vr, 1, &v);
+  } else if (!strcmp(a, "rss")) {
+    char line[256];
+    FILE* f = fopen("/proc/self/status", "r");
+    while (f && fgets(line, sizeof line, f))
+      if (!strncmp(line, "VmRSS:", 6)) printf("rss %ld\n", atol(line + 6));
+    if (f) fclose(f);
+    s = 0;
   } else if (!strcmp(a, "freed:gr")) {
     fmi2Real v;
     vr = 0;
