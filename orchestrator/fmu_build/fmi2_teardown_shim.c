@@ -79,7 +79,7 @@
 
 static void* stock = NULL;
 static char load_error[8192] = "";
-/* Which stock copy was loaded (for tests and messages): the cache path or the FMU's. */
+/* Which stock copy was loaded (for messages): the cache path or the FMU's own. */
 static char stock_path[4200] = "";
 
 #define VARGAIN_FMI2_FUNCTIONS(X)                                                     \
@@ -281,6 +281,14 @@ static void* open_stock(const char* own) {
     }
   }
   snprintf(stock_path, sizeof stock_path, "%s", own);
+  char hex[65];
+  if (strlen(digest) == 64 && !(file_sha256(own, hex) && strcmp(hex, digest) == 0)) {
+    snprintf(load_error, sizeof load_error,
+             "the pythonfmu library %s is damaged: its SHA-256 is %s, the FMU was built with "
+             "%s; extract the FMU again",
+             own, file_sha256(own, hex) ? hex : "(unreadable)", digest);
+    return NULL;
+  }
   return dlopen(own, flags);
 }
 
@@ -308,7 +316,7 @@ __attribute__((constructor)) static void load_stock_library(void) {
     if (h) first = 0, dlclose(h);
   }
   stock = open_stock(path);
-  if (!stock) {
+  if (!stock && !load_error[0]) {
     const char* why = dlerror();
     snprintf(load_error, sizeof load_error,
              "cannot load the pythonfmu library %s: %s%s", stock_path, why ? why : "?",
@@ -316,8 +324,8 @@ __attribute__((constructor)) static void load_stock_library(void) {
                  ? " (a C host must load libpython first, e.g. "
                    "LD_PRELOAD=/path/to/libpython3.X.so; see the FMU's documentation)"
                  : "");
-    return;
   }
+  if (!stock) return;
 #define VARGAIN_RESOLVE(name) p_##name = (name##TYPE*)dlsym(stock, #name);
   VARGAIN_FMI2_FUNCTIONS(VARGAIN_RESOLVE)
   /* After the stock library's static initializers, so it runs before its static
@@ -944,7 +952,3 @@ VARGAIN_FORWARD(fmi2GetStringStatus, ST_STEP_COMPLETE | ST_TERMINATED,
                 (fmi2Component c, const fmi2StatusKind k, fmi2String* value), (c, k, value),
                 POINTER(value), NONE)
 
-/* Which copy of the stock library this library forwards to (tests, diagnostics). */
-__attribute__((visibility("default"))) const char* vargain_front_stock_path(void) {
-  return stock_path;
-}

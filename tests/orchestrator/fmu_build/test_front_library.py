@@ -452,3 +452,20 @@ def test_instances_after_a_failed_call_and_its_free_run_in_a_sound_process(
             capture_output=True, text=True, env=env, timeout=300, check=False,
         )  # fmt: skip
         assert p.returncode == 0 and p.stdout.rstrip().endswith("done"), p.stderr[-3000:]
+
+
+def test_a_damaged_stock_library_is_refused_with_a_message(
+    front_host: Path, probe_fmu: Path, tmp_path: Path
+) -> None:
+    """No usable cache copy and a truncated libpythonfmu-export.so in the extracted FMU:
+    fmi2Instantiate says so and returns NULL (loading it would crash the host)."""
+    where = tmp_path / "x"
+    with zipfile.ZipFile(probe_fmu) as zf:
+        zf.extractall(where)
+    stock = where / "binaries" / "linux64" / native.STOCK_LIBRARY
+    stock.write_bytes(stock.read_bytes()[:50_000])
+    env = {**fmu_helpers.c_host_env(), "VARGAIN_PYTHONFMU_CACHE": "/proc/no-such-cache"}
+    p = _run(front_host, probe_fmu, where, ["inst"], env=env)
+    _ok(p)
+    assert _results(p) == ["inst -> NULL"]
+    assert f"the pythonfmu library {stock} is damaged: its SHA-256 is" in p.stderr
