@@ -469,3 +469,40 @@ def test_a_damaged_stock_library_is_refused_with_a_message(
     _ok(p)
     assert _results(p) == ["inst -> NULL"]
     assert f"the pythonfmu library {stock} is damaged: its SHA-256 is" in p.stderr
+
+
+_FOREIGN_STATE = r"""
+import sys
+import fmu_helpers as fh
+from fmpy.fmi1 import FMICallException
+a = fh.open_slave(sys.argv[1], "a")
+b = fh.open_slave(sys.argv[2], "b")
+for s in (a, b):
+    fh.initialize(s)
+state = a.getFMUstate()
+try:
+    b.setFMUstate(state)
+except FMICallException as exc:
+    print("status", exc.status)
+print("messages", fh.messages(b))
+b.doStep(0.0, 0.0025)  # b goes on
+a.setFMUstate(state)  # a's own state: accepted
+a.freeFMUstate(state)
+for s in (a, b):
+    fh.free(s)
+print("done")
+"""
+
+
+def test_an_fmu_state_of_another_fmu_is_refused_by_the_front(fmu_dir: Path) -> None:
+    """fmpy, in a subprocess: pd2's state restored into sofpd2 (before: pythonfmu's
+    fmi2Fatal, then a crash)."""
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+    p = subprocess.run(
+        [sys.executable, "-c", _FOREIGN_STATE, str(fmu_dir / "pd2.fmu"),
+         str(fmu_dir / "sofpd2.fmu")],
+        capture_output=True, text=True, env=env, timeout=300, check=False,
+    )  # fmt: skip
+    assert p.returncode == 0 and p.stdout.rstrip().endswith("done"), p.stderr[-3000:]
+    assert "status 3" in p.stdout
+    assert "fmi2SetFMUstate: FMUstate 0x" in p.stdout and "is not a state of this FMU" in p.stdout
