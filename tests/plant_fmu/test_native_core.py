@@ -197,6 +197,8 @@ def test_a_library_of_other_sources_is_never_loaded(tmp_path: Path, monkeypatch)
     src.write_text("int f(void) { return 1; }\n")
     old = runtime.library_name(src)
     (src.parent / old).write_bytes(b"not a library")
+    # with its digest recorded (a sidecar), as the build tooling writes it
+    (src.parent / f"{old}{runtime.DIGEST_SUFFIX}").write_text(runtime.file_sha256(src.parent / old))
     assert runtime.find_library(src) == src.parent / old
     assert runtime.load_library(src) is None  # present but not loadable: None, no error
     src.write_text("int f(void) { return 2; }\n")
