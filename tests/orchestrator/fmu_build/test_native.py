@@ -323,10 +323,14 @@ print(json.dumps([list(map(float, row)) for row in res]))
 """
 
 
-def _damaged_copy(fmu: Path, where: Path, how: str) -> tuple[Path, str]:
-    """A copy of ``fmu`` whose shipped compiled library is truncated or has a bit flipped."""
+def _damaged_copy(fmu: Path, where: Path, core: str, how: str) -> tuple[Path, str]:
+    """A copy of ``fmu`` whose shipped library of ``core`` is truncated or has a bit flipped."""
     record = json.loads(zipfile.ZipFile(fmu).read("resources/vargain_build.json"))
-    (member,) = (f"resources/{lib}" for lib in record["native_sha256"])
+    (member,) = (
+        f"resources/{lib}"
+        for lib in record["native_sha256"]
+        if f"/{core}." in f"/{lib.rsplit('/', 1)[-1]}"
+    )
     out = where / fmu.name
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
@@ -344,13 +348,15 @@ def _damaged_copy(fmu: Path, where: Path, how: str) -> tuple[Path, str]:
 
 @pytest.mark.fmu
 @pytest.mark.parametrize("how", ["truncate", "flip"])
-@pytest.mark.parametrize("name", ["reference_table3", "sofpd2"])
+@pytest.mark.parametrize(
+    ("name", "core"), [("reference_table3", "table3_core"), ("sofpd2", "sofpd_core")]
+)
 def test_a_damaged_core_in_a_built_fmu_is_refused_and_the_python_path_runs(
-    fmu_dir: Path, tmp_path: Path, name: str, how: str
+    fmu_dir: Path, tmp_path: Path, name: str, core: str, how: str
 ) -> None:
     """fmpy.simulate_fmu in a subprocess: exit 0, the outputs of the VARGAIN_NATIVE=0 run
     of the intact FMU, one warning naming the library (before: SIGBUS/SIGSEGV/SIGILL)."""
-    damaged, library = _damaged_copy(fmu_dir / f"{name}.fmu", tmp_path, how)
+    damaged, library = _damaged_copy(fmu_dir / f"{name}.fmu", tmp_path, core, how)
 
     def simulate(path: Path, **env: str) -> tuple[list, str]:
         p = subprocess.run(
