@@ -50,6 +50,7 @@ __all__ = [
     "library_name",
     "load_library",
     "source_digest",
+    "take_refusals",
 ]
 
 #: Environment variable that disables the native accelerators when set to ``0``.
@@ -208,15 +209,30 @@ _checked: dict[Path, tuple[tuple[int, int, int, int], str]] = {}
 _refused: set[Path] = set()
 
 
+#: Refusal messages not yet taken by :func:`take_refusals`.
+_pending: list[str] = []
+
+
+def take_refusals() -> list[str]:
+    """The messages of the libraries refused since the last call (for an FMU's logger).
+
+    Each refusal is also a ``RuntimeWarning``; an FMU adapter logs these messages
+    as ``fmi2Warning`` so that the host's logger sees them.
+    """
+    taken = list(_pending)
+    _pending.clear()
+    return taken
+
+
 def _refuse(path: Path, why: str) -> None:
     if path not in _refused:
         _refused.add(path)
-        warnings.warn(
+        message = (
             f"not loading the compiled core {path}: {why}; the Python path runs (same "
-            "results, slower). Rebuild it with `vargain build --force`.",
-            RuntimeWarning,
-            stacklevel=3,
+            "results, slower). Rebuild it with `vargain build --force`."
         )
+        _pending.append(message)
+        warnings.warn(message, RuntimeWarning, stacklevel=3)
 
 
 def verified(path: Path, digest: str | None) -> bool:

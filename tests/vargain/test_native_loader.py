@@ -83,9 +83,11 @@ def test_a_damaged_cached_library_is_refused_once_with_a_warning(
     src = _source(tmp_path)
     lib_path = _compiled(src)
     _damage(lib_path, how)
+    runtime.take_refusals()  # earlier tests' refusals
     lib, caught = _load_warnings(src)
     assert lib is None
     assert len(caught) == 1 and str(lib_path) in caught[0] and "SHA-256" in caught[0], caught
+    assert runtime.take_refusals() == caught and runtime.take_refusals() == []
     lib, caught = _load_warnings(src)  # asked again: still refused, no second warning
     assert lib is None and caught == []
 
