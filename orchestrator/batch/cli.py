@@ -33,6 +33,7 @@ def sweep_cli(args: Any) -> int:
         dashboard=getattr(args, "dashboard", None),
         batch_seconds=getattr(args, "batch_seconds", None),
         return_table=False,
+        fmu_kind=getattr(args, "fmu_kind", "pythonfmu"),
     )
     summary = write_report(spec, None, out)
     statuses = read_columns(out, ["status"])["status"]

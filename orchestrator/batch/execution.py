@@ -336,8 +336,17 @@ def write_meta(meta_path: Path, meta: dict[str, Any]) -> None:
     tmp.replace(meta_path)
 
 
-def _prepare_dir(spec: SweepSpec, out_dir: Path, n_runs: int) -> None:
+def _prepare_dir(
+    spec: SweepSpec, out_dir: Path, n_runs: int, fmus: dict[str, Any] | None = None
+) -> None:
     if resumes(out_dir, "sweep.json", spec.spec_hash, "results of a different sweep"):
+        kind = (fmus or {}).get("fmu_kind")
+        held = json.loads((out_dir / "sweep.json").read_text()).get("fmu_kind", "pythonfmu")
+        if kind is not None and kind != held:
+            raise ConfigurationError(
+                f"{out_dir} holds results of fmu_kind={held!r}; this sweep asks for "
+                f"fmu_kind={kind!r}: resume with --fmu-kind {held} or use another --out folder"
+            )
         migrate_rows(out_dir, spec.targets)  # a folder of the one-file layout
         return
     if (out_dir / "rows.jsonl").exists() or (out_dir / "results.parquet").exists():
@@ -352,6 +361,7 @@ def _prepare_dir(spec: SweepSpec, out_dir: Path, n_runs: int) -> None:
             "spec_hash": spec.spec_hash,
             "n_runs": n_runs,
             "spec": spec.to_dict(),
+            **(fmus or {}),
         },
     )
 
@@ -610,7 +620,7 @@ def run_sweep(
     if own and scheduler is not None:
         client, cluster = connect(scheduler, n_workers)
     try:
-        _prepare_dir(spec, out_dir, len(table))
+        _prepare_dir(spec, out_dir, len(table), {"fmu_kind": fmu_kind, "fmu_files": fmu_files})
         writer = PartWriter(out_dir, spec.targets)
         done = done_mask(out_dir, table, retry_failed=retry_failed)
         n_todo = len(done) - sum(done)

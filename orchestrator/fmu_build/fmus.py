@@ -474,10 +474,13 @@ def build_fmu(
         # compiled cores, each beside its source (where vargain.native looks first)
         shipped_cores = native_cores(spec, cores)
         shipped: dict[str, str | None] = {}
+        digests: dict[str, str] = {}  # library (relative to resources/) -> its SHA-256
         for rel, lib in sorted(shipped_cores.items()):
             if isinstance(lib, Path):
-                shutil.copy2(lib, vendored / Path(rel).parent / lib.name)
+                shipped_as = f"{package_dir}/{Path(rel).parent.as_posix()}/{lib.name}"
+                shutil.copy2(lib, resources / shipped_as)
                 shipped[rel] = lib.name
+                digests[shipped_as] = runtime_native.file_sha256(resources / shipped_as)
             else:
                 shipped[rel] = None
                 warnings.warn(
@@ -497,6 +500,8 @@ def build_fmu(
                     "entry_module": entry,
                     "linux64_binary": "vargain-front" if shim is not None else "pythonfmu-stock",
                     "native_cores": shipped,
+                    # vargain.native loads a shipped library only if its file has this digest
+                    "native_sha256": digests,
                 },
                 indent=2,
             )
@@ -558,12 +563,20 @@ def fmu_problem(path: Path, spec: FmuSpec) -> str | None:
     package = info.get("package")
     if not isinstance(package, str) or f"resources/{package}/__init__.py" not in names:
         return "has no vendored package (an FMU of another vargain layout)"
-    for rel, lib in (info.get("native_cores") or {}).items():
-        if lib is not None:
-            needed.append(f"resources/{package}/{Path(rel).parent.as_posix()}/{lib}")
+    libraries = [
+        f"{package}/{Path(rel).parent.as_posix()}/{lib}"
+        for rel, lib in (info.get("native_cores") or {}).items()
+        if lib is not None
+    ]
+    needed += [f"resources/{lib}" for lib in libraries]
     for name in needed:
         if name not in names:
             return f"lacks {name}"
+    digests = info.get("native_sha256") or {}
+    with zipfile.ZipFile(path) as zf:
+        for lib in libraries:
+            if hashlib.sha256(zf.read(f"resources/{lib}")).hexdigest() != digests.get(lib):
+                return f"resources/{lib} does not match its recorded SHA-256"
     if info.get("source_hash") != source_hash(spec):
         return "built from other sources"
     return None
