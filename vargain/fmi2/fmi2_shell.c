@@ -34,6 +34,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 #include "fmi2Functions.h"
 #include "vg_model.h"
@@ -461,33 +462,110 @@ static fmi2Status sampled_step(vg_instance *I, double t, double step)
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
+/* The folder a file: URI names (RFC 8089: file:/path, file:///path,
+ * file://localhost/path; %XX decoded) into path; 0 with the reason in why if
+ * the URI is not a file: URI of a local path. */
+static int uri_to_path(const char *uri, char *path, size_t len, const char **why)
+{
+    if (strncmp(uri, "file:", 5) != 0) {
+        *why = "is not a file: URI";
+        return 0;
+    }
+    const char *p = uri + 5;
+    if (p[0] == '/' && p[1] == '/') { /* an authority: empty or localhost */
+        p += 2;
+        if (strncmp(p, "localhost/", 10) == 0)
+            p += 9;
+        else if (*p != '/') {
+            *why = "names a host other than localhost";
+            return 0;
+        }
+    }
+    if (*p != '/') {
+        *why = "is not an absolute file: URI";
+        return 0;
+    }
+    size_t k = 0;
+    for (; *p; p++) {
+        int c = (unsigned char)*p;
+        if (c == '%') {
+            unsigned hex;
+            if (sscanf(p + 1, "%2x", &hex) != 1 || !p[1] || !p[2]) {
+                *why = "has a malformed %XX escape";
+                return 0;
+            }
+            c = (int)hex;
+            p += 2;
+        }
+        if (c == '\0' || k + 1 >= len) {
+            *why = c ? "is too long" : "has an escaped NUL byte";
+            return 0;
+        }
+        path[k++] = (char)c;
+    }
+    path[k] = '\0';
+    return 1;
+}
+
+/* NULL if fmuResourceLocation names an existing folder, else the reason. */
+static const char *resource_problem(const char *uri)
+{
+    static char path[4096];
+    const char *why = NULL;
+    struct stat st;
+    if (!uri)
+        return "is NULL";
+    if (!uri_to_path(uri, path, sizeof path, &why))
+        return why;
+    if (stat(path, &st) != 0)
+        return "names a folder that does not exist";
+    if (!S_ISDIR(st.st_mode))
+        return "does not name a folder";
+    return NULL;
+}
+
+static void instantiate_error(const fmi2CallbackFunctions *functions, const char *name, const char *fmt,
+                              ...)
+{
+    char text[VG_MSG_MAX];
+    int used = snprintf(text, sizeof text, "%s: fmi2Instantiate: ", name);
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(text + used, sizeof text - (size_t)used, fmt, ap);
+    va_end(ap);
+    emit(functions, name, fmi2Error, "logStatusError", text);
+}
+
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn)
 {
-    (void)fmuResourceLocation;
     (void)visible;
     if (!functions || !functions->logger)
-        return NULL;
-    vg_instance tmp;
-    memset(&tmp, 0, sizeof tmp);
-    tmp.cb = *functions;
-    tmp.name = (char *)(instanceName ? instanceName : "?");
+        return NULL; /* nobody to tell */
     if (!instanceName || !*instanceName) {
-        emit(functions, "?", fmi2Error, "logStatusError",
-             "fmi2Instantiate: instanceName must be a non-empty string");
+        instantiate_error(functions, "?", "instanceName must be a non-empty string; got %s",
+                          instanceName ? "\"\"" : "NULL");
         return NULL;
     }
     if (fmuType != fmi2CoSimulation) {
-        emit(functions, instanceName, fmi2Error, "logStatusError",
-             "fmi2Instantiate: this FMU supports co-simulation only (fmuType = fmi2CoSimulation)");
+        instantiate_error(functions, instanceName,
+                          "this FMU supports co-simulation only (fmuType = fmi2CoSimulation); got "
+                          "fmuType=%d",
+                          (int)fmuType);
         return NULL;
     }
     if (!fmuGUID || strcmp(fmuGUID, vg_vars.guid) != 0) {
-        char text[VG_MSG_MAX];
-        snprintf(text, sizeof text, "%s: fmi2Instantiate: wrong GUID %s (this FMU, %s, has %s)",
-                 instanceName, fmuGUID ? fmuGUID : "NULL", vg_vars.model_identifier, vg_vars.guid);
-        emit(functions, instanceName, fmi2Error, "logStatusError", text);
+        instantiate_error(functions, instanceName, "wrong GUID %s (this FMU, %s, has %s)",
+                          fmuGUID ? fmuGUID : "NULL", vg_vars.model_identifier, vg_vars.guid);
+        return NULL;
+    }
+    const char *problem = resource_problem(fmuResourceLocation);
+    if (problem) {
+        instantiate_error(functions, instanceName,
+                          "fmuResourceLocation %s %s; expected the file: URI of the FMU's extracted "
+                          "resources folder",
+                          fmuResourceLocation ? fmuResourceLocation : "NULL", problem);
         return NULL;
     }
     vg_instance *I = calloc(1, sizeof *I);
@@ -882,16 +960,22 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
         return fmi2Error;
     }
     const vg_header *saved = (const vg_header *)FMUstate;
-    if (vg_model.open && saved->initialized) { /* the core outside the block follows */
-        void *live = I->live ? I->live : vg_model.open((const unsigned char *)FMUstate + ctx_offset(),
-                                                        I->msg, sizeof I->msg);
-        if (!live || !vg_model.load((const unsigned char *)FMUstate + ctx_offset(), live, I->msg,
-                                    sizeof I->msg)) {
+    const unsigned char *saved_ctx = (const unsigned char *)FMUstate + ctx_offset();
+    if (vg_model.open && saved->initialized) {
+        /* the core outside the block follows, built from the state's parameters
+         * (as at initialization) unless the current core has the same ones */
+        int keep = I->live && HEADER(I)->initialized && vg_model.same_core &&
+                   vg_model.same_core(CTX(I), saved_ctx);
+        I->msg[0] = '\0';
+        void *live = keep ? I->live : vg_model.open(saved_ctx, I->msg, sizeof I->msg);
+        if (!live || !vg_model.load(saved_ctx, live, I->msg, sizeof I->msg)) {
             if (live && live != I->live)
                 vg_model.close(live);
             vg_log(I, fmi2Error, "fmi2SetFMUstate: the state cannot be restored: %s", I->msg);
             return fmi2Error;
         }
+        if (live != I->live)
+            close_live(I);
         I->live = live;
     } else if (vg_model.open)
         close_live(I);

@@ -23,6 +23,10 @@
 
 #define VG_STRING_MAX 128 /* bytes of a String variable, NUL included */
 #define VG_MSG_MAX 1024   /* bytes of one log message */
+/* Most internal steps (RK4 substeps) one fmi2DoStep of a model may run: the
+ * pythonfmu twin's vargain.fmi_adapter.MAX_INTERNAL_STEPS (its docstring has the
+ * reasoning: no value a host sends may make one call run for long). */
+#define VG_MAX_INTERNAL_STEPS 10000
 
 typedef enum { VG_REAL = 0, VG_INTEGER, VG_BOOLEAN, VG_STRING } vg_type;
 typedef enum { VG_PARAMETER = 0, VG_INPUT, VG_OUTPUT } vg_causality;
@@ -85,11 +89,17 @@ typedef struct {
      * open creates it after init (NULL: failed, reason in msg), close frees it,
      * store writes its state into the context before the shell copies the block
      * (fmi2GetFMUstate), load sets it from a context after fmi2SetFMUstate
-     * (0: refused, reason in msg). */
+     * (0: refused, reason in msg).  A restored state carries the parameters it
+     * was taken with: fmi2SetFMUstate opens the object from the state's context,
+     * as initialization does, unless same_core says the current one serves. */
     void *(*open)(const void *ctx, char *msg, size_t len);
     void (*close)(void *live);
     void (*store)(void *ctx, const void *live);
     int (*load)(const void *ctx, void *live, char *msg, size_t len);
+    /* Optional (with open): 1 if an object opened from context a serves context
+     * b as well (the same parameters), so fmi2SetFMUstate may keep it; without
+     * it every restore opens a new object from the state's context. */
+    int (*same_core)(const void *a, const void *b);
 } vg_model_impl;
 
 extern const vg_model_vars vg_vars;

@@ -27,6 +27,22 @@ typedef struct {
     double state[STATE_MAX]; /* vg_plant_get_state, written by store */
 } plant_ctx;
 
+/* The core's checks, then the bound on the work of one step (the twin's
+ * message, plant_fmu/slave.py); 1 if the parameters pass. */
+static int plant_check(const vg_plant_params *p, char *msg, size_t len)
+{
+    if (vg_plant_check(&VG_PLANT_MODEL, p, msg, len) != VG_PLANT_OK)
+        return 0;
+    if (p->substeps > VG_MAX_INTERNAL_STEPS) {
+        snprintf(msg, len,
+                 "substeps must be <= %d (MAX_INTERNAL_STEPS: RK4 substeps one fmi2DoStep may "
+                 "run); got substeps=%d",
+                 VG_MAX_INTERNAL_STEPS, p->substeps);
+        return 0;
+    }
+    return 1;
+}
+
 static vg_result plant_init(void *c, const vg_value *v, char *msg, size_t len)
 {
     plant_ctx *ctx = (plant_ctx *)c;
@@ -51,15 +67,21 @@ static vg_result plant_init(void *c, const vg_value *v, char *msg, size_t len)
         snprintf(msg, len, "the plant core library has another layout than plant_core.h");
         return VG_BAD_PARAMETER;
     }
-    if (vg_plant_check(&VG_PLANT_MODEL, p, msg, len) != VG_PLANT_OK)
-        return VG_BAD_PARAMETER;
-    return VG_OK;
+    return plant_check(p, msg, len) ? VG_OK : VG_BAD_PARAMETER;
 }
 
 static void *plant_open(const void *c, char *msg, size_t len)
 {
     const plant_ctx *ctx = (const plant_ctx *)c;
+    if (!plant_check(&ctx->params, msg, len)) /* a context from deserialized bytes */
+        return NULL;
     return vg_plant_create(&VG_PLANT_MODEL, &ctx->params, msg, len);
+}
+
+static int plant_same_core(const void *a, const void *b)
+{
+    const plant_ctx *x = (const plant_ctx *)a, *y = (const plant_ctx *)b;
+    return x->n == y->n && memcmp(&x->params, &y->params, sizeof x->params) == 0;
 }
 
 static void plant_close(void *live) { vg_plant_free((vg_plant *)live); }
@@ -126,4 +148,4 @@ static int plant_ctx_ok(const void *c)
 
 const vg_model_impl vg_model = {sizeof(plant_ctx), 0,          plant_init,  plant_evaluate,
                                 plant_ctx_ok,      NULL,       plant_open,  plant_close,
-                                plant_store,       plant_load};
+                                plant_store,       plant_load, plant_same_core};
