@@ -218,6 +218,68 @@ def test_an_fmu_state_continues_exactly(standalone_dir: Path, open_slave) -> Non
     slave.freeFMUstate(restored)
 
 
+def test_plant_substeps_beyond_the_internal_step_limit_are_refused(
+    standalone_dir: Path, open_slave
+) -> None:
+    """The bound and the message of the pythonfmu twin (plant_fmu/slave.py)."""
+    slave = open_slave(standalone_dir / "plant_cicese2.fmu", "substeps")
+    initialize(slave, {"substeps": 10_000})  # the bound itself is allowed
+    slave = open_slave(standalone_dir / "plant_cicese2.fmu", "substeps")
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    set_values(slave, {"substeps": 100_000})
+    with pytest.raises(FMICallException) as info:
+        slave.exitInitializationMode()
+    open_slave.dead(slave)
+    assert info.value.status == ERROR
+    assert _reason(slave, "initialization failed") == (
+        "initialization failed: substeps must be <= 10000 (MAX_INTERNAL_STEPS: RK4 substeps "
+        "one fmi2DoStep may run); got substeps=100000"
+    )
+
+
+def _plant_run(slave, t0: float, steps: int) -> np.ndarray:
+    outs = [v for base in ("q", "dq", "tau_applied") for v in names(base, 2)]
+    set_reals(slave, ["tau[1]", "tau[2]"], [20.0, 8.0])
+    rows = []
+    for k in range(steps):
+        slave.doStep(t0 + k * T, T)
+        rows.append(get_reals(slave, outs))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("via", ["pointer", "bytes"])
+def test_a_restored_plant_state_carries_its_parameters(
+    via: str, standalone_dir: Path, open_slave
+) -> None:
+    """A state of a plant with payload = 2 kg restored into one with payload = 0
+    continues exactly as its source, and reports the source's payload."""
+    path = standalone_dir / "plant_cicese2.fmu"
+    source, other = open_slave(path, "source"), open_slave(path, "other")
+    initialize(source, {"payload": 2.0})
+    initialize(other)
+    _plant_run(source, 0.0, 40)
+    _plant_run(other, 0.0, 7)
+    state = source.getFMUstate()
+    if via == "bytes":
+        restored = other.deSerializeFMUstate(source.serializeFMUstate(state))
+        other.setFMUstate(restored)
+        other.freeFMUstate(restored)
+    else:
+        other.setFMUstate(state)
+    source.freeFMUstate(state)
+    assert other.getReal([other.vrs["payload"]]) == [2.0]
+    expected = _plant_run(source, 40 * T, 100)
+    assert np.array_equal(_plant_run(other, 40 * T, 100), expected)
+    # and back: the default parameters' state into the payload instance
+    fresh = open_slave(path, "fresh")
+    initialize(fresh)
+    state = fresh.getFMUstate()
+    source.setFMUstate(state)
+    fresh.freeFMUstate(state)
+    assert np.array_equal(_plant_run(source, 0.0, 50), _plant_run(fresh, 0.0, 50))
+
+
 _GARBAGE_SCRIPT = textwrap.dedent(
     """
     import sys, random
