@@ -510,7 +510,7 @@ static int uri_to_path(const char *uri, char *path, size_t len, const char **why
 /* NULL if fmuResourceLocation names an existing folder, else the reason. */
 static const char *resource_problem(const char *uri)
 {
-    static char path[4096];
+    char path[4096]; /* on the stack: hosts may instantiate from several threads */
     const char *why = NULL;
     struct stat st;
     if (!uri)
