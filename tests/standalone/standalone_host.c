@@ -1,8 +1,9 @@
 /* A C host for the standalone FMUs: no Python anywhere in the process.
  *
- *   standalone_host SO GUID STEPS H CYCLES
+ *   standalone_host SO GUID STEPS H CYCLES RESOURCES
  *
- * CYCLES times: fmi2Instantiate -> fmi2SetupExperiment -> fmi2EnterInitializationMode
+ * RESOURCES is the file: URI of the FMU's extracted resources folder.  First an
+ * fmi2Instantiate with an empty resource location (must give NULL), then CYCLES times: fmi2Instantiate -> fmi2SetupExperiment -> fmi2EnterInitializationMode
  * -> fmi2ExitInitializationMode -> STEPS x fmi2DoStep(H) -> fmi2GetReal(vr 0)
  * -> FMU state: get, size, serialize, deserialize, set, free both
  * -> calls the FMU must refuse (NULL arrays, an unknown vr, a NaN step: fmi2Error)
@@ -62,8 +63,8 @@ static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2S
 
 int main(int argc, char **argv)
 {
-    if (argc != 6) {
-        fprintf(stderr, "usage: %s SO GUID STEPS H CYCLES\n", argv[0]);
+    if (argc != 7) {
+        fprintf(stderr, "usage: %s SO GUID STEPS H CYCLES RESOURCES\n", argv[0]);
         return 1;
     }
     void *h = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
@@ -81,8 +82,12 @@ int main(int argc, char **argv)
     const long cycles = atol(argv[5]);
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
     double value = 0.0;
+    if (fmi2Instantiate_("host", fmi2CoSimulation, argv[2], "", &cb, fmi2False, fmi2False)) {
+        printf("fmi2Instantiate accepted an empty resource location\n");
+        return 5;
+    }
     for (long k = 0; k < cycles; k++) {
-        fmi2Component c = fmi2Instantiate_("host", fmi2CoSimulation, argv[2], "", &cb, fmi2False,
+        fmi2Component c = fmi2Instantiate_("host", fmi2CoSimulation, argv[2], argv[6], &cb, fmi2False,
                                            fmi2False);
         if (!c) {
             printf("fmi2Instantiate returned NULL\n");

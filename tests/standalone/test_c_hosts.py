@@ -44,12 +44,13 @@ def host(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return exe
 
 
-def _unpack(fmu: Path, where: Path) -> tuple[Path, str]:
-    """Extract ``fmu``; return its binary and GUID."""
+def _unpack(fmu: Path, where: Path) -> tuple[Path, str, str]:
+    """Extract ``fmu``; return its binary, GUID and the URI of its resources folder."""
     with zipfile.ZipFile(fmu) as zf:
         zf.extractall(where)
     md = fmpy.read_model_description(str(where))
-    return where / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so", md.guid
+    binary = where / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    return binary, md.guid, (where / "resources").as_uri()
 
 
 def _run_clean(cmd: list[str], cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -63,8 +64,8 @@ def _run_clean(cmd: list[str], cwd: Path, timeout: float = 300) -> subprocess.Co
 def test_a_c_host_without_python_runs_every_fmu(
     name: str, host: Path, standalone_dir: Path, tmp_path: Path
 ) -> None:
-    binary, guid = _unpack(standalone_dir / f"{name}.fmu", tmp_path / "fmu")
-    proc = _run_clean([str(host), str(binary), guid, "800", "0.0025", "3"], tmp_path)
+    binary, guid, uri = _unpack(standalone_dir / f"{name}.fmu", tmp_path / "fmu")
+    proc = _run_clean([str(host), str(binary), guid, "800", "0.0025", "3", uri], tmp_path)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "libpython mapped: no" in proc.stdout
     assert proc.stdout.rstrip().endswith("done")
@@ -88,11 +89,11 @@ def test_valgrind_sees_no_invalid_access_and_no_leak_over_500_cycles(
 ) -> None:
     if shutil.which("valgrind") is None:
         pytest.skip("needs valgrind")
-    binary, guid = _unpack(standalone_dir / f"{name}.fmu", tmp_path / "fmu")
+    binary, guid, uri = _unpack(standalone_dir / f"{name}.fmu", tmp_path / "fmu")
     proc = _run_clean(
         [shutil.which("valgrind"), "--leak-check=full", "--errors-for-leak-kinds=definite",
          "--error-exitcode=9", f"--suppressions={SUPPRESSIONS}", str(host), str(binary), guid,
-         "10", "0.0025", "500"],
+         "10", "0.0025", "500", uri],
         tmp_path, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
@@ -151,7 +152,7 @@ def test_a_binary_compiled_from_the_sources_alone_runs(
 
     fmu = standalone_dir / f"{name}.fmu"
     unzipdir = tmp_path / "fmu"
-    binary, _ = _unpack(fmu, unzipdir)
+    binary, _, _ = _unpack(fmu, unzipdir)
     binary.unlink()
     (tmp_path / "build").mkdir()
     build_platform_binary(unzipdir, build_dir=tmp_path / "build")
