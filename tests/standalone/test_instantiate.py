@@ -47,6 +47,7 @@ def _resources(slave) -> Path:
         (b"file://otherhost/tmp", "names a host other than localhost"),
         (b"file:relative/resources", "is not an absolute file: URI"),
         (b"file:///tmp/%zz", "has a malformed %XX escape"),
+        (b"file:///tmp/%+1", "has a malformed %XX escape"),
         (b"file:///tmp/%00", "has an escaped NUL byte"),
         (b"\x01%s%n::", "is not a file: URI"),
     ],

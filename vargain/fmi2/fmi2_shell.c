@@ -28,6 +28,7 @@
  * counter plus an exact fraction of T.  At most VG_MAX_SAMPLES internal samples
  * per step (m) and divisors up to VG_MAX_SAMPLES (d).
  */
+#include <ctype.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdint.h>
@@ -489,12 +490,12 @@ static int uri_to_path(const char *uri, char *path, size_t len, const char **why
     for (; *p; p++) {
         int c = (unsigned char)*p;
         if (c == '%') {
-            unsigned hex;
-            if (sscanf(p + 1, "%2x", &hex) != 1 || !p[1] || !p[2]) {
+            if (!isxdigit((unsigned char)p[1]) || !isxdigit((unsigned char)p[2])) {
                 *why = "has a malformed %XX escape";
                 return 0;
             }
-            c = (int)hex;
+            const char hex[3] = {p[1], p[2], '\0'};
+            c = (int)strtol(hex, NULL, 16);
             p += 2;
         }
         if (c == '\0' || k + 1 >= len) {
