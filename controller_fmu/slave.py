@@ -33,7 +33,14 @@ buffers, previous position for the backward difference, PID integrator) and:
   law runs on the inputs present then, so at every sample instant the outputs
   equal those of the h = T run;
 * anything else (within a relative tolerance of 1e-9 T) fails the call with
-  the reason (:class:`~vargain.fmi_adapter.StepSizeError`).
+  the reason (:class:`~vargain.fmi_adapter.StepSizeError`), and so does a step
+  of more than :data:`~vargain.fmi_adapter.MAX_INTERNAL_STEPS` samples or
+  shorter than T / ``MAX_INTERNAL_STEPS``.  ``sample_period`` itself must
+  keep the default communication step (2.5 ms) within these bounds.
+
+A non-finite output (a law driven to overflow by finite inputs) fails the
+call that computed it (``fmi2GetReal`` or ``fmi2DoStep``) with the output's
+name, value and time; non-finite inputs discard the step.
 
 If the host changes an input again at the same sample instant, the law is
 re-evaluated from the committed state, so the result never depends on how
@@ -52,7 +59,14 @@ import numpy as np
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 
-from vargain.fmi_adapter import StepSizeError, VargainSlave, indexed
+from vargain.fmi_adapter import (
+    MAX_INTERNAL_STEPS,
+    NonFiniteError,
+    StepSizeError,
+    VargainSlave,
+    check_finite,
+    indexed,
+)
 from vargain.records import flat_to_record, renamed
 
 #: Law parameters whose field names collide with the gain outputs ``kp[i]``,
@@ -207,9 +221,17 @@ class ControllerSlave(VargainSlave):
 
         if "sample_period" in self._flat:
             self.sample_period = float(self._flat["sample_period"])
-        if not (self.sample_period > 0 and np.isfinite(self.sample_period)):
+        period = self.sample_period
+        if not (period > 0 and np.isfinite(period)):
+            raise ValueError(f"sample_period must be finite and > 0; got sample_period={period!r}")
+        step = type(self).default_experiment.step_size
+        low, high = step / MAX_INTERNAL_STEPS, step * MAX_INTERNAL_STEPS
+        if not low <= period <= high:
             raise ValueError(
-                f"sample_period must be finite and > 0; got sample_period={self.sample_period!r}"
+                f"sample_period must be in [{low:g}, {high:g}] s; got sample_period={period!r}: "
+                f"the default communication step of {step:g} s would need "
+                f"{step / period:.6g} samples per step (at most {MAX_INTERNAL_STEPS}, "
+                "MAX_INTERNAL_STEPS)"
             )
         try:
             params = flat_to_record(self._template, self._flat)
@@ -244,18 +266,26 @@ class ControllerSlave(VargainSlave):
         else:
             law.restore(self._committed)
         ins = self._inputs
-        self._outputs = law.step_lists(
-            ins["q"], ins["dq"], ins["qd"], ins["dqd"], self.sample_period
-        )
+        outputs = law.step_lists(ins["q"], ins["dq"], ins["qd"], ins["dqd"], self.sample_period)
+        tau, kp, kv = outputs
+        if not math.isfinite(sum(tau) + sum(kp) + sum(kv)):
+            check_finite(self._time(), zip(("tau", "kp", "kv"), outputs, strict=True))
+        self._outputs = outputs
         self._fresh = True
         self._sampled = True
+
+    def _time(self) -> float:
+        """The FMU's own time, s (samples counted, for messages)."""
+        return float((self._samples + self._phase) * self.sample_period)
 
     def _output_vector(self, row: int) -> list[float]:
         """Current ``tau`` (row 0), ``kp`` (1) or ``kv`` (2), evaluating the law if due."""
         if self._law is not None and not self._fresh:
             try:
                 self._compute()
-            except Exception as exc:  # noqa: BLE001 - report at doStep; never raise into the host
+            except NonFiniteError:
+                raise  # fails the fmi2GetReal that computed it
+            except Exception as exc:  # noqa: BLE001 - a data fault: reported at doStep (Discard)
                 self._pending_error = str(exc)
                 self._outputs[0] = [math.nan] * self.n_joints
                 self._fresh = True
@@ -329,9 +359,21 @@ class ControllerSlave(VargainSlave):
         tol = STEP_TOLERANCE * period
         m = round(step_size / period)
         if m >= 1 and abs(step_size - m * period) <= tol:
+            if m > MAX_INTERNAL_STEPS:
+                raise StepSizeError(
+                    f"step size {step_size:g} s = {m} x sample_period {period:g} s would run "
+                    f"{m} law samples in one call; at most {MAX_INTERNAL_STEPS} "
+                    f"(MAX_INTERNAL_STEPS), i.e. steps up to {MAX_INTERNAL_STEPS * period:g} s"
+                )
             return m, 0
         d = round(period / step_size)
         if d >= 2 and abs(d * step_size - period) <= tol:
+            if d > MAX_INTERNAL_STEPS:
+                raise StepSizeError(
+                    f"step size {step_size:g} s = sample_period {period:g} s / {d}: at most "
+                    f"{MAX_INTERNAL_STEPS} steps per sample period (MAX_INTERNAL_STEPS), "
+                    f"i.e. steps down to {period / MAX_INTERNAL_STEPS:g} s"
+                )
             return 0, d
         raise StepSizeError(
             f"step size {step_size:g} s is neither an integer multiple nor an integer "
@@ -352,9 +394,8 @@ class ControllerSlave(VargainSlave):
         law.restore(current)
         return committed
 
-    def _get_fmu_state(self) -> dict[str, Any]:
+    def _state_payload(self) -> dict[str, Any]:
         return {
-            "flat": dict(self._flat),
             "sample_period": self.sample_period,
             "inputs": {k: v.tolist() for k, v in self._inputs.items()},
             "outputs": [list(row) for row in self._outputs],
@@ -371,24 +412,32 @@ class ControllerSlave(VargainSlave):
             "law": None if self._law is None else self._law.get_state(),
         }
 
-    def _set_fmu_state(self, state: dict[str, Any]) -> None:
-        self._flat = dict(state["flat"])
-        self.sample_period = float(state["sample_period"])
-        for k, v in state["inputs"].items():
+    def _restore_payload(self, data: dict[str, Any], rebuild: bool) -> None:
+        period = float(data["sample_period"])
+        if not self._initialized:
+            self.sample_period = period
+            self._law = None
+        elif rebuild or self._law is None or period != self.sample_period:
+            self.sample_period = period
+            self._initialize()  # the state's parameters, as initialization builds them
+        n = self.n_joints
+        inputs = {k: np.asarray(data["inputs"][k], dtype=float) for k in self._inputs}
+        outputs = [[float(v) for v in row] for row in data["outputs"]]
+        if any(v.shape != (n,) for v in inputs.values()) or [len(r) for r in outputs] != [n] * 3:
+            raise ValueError(f"its inputs and outputs are not vectors of {n} joints")
+        for k, v in inputs.items():
             self._inputs[k][:] = v
-        self._outputs = [[float(v) for v in row] for row in state["outputs"]]
-        if state["law"] is not None:
-            if self._law is None:
-                self._initialize()
-            self._law.set_state(state["law"])
+        self._outputs = outputs
         self._committed = None
-        if state["committed"] is not None and self._law is not None:
-            self._law.set_state(state["committed"])
-            self._committed = self._law.snapshot()
-            self._law.set_state(state["law"])
-        self._fresh = bool(state["fresh"])
-        self._sampled = bool(state["sampled"])
-        samples, num, den, between, warned = state["clock"]
+        self._pending_error = None
+        if self._law is not None:
+            if data["committed"] is not None:
+                self._law.set_state(data["committed"])
+                self._committed = self._law.snapshot()
+            self._law.set_state(data["law"])
+        self._fresh = bool(data["fresh"])
+        self._sampled = bool(data["sampled"])
+        samples, num, den, between, warned = data["clock"]
         self._samples = int(samples)
         self._phase = Fraction(int(num), int(den))
         self._between = bool(between)

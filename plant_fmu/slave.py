@@ -20,19 +20,25 @@ Variables (structured names, SI units):
 The outputs do not depend directly on the inputs (the ModelStructure says so):
 ``q`` at t_{k+1} results from integrating over [t_k, t_{k+1}) with the torque
 set before ``fmi2DoStep(t_k, h)``.
+
+A step whose state comes out NaN or infinite (a blow-up: no saturation and a
+huge torque, a huge initial velocity) fails ``fmi2DoStep`` with the variable,
+its value and the time, and leaves the state where it was before the step.
+``substeps`` is at most :data:`~vargain.fmi_adapter.MAX_INTERNAL_STEPS`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Any, ClassVar
 
 import numpy as np
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 
-from vargain.fmi_adapter import VargainSlave, indexed
+from vargain.fmi_adapter import MAX_INTERNAL_STEPS, VargainSlave, check_finite, indexed
 from vargain.records import flat_to_record
 
 _UNITS = {"q0": "rad", "dq0": "rad/s", "payload": "kg", "encoder_counts_per_rev": None}
@@ -96,6 +102,11 @@ class PlantSlave(VargainSlave):
         from plant_fmu.plant import PlantCore
 
         params = flat_to_record(self._template, self._flat, skip=("robot",))
+        if params.substeps > MAX_INTERNAL_STEPS:
+            raise ValueError(
+                f"substeps must be <= {MAX_INTERNAL_STEPS} (MAX_INTERNAL_STEPS: RK4 substeps "
+                f"one fmi2DoStep may run); got substeps={params.substeps}"
+            )
         self._core = PlantCore(params)
         self._core.reset()
 
@@ -118,13 +129,18 @@ class PlantSlave(VargainSlave):
         return core.tau_applied.tolist()
 
     def _do_step(self, current_time: float, step_size: float) -> None:
-        self._core.step(self._tau, step_size)
+        core = self._core
+        before = (core.q, core.dq, core.t, core.tau_applied)  # step replaces, never mutates
+        core.step(self._tau, step_size)
+        q, dq = core.q.tolist(), core.dq.tolist()
+        if not math.isfinite(sum(q) + sum(dq)):
+            core.q, core.dq, core.t, core.tau_applied = before
+            check_finite(current_time + step_size, (("q", q), ("dq", dq)))
 
     # ------------------------------------------------------------------ FMU state
-    def _get_fmu_state(self) -> dict[str, Any]:
+    def _state_payload(self) -> dict[str, Any]:
         core = self._core
         return {
-            "flat": dict(self._flat),
             "tau": self._tau.tolist(),
             "core": None
             if core is None
@@ -137,16 +153,21 @@ class PlantSlave(VargainSlave):
             },
         }
 
-    def _set_fmu_state(self, state: dict[str, Any]) -> None:
-        self._flat = dict(state["flat"])
-        self._tau[:] = state["tau"]
-        if state["core"] is not None:
-            if self._core is None:
-                self._initialize()
-            c = state["core"]
-            core = self._core
-            core.q = np.array(c["q"], dtype=float)
-            core.dq = np.array(c["dq"], dtype=float)
-            core.t = float(c["t"])
-            core.tau_applied = np.array(c["tau_applied"], dtype=float)
-            # c["stuck"] is kept in the state for readers; the core derives it from dq
+    def _restore_payload(self, data: dict[str, Any], rebuild: bool) -> None:
+        n = self.n
+        c = data["core"]
+        vectors = [np.asarray(data["tau"], dtype=float)]
+        if self._initialized:
+            vectors += [np.asarray(c[k], dtype=float) for k in ("q", "dq", "tau_applied")]
+        if any(v.shape != (n,) for v in vectors):
+            raise ValueError(f"its vectors do not have {n} joints")
+        self._tau[:] = vectors[0]
+        if not self._initialized:
+            self._core = None
+            return
+        if rebuild or self._core is None:
+            self._initialize()  # the state's parameters, as initialization builds them
+        core = self._core
+        core.q, core.dq, core.tau_applied = vectors[1:]
+        core.t = float(c["t"])
+        # c["stuck"] is kept in the state for readers; the core derives it from dq

@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 
-from vargain.fmi_adapter import VargainSlave, indexed
+from vargain.fmi_adapter import VargainSlave, check_finite, indexed
 from vargain.records import flat_to_record, renamed
 
 _UNITS = {
@@ -95,10 +95,8 @@ class ReferenceSlave(VargainSlave):
         outputs = [indexed(o, i) for o in ("qd", "dqd", "ddqd") for i in range(n)]
         self.declare_dependencies(outputs, [])
 
-    def setup_experiment(
-        self, start_time: float, stop_time: Any = None, tolerance: Any = None
-    ) -> None:
-        self._time = float(start_time)
+    def _setup_experiment(self, start_time: float) -> None:
+        self._time = start_time
 
     def _initialize(self) -> None:
         from reference_fmu.references import make_reference
@@ -120,15 +118,23 @@ class ReferenceSlave(VargainSlave):
         return self._values[row]
 
     def _do_step(self, current_time: float, step_size: float) -> None:
-        self._time = current_time + step_size
-        self._evaluate(self._time)
+        time = current_time + step_size
+        before = self._values
+        self._evaluate(time)
+        qd, dqd, ddqd = values = self._values
+        if not math.isfinite(sum(qd) + sum(dqd) + sum(ddqd)):
+            self._values = before
+            check_finite(time, zip(("qd", "dqd", "ddqd"), values, strict=True))
+        self._time = time
 
-    def _get_fmu_state(self) -> dict[str, Any]:
-        return {"flat": dict(self._flat), "time": self._time}
+    def _state_payload(self) -> dict[str, Any]:
+        return {"time": self._time}
 
-    def _set_fmu_state(self, state: dict[str, Any]) -> None:
-        self._flat = dict(state["flat"])
-        self._time = float(state["time"])
-        if self._ref is None:
+    def _restore_payload(self, data: dict[str, Any], rebuild: bool) -> None:
+        self._time = float(data["time"])
+        if not self._initialized:
+            self._ref = None
+            return
+        if rebuild or self._ref is None:
             self._initialize()
         self._evaluate(self._time)

@@ -462,22 +462,29 @@ def test_feedthrough_reads_and_resets_at_same_instant(fmu_dir, open_slave) -> No
 
 
 @pytest.mark.parametrize(
-    ("fmu", "param", "value"), [("sofpd2", "k_pu", 900.0), ("plant_cicese2", "payload", 1.0)]
+    ("fmu", "param", "value"),
+    [("sofpd2", "k_pu", 900.0), ("plant_cicese2", "payload", 1.0), ("pd2", "velocity_source", "x")],
 )
 def test_fixed_parameter_cannot_change_after_initialization(fmu_dir, open_slave, fmu, param, value):
-    """FMI 2.0 'fixed' parameters: a set after initialization is refused with a
-    logged error and leaves the value (and the core built from it) unchanged."""
-    from fmu_helpers import get_reals, initialize, messages, set_values
+    """FMI 2.0 'fixed' parameters: a set (of any type) after initialization fails the
+    call with fmi2Error and a logged reason, and leaves the value unchanged."""
+    from fmpy.fmi1 import FMICallException
+    from fmu_helpers import initialize, messages, set_values
 
     slave = open_slave(fmu_dir / f"{fmu}.fmu", "fixed")
     initialize(slave)
-    before = get_reals(slave, [param])[0]
-    set_values(slave, {param: value})
-    assert get_reals(slave, [param])[0] == before
+    read = slave.getString if isinstance(value, str) else slave.getReal
+    before = read([slave.vrs[param]])[0]
+    with pytest.raises(FMICallException) as info:
+        set_values(slave, {param: value})
+    assert info.value.status >= fh.ERROR
+    assert read([slave.vrs[param]])[0] == before
     assert any(
-        f"parameter {param} is fixed and cannot change after initialization" in m
+        f"parameter {param} (value reference {slave.vrs[param]}) is fixed and cannot change "
+        "after initialization" in m
         for m in messages(slave)
-    )
+    ), messages(slave)
+    slave.doStep(0.0, 0.0025)  # the instance stays usable
 
 
 @pytest.mark.parametrize(
