@@ -357,23 +357,24 @@ class ControllerSlave(VargainSlave):
         """``(m, 0)`` for step = m T, ``(0, d)`` for step = T / d; else :class:`StepSizeError`."""
         period = self.sample_period
         tol = STEP_TOLERANCE * period
-        m = round(step_size / period)
+        ratio = step_size / period
+        if ratio > MAX_INTERNAL_STEPS + 0.5:
+            raise StepSizeError(
+                f"step size {step_size:g} s = {ratio:.6g} x sample_period {period:g} s would "
+                f"run {ratio:.6g} law samples in one call; at most {MAX_INTERNAL_STEPS} "
+                f"(MAX_INTERNAL_STEPS), i.e. steps up to {MAX_INTERNAL_STEPS * period:g} s"
+            )
+        if ratio * (MAX_INTERNAL_STEPS + 0.5) < 1.0:
+            raise StepSizeError(
+                f"step size {step_size:g} s = sample_period {period:g} s / {1.0 / ratio:.6g}: "
+                f"at most {MAX_INTERNAL_STEPS} steps per sample period (MAX_INTERNAL_STEPS), "
+                f"i.e. steps down to {period / MAX_INTERNAL_STEPS:g} s"
+            )
+        m = round(ratio)
         if m >= 1 and abs(step_size - m * period) <= tol:
-            if m > MAX_INTERNAL_STEPS:
-                raise StepSizeError(
-                    f"step size {step_size:g} s = {m} x sample_period {period:g} s would run "
-                    f"{m} law samples in one call; at most {MAX_INTERNAL_STEPS} "
-                    f"(MAX_INTERNAL_STEPS), i.e. steps up to {MAX_INTERNAL_STEPS * period:g} s"
-                )
             return m, 0
         d = round(period / step_size)
         if d >= 2 and abs(d * step_size - period) <= tol:
-            if d > MAX_INTERNAL_STEPS:
-                raise StepSizeError(
-                    f"step size {step_size:g} s = sample_period {period:g} s / {d}: at most "
-                    f"{MAX_INTERNAL_STEPS} steps per sample period (MAX_INTERNAL_STEPS), "
-                    f"i.e. steps down to {period / MAX_INTERNAL_STEPS:g} s"
-                )
             return 0, d
         raise StepSizeError(
             f"step size {step_size:g} s is neither an integer multiple nor an integer "
