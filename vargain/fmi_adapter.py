@@ -188,7 +188,18 @@ class FmuState:
         self.payload = payload
 
 
+class RejectedState:
+    """What ``fmi2DeSerializeFMUstate`` gives where it cannot fail (see :func:`_class_entry`)."""
+
+    __slots__ = ("reason",)
+
+    def __init__(self, reason: BaseException) -> None:
+        self.reason = str(reason)
+
+
 def _state_parts(state: Any, call: str, label: str) -> tuple[tuple[str, str], dict[str, Any]]:
+    if isinstance(state, RejectedState):
+        raise StateError(f"{call}: the state was refused when read: {state.reason}")
     if getattr(state, "vargain_fmu_state", False) is not True:
         raise StateError(
             f"{call}: the state is not a vargain FMU state (a {type(state).__name__}); "
@@ -303,8 +314,15 @@ def _entry(call: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     return wrap
 
 
-def _class_entry(call: str) -> Callable[[Callable[..., Any]], classmethod]:
-    """The guard for the class-level state calls: the failure goes to the class's instance."""
+def _class_entry(
+    call: str, fallback: Callable[[BaseException], Any]
+) -> Callable[[Callable[..., Any]], classmethod]:
+    """The guard for the class-level state calls: the failure goes to the class's instance.
+
+    If two live instances share the class (:meth:`VargainSlave._own_class`),
+    the failing one cannot be known: the call then returns ``fallback(exc)``
+    instead of failing, and the refusal comes at the next instance call.
+    """
 
     def wrap(method: Callable[..., Any]) -> classmethod:
         @functools.wraps(method)
@@ -312,6 +330,8 @@ def _class_entry(call: str) -> Callable[[Callable[..., Any]], classmethod]:
             try:
                 return method(cls, *args)
             except BaseException as exc:  # noqa: BLE001 - nothing may escape unbalanced
+                if cls.__dict__.get("_vargain_shared"):
+                    return fallback(exc)
                 owner = cls.__dict__.get("_vargain_owner")
                 instance = owner() if owner is not None else None
                 if instance is None:
@@ -417,6 +437,12 @@ class VargainSlave(Fmi2Slave):
             _PINNED_MODULE_DICTS.append(module.__dict__)
 
     def __init__(self, **kwargs: Any) -> None:
+        # pythonfmu's C++ bridge passes its logger (one per component); nothing
+        # else (the FMU build, tests calling the class) does.  Only then do
+        # failures need balancing.  _own_class comes first: see there.
+        self._under_pythonfmu = "logger" in kwargs
+        self._logger_id = kwargs.get("logger")
+        self._own_class()
         super().__init__(**kwargs)
         self._units: dict[str, str] = {}
         self._depends_on: dict[str, tuple[str, ...]] = {}
@@ -432,13 +458,7 @@ class VargainSlave(Fmi2Slave):
         self._vector_in_slot: dict[int, tuple[Any, int]] = {}
         self._get_plans: dict[tuple[int, ...], Callable[[], list[float]]] = {}
         self._set_plans: dict[tuple[int, ...], Callable[[list[float]], None]] = {}
-        # pythonfmu's C++ bridge passes its logger; nothing else (the FMU build,
-        # tests calling the class) does.  Only then do failures need balancing.
-        self._under_pythonfmu = "logger" in kwargs
         self._identity = (type(self).__name__, _build_guid(str(self.resources or "/")))
-        type(self)._vargain_owner = weakref.ref(self)
-        if self._under_pythonfmu:
-            self._own_class()
 
     def _own_class(self) -> None:
         """Make the class pythonfmu's ``findClass`` hands out next a new one of its own.
@@ -448,9 +468,25 @@ class VargainSlave(Fmi2Slave):
         and balanced for it, :meth:`_fail`).  The first instance gets the
         class of the FMU script, each later one a fresh subclass with the same
         name (the model identifier); ``fmi2Reset`` re-creates the instance from
-        the same class and takes its place.
+        the same class and takes its place (same component, same logger).
+
+        It runs first in ``__init__``, right after ``findClass``; should two
+        threads' instantiations still interleave there, two live components
+        share a class: it is marked, and its class-level calls then never
+        fail (:func:`_class_entry`).
         """
         cls = type(self)
+        previous = cls.__dict__.get("_vargain_owner")
+        previous = previous() if previous is not None else None
+        if (
+            self._under_pythonfmu
+            and previous is not None
+            and getattr(previous, "_logger_id", None) != self._logger_id
+        ):
+            cls._vargain_shared = True
+        cls._vargain_owner = weakref.ref(self)
+        if not self._under_pythonfmu:
+            return
         module = sys.modules.get(cls.__module__)
         if module is None or module.__dict__.get(cls.__name__) is not cls:
             return
@@ -1100,13 +1136,13 @@ class VargainSlave(Fmi2Slave):
         """
         raise FmiCallError(f"{self.fmu_label} does not support FMU states")
 
-    @_class_entry("fmi2SerializeFMUstate")
+    @_class_entry("fmi2SerializeFMUstate", lambda exc: b"")
     def _fmu_state_to_bytes(cls, state: Any) -> bytes:  # noqa: N805 - a classmethod
         """FMI serializeFMUstate (and its size): :func:`state_to_bytes`."""
         identity, payload = _state_parts(state, "fmi2SerializeFMUstate", cls.__name__)
         return state_to_bytes(identity, payload)
 
-    @_class_entry("fmi2DeSerializeFMUstate")
+    @_class_entry("fmi2DeSerializeFMUstate", RejectedState)
     def _fmu_state_from_bytes(cls, data: bytes) -> FmuState:  # noqa: N805 - a classmethod
         """FMI deSerializeFMUstate: :func:`state_from_bytes` for this FMU's identity."""
         owner = cls.__dict__.get("_vargain_owner")

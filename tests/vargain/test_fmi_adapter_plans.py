@@ -57,4 +57,3 @@ def test_partial_and_scrambled_writes_match_the_law(open_slave, fmu_dir):
         out = law.step(vec["q"], vec["dq"], vec["qd"], vec["dqd"], H)
         assert np.array_equal(got, np.concatenate([out.tau, out.kp, out.kv])), k
         s.doStep(k * H, H)
-

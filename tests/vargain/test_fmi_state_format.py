@@ -1,0 +1,86 @@
+"""The serialized FMU state envelope and the adapter's class rules, without building FMUs."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+
+import pytest
+
+from vargain.fmi_adapter import (
+    STATE_MAGIC,
+    StateError,
+    VargainSlave,
+    ranges,
+    state_from_bytes,
+    state_to_bytes,
+)
+
+IDENTITY = ("Pd2Fmu", "0b7a-guid")
+PAYLOAD = {"flat": {"k": 0.1 + 0.2, "s": "measured"}, "x": [5e-324, -0.0, 1e308], "nan": math.nan}
+
+
+def _blob() -> bytes:
+    return state_to_bytes(IDENTITY, PAYLOAD)
+
+
+def test_a_state_reads_back_to_the_bit() -> None:
+    back = state_from_bytes(_blob(), IDENTITY)
+    assert back["flat"] == PAYLOAD["flat"] and math.isnan(back["nan"])
+    assert [x.hex() for x in back["x"]] == [x.hex() for x in PAYLOAD["x"]]
+
+
+def test_the_layout_is_magic_version_identity_length_json_and_sha256() -> None:
+    blob = _blob()
+    assert blob.startswith(STATE_MAGIC)
+    assert hashlib.sha256(blob[:-32]).digest() == blob[-32:]
+    assert json.loads(blob[12 : 12 + int.from_bytes(blob[10:12], "little")]) == list(IDENTITY)
+
+
+@pytest.mark.parametrize(
+    ("mangle", "reason"),
+    [
+        (lambda b: b"", "0 bytes are not a serialized vargain FMU state"),
+        (lambda b: b"\x80\x04\x95pickle" + b[12:], "are not a serialized vargain FMU state"),
+        (lambda b: b[:8] + b"\x02\x00" + b[10:], "state format version 2 is not supported"),
+        (lambda b: b[:-1], "the header announces a state of"),
+        (lambda b: b + b"\x00", "the header announces a state of"),
+        (lambda b: b[:14], "are truncated"),
+        (lambda b: b[:-40] + bytes([b[-40] ^ 1]) + b[-39:], "the checksum does not match"),
+    ],
+    ids=["empty", "pickle", "version", "truncated", "extended", "header only", "bit flip"],
+)
+def test_damaged_bytes_are_refused_with_the_reason(mangle, reason) -> None:
+    with pytest.raises(StateError, match="fmi2DeSerializeFMUstate") as info:
+        state_from_bytes(mangle(_blob()), IDENTITY)
+    assert reason in str(info.value)
+
+
+def test_a_state_of_another_fmu_or_build_is_refused() -> None:
+    with pytest.raises(StateError) as info:
+        state_from_bytes(_blob(), ("Pd2Fmu", "another-guid"))
+    assert "are a state of FMU Pd2Fmu (GUID 0b7a-guid), not of this FMU Pd2Fmu" in str(info.value)
+
+
+def test_a_checksummed_payload_that_is_not_a_record_is_refused() -> None:
+    blob = state_to_bytes(IDENTITY, {"a": 1})
+    body = b"[1,2]"
+    ident = json.dumps(list(IDENTITY)).encode()
+    head = blob[:12] + ident + len(body).to_bytes(8, "little")
+    crafted = head + body + hashlib.sha256(head + body).digest()
+    with pytest.raises(StateError, match="not a record"):
+        state_from_bytes(crafted, IDENTITY)
+
+
+def test_ranges_names_sets_of_value_references_shortly() -> None:
+    assert ranges([3, 0, 1, 2, 7, 9, 10]) == "0..3, 7, 9..10"
+    assert ranges([]) == "none"
+
+
+def test_a_slave_may_not_override_an_fmi_entry_point() -> None:
+    with pytest.raises(TypeError, match="overrides an FMI entry point"):
+
+        class Bad(VargainSlave):  # noqa: F841 - refused at definition
+            def get_real(self, vrs):
+                return []
