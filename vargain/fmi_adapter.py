@@ -253,7 +253,9 @@ def state_from_bytes(data: bytes, identity: tuple[str, str]) -> dict[str, Any]:
         )
     body_at = _STATE_HEAD.size + ident_len + _STATE_LENGTH.size
     if len(data) < body_at + _STATE_DIGEST:
-        raise StateError(f"{what} are truncated: the header alone needs {body_at + 32} bytes")
+        raise StateError(
+            f"{what} are truncated: the header alone needs {body_at + _STATE_DIGEST} bytes"
+        )
     (body_len,) = _STATE_LENGTH.unpack_from(data, body_at - _STATE_LENGTH.size)
     expected = body_at + body_len + _STATE_DIGEST
     if len(data) != expected:

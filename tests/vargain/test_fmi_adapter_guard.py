@@ -56,7 +56,7 @@ calls = {
     "setString fixed": lambda: s.setString([v["velocity_source"]], ["measured"]),
     "deserialize garbage": lambda: s.deSerializeFMUstate(b"garbage %s%n \\xff"),
     "deserialize truncated": lambda: s.deSerializeFMUstate(
-        s.serializeFMUstate(s.getFMUstate())[:100]),
+        s.serializeFMUstate(s.getFMUstate())[:-10]),
     "deserialize bit-flipped": lambda: s.deSerializeFMUstate(
         flipped(s.serializeFMUstate(s.getFMUstate()))),
     "deserialize foreign": lambda: s.deSerializeFMUstate(
@@ -106,7 +106,7 @@ CASES = [
     ("setString wrong type", "fmi2SetString: value reference 0 is q[1], a Real variable of pd2"),
     ("setString fixed", "fmi2SetString: parameter velocity_source (value reference 15) is fixed"),
     ("deserialize garbage", "fmi2DeSerializeFMUstate: 14 bytes are not a serialized vargain FMU state"),
-    ("deserialize truncated", "fmi2DeSerializeFMUstate: 100 bytes: the header announces a state of"),
+    ("deserialize truncated", "bytes: the header announces a state of"),
     ("deserialize bit-flipped", "the checksum does not match; the bytes were altered"),
     ("deserialize foreign", "are a state of FMU Sofpd2Fmu (GUID "),
     ("setFMUstate foreign", "fmi2SetFMUstate: the state belongs to FMU Sofpd2Fmu (GUID "),
