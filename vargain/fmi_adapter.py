@@ -242,8 +242,8 @@ def state_from_bytes(data: bytes, identity: tuple[str, str]) -> dict[str, Any]:
     what = f"fmi2DeSerializeFMUstate: {len(data)} bytes"
     if len(data) < _STATE_HEAD.size or not data.startswith(STATE_MAGIC):
         raise StateError(
-            f"{what} are not a serialized vargain FMU state (they do not start with "
-            f"{STATE_MAGIC!r})"
+            f"{what} are not a serialized vargain FMU state (they start with "
+            f"{data[:48]!r}, not with {STATE_MAGIC!r})"
         )
     _, version, ident_len = _STATE_HEAD.unpack_from(data)
     if version != STATE_FORMAT_VERSION:
@@ -916,9 +916,9 @@ class VargainSlave(Fmi2Slave):
         return module[len(prefix) :] if module.startswith(prefix) else type(self).__name__
 
     def _emit(self, status: Fmi2Status, category: str, message: str) -> None:
-        # pythonfmu hands the text to the host's logger as a format string.
-        text = f"{self.instance_name}: {message}".replace("%", "%%")
-        self.log(text, status, category)
+        # pythonfmu hands the text on as a printf format; the front library
+        # passes it to the host as text (every '%' doubled there, once).
+        self.log(f"{self.instance_name}: {message}", status, category)
 
     def log_error(self, message: str) -> None:
         """Log ``message`` with ``fmi2Error`` status (category logStatusError).

@@ -92,7 +92,8 @@ for i in range(10):
 print(json.dumps({"status": status, "errors": errors, "tau": tau}))
 """
 
-#: (case, text the logged fmi2Error message must contain)
+#: (case, text the logged fmi2Error message must contain; a tuple: one of them, where
+#: the front library refuses the call before the adapter sees it)
 CASES = [
     ("getReal unknown", "fmi2GetReal: value reference 999 is not a variable of pd2 (Real variables: 0..14, 17..22)"),
     ("getReal wrong type", "fmi2GetReal: value reference 15 is velocity_source, a String variable of pd2"),
@@ -105,11 +106,11 @@ CASES = [
     ("getString unknown", "fmi2GetString: value reference 999 is not a variable of pd2 (String variables: 15..16, 24)"),
     ("setString wrong type", "fmi2SetString: value reference 0 is q[1], a Real variable of pd2"),
     ("setString fixed", "fmi2SetString: parameter velocity_source (value reference 15) is fixed"),
-    ("deserialize garbage", "fmi2DeSerializeFMUstate: 14 bytes are not a serialized vargain FMU state"),
+    ("deserialize garbage", "fmi2DeSerializeFMUstate: 14 bytes are not a serialized vargain FMU state (they start with b'garbage %s%n \\xff', not with b'VGFMUST\\x00')"),
     ("deserialize truncated", "bytes: the header announces a state of"),
     ("deserialize bit-flipped", "the checksum does not match; the bytes were altered"),
     ("deserialize foreign", "are a state of FMU Sofpd2Fmu (GUID "),
-    ("setFMUstate foreign", "fmi2SetFMUstate: the state belongs to FMU Sofpd2Fmu (GUID "),
+    ("setFMUstate foreign", ("fmi2SetFMUstate: the state belongs to FMU Sofpd2Fmu (GUID ", "fmi2SetFMUstate: FMUstate 0x")),
     ("doStep huge", "step size 1e+300 s = 4e+302 x sample_period 0.0025 s would run 4e+302 law samples in one call"),
     ("doStep tiny", "step size 1e-300 s = sample_period 0.0025 s / 2.5e+297: at most 10000 steps per sample period (MAX_INTERNAL_STEPS), i.e. steps down to 2.5e-07 s"),
     ("setupExperiment inf", "fmi2SetupExperiment: startTime must be finite; got inf"),
@@ -133,7 +134,8 @@ def test_a_refused_call_fails_with_its_reason_and_the_host_stays_sound(fmu_dir, 
     serializes, resets), and 10 ordinary cycles in the same process run clean."""
     got = _run_hostile(fmu_dir, case)
     assert got["status"] in (fh.ERROR, fh.FATAL), got  # the front library maps Fatal to Error
-    assert any(reason in m for m in got["errors"]), got["errors"]
+    reasons = reason if isinstance(reason, tuple) else (reason,)  # the front's or the adapter's
+    assert any(r in m for r in reasons for m in got["errors"]), got["errors"]
     assert np.isfinite(got["tau"])
 
 
