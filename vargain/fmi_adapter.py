@@ -490,10 +490,19 @@ class VargainSlave(Fmi2Slave):
         if not self._under_pythonfmu:
             return
         module = sys.modules.get(cls.__module__)
-        if module is None or module.__dict__.get(cls.__name__) is not cls:
-            return
+        if module is not None and module.__dict__.get(cls.__name__) is cls:
+            setattr(module, cls.__name__, cls.next_instance_class())
+
+    @classmethod
+    def next_instance_class(cls) -> type[VargainSlave]:
+        """A fresh subclass of the FMU's class, with its name, for the next instance.
+
+        What pythonfmu's ``findClass`` should hand to the next ``fmi2Instantiate``
+        (:meth:`_own_class` binds it where the FMU script's class was; a loader
+        that binds the class itself at every ``findClass`` binds this instead).
+        """
         base = cls.__bases__[0] if cls.__dict__.get("_vargain_per_instance") else cls
-        fresh = type(
+        return type(
             cls.__name__,
             (base,),
             {
@@ -502,7 +511,6 @@ class VargainSlave(Fmi2Slave):
                 "__qualname__": cls.__qualname__,
             },
         )
-        setattr(module, cls.__name__, fresh)
 
     # ------------------------------------------------------------------ variables
     def _register(self, var: Any, unit: str | None) -> None:

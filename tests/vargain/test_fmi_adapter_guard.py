@@ -36,6 +36,8 @@ fh.initialize(s)
 v = s.vrs
 other = fh.open_slave(f"{fmus}/sofpd2.fmu", "other")
 fh.initialize(other)
+twin = fh.open_slave(f"{fmus}/pd2.fmu", "twin")  # a second live instance of the FMU
+fh.initialize(twin)
 
 def flipped(blob):
     b = bytearray(blob)
@@ -62,6 +64,8 @@ calls = {
     "deserialize foreign": lambda: s.deSerializeFMUstate(
         other.serializeFMUstate(other.getFMUstate())),
     "setFMUstate foreign": lambda: s.setFMUstate(other.getFMUstate()),
+    # refused at deserialization, or (two instances sharing one class) when set
+    "deserialize garbage and set": lambda: s.setFMUstate(s.deSerializeFMUstate(b"garbage")),
     "doStep huge": lambda: s.doStep(0.0, 1e300),
     "doStep tiny": lambda: s.doStep(0.0, 1e-300),
     "setupExperiment inf": lambda: s.setupExperiment(startTime=float("inf")),
@@ -82,6 +86,8 @@ fh.initialize(s)
 s.doStep(0.0, 0.0025)
 fh.free(s)
 fh.free(other)
+twin.doStep(0.0, 0.0025)
+fh.free(twin)
 for i in range(10):
     c = fh.open_slave(f"{fmus}/pd2.fmu", f"c{i}")
     fh.initialize(c)
@@ -111,6 +117,7 @@ CASES = [
     ("deserialize bit-flipped", "the checksum does not match; the bytes were altered"),
     ("deserialize foreign", "are a state of FMU Sofpd2Fmu (GUID "),
     ("setFMUstate foreign", ("fmi2SetFMUstate: the state belongs to FMU Sofpd2Fmu (GUID ", "fmi2SetFMUstate: FMUstate 0x")),
+    ("deserialize garbage and set", "7 bytes are not a serialized vargain FMU state"),
     ("doStep huge", "step size 1e+300 s = 4e+302 x sample_period 0.0025 s would run 4e+302 law samples in one call"),
     ("doStep tiny", "step size 1e-300 s = sample_period 0.0025 s / 2.5e+297: at most 10000 steps per sample period (MAX_INTERNAL_STEPS), i.e. steps down to 2.5e-07 s"),
     ("setupExperiment inf", "fmi2SetupExperiment: startTime must be finite; got inf"),
