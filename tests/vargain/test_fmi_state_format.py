@@ -84,3 +84,25 @@ def test_a_slave_may_not_override_an_fmi_entry_point() -> None:
         class Bad(VargainSlave):  # noqa: F841 - refused at definition
             def get_real(self, vrs):
                 return []
+
+
+def test_on_a_class_two_components_share_a_bad_state_is_refused_when_set() -> None:
+    """Where the failing instance of a class-level call cannot be known, the call does
+    not fail (it cannot be balanced): the refusal comes with fmi2SetFMUstate."""
+    from reference_fmu.slave import ReferenceSlave
+
+    class Table3(ReferenceSlave):
+        reference_kind = "table3"
+        n_joints = 2
+
+    first = Table3(instance_name="a", resources="/tmp", logger=1)  # two components'
+    second = Table3(instance_name="b", resources="/tmp", logger=2)  # pythonfmu loggers
+    assert Table3.__dict__.get("_vargain_shared") and first is not second
+    rejected = Table3._fmu_state_from_bytes(b"garbage")
+    with pytest.raises(StateError) as info:
+        second._set_fmu_state(rejected)
+    assert (
+        "fmi2SetFMUstate: the state was refused when read: fmi2DeSerializeFMUstate: 7 bytes"
+        in str(info.value)
+    )
+    assert "fmi2SetFMUstate: the state was refused" in second.log_queue[-1].msg
