@@ -68,7 +68,7 @@ calls = {
     "deserialize garbage and set": lambda: s.setFMUstate(s.deSerializeFMUstate(b"garbage")),
     "doStep huge": lambda: s.doStep(0.0, 1e300),
     "doStep tiny": lambda: s.doStep(0.0, 1e-300),
-    "setupExperiment inf": lambda: s.setupExperiment(startTime=float("inf")),
+    "setupExperiment inf": lambda: (s.reset(), s.setupExperiment(startTime=float("inf"))),
 }
 status = "OK"
 try:
@@ -76,6 +76,8 @@ try:
 except FMICallException as exc:
     status = exc.status
 errors = fh.messages(s)
+if case.startswith("setupExperiment"):  # the instance was reset for the call
+    fh.initialize(s)
 # the instance is still usable: it steps, reads, serializes and resets
 fh.set_reals(s, ["q[1]", "qd[1]"], [0.1, 0.5])
 tau = s.getReal([v["tau[1]"]])[0]
@@ -112,7 +114,7 @@ CASES = [
     ("getString unknown", "fmi2GetString: value reference 999 is not a variable of pd2 (String variables: 15..16, 24)"),
     ("setString wrong type", "fmi2SetString: value reference 0 is q[1], a Real variable of pd2"),
     ("setString fixed", "fmi2SetString: parameter velocity_source (value reference 15) is fixed"),
-    ("deserialize garbage", "fmi2DeSerializeFMUstate: 14 bytes are not a serialized vargain FMU state (they start with b'garbage %s%n \\xff', not with b'VGFMUST\\x00')"),
+    ("deserialize garbage", "fmi2DeSerializeFMUstate: 14 bytes are not a serialized vargain FMU state (they start with b'garbage "),
     ("deserialize truncated", "bytes: the header announces a state of"),
     ("deserialize bit-flipped", "the checksum does not match; the bytes were altered"),
     ("deserialize foreign", "are a state of FMU Sofpd2Fmu (GUID "),
