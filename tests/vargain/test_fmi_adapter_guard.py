@@ -350,3 +350,35 @@ def test_state_round_trips_2000_cycles_bit_identical_and_reset_is_a_fresh_instan
     cycled.reset()
     fh.initialize(cycled)
     assert np.array_equal(_drive(cycled, inputs, outputs, values[:300], 0), oracle[:300])
+
+
+_LEAK = """
+import gc, sys
+sys.path.insert(0, sys.argv[2])
+import fmu_helpers as fh
+from fmpy.fmi1 import FMICallException
+
+for i in range(30):
+    s = fh.open_slave(f"{sys.argv[1]}/pd2.fmu", f"f{i}")
+    fh.initialize(s)
+    for bad in (lambda: s.getReal([999]), lambda: s.setReal([s.vrs["tau[1]"]], [1.0]),
+                lambda: s.deSerializeFMUstate(b"xx")):
+        try:
+            bad()
+        except FMICallException:
+            pass
+    s.doStep(0.0, 0.0025)
+    fh.free(s)
+gc.collect()
+print(sum(1 for o in gc.get_objects() if type(o).__name__ == "Pd2Fmu"))
+"""
+
+
+def test_instances_whose_calls_failed_are_freed_by_free_instance(fmu_dir):
+    """The balancing references are exactly what pythonfmu takes away: nothing leaks."""
+    proc = subprocess.run(  # noqa: S603 - fixed arguments
+        [sys.executable, "-c", _LEAK, str(fmu_dir), TESTS],
+        capture_output=True, text=True, timeout=600, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.strip().splitlines()[-1] == "0"
