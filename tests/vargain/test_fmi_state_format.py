@@ -106,3 +106,16 @@ def test_on_a_class_two_components_share_a_bad_state_is_refused_when_set() -> No
         in str(info.value)
     )
     assert "fmi2SetFMUstate: the state was refused" in second.log_queue[-1].msg
+
+
+def test_serializing_an_object_that_is_not_a_vargain_state_is_refused() -> None:
+    from reference_fmu.slave import ReferenceSlave
+
+    class Setpoint2(ReferenceSlave):
+        reference_kind = "setpoint"
+        n_joints = 2
+
+    s = Setpoint2(instance_name="a", resources="/tmp")
+    with pytest.raises(StateError, match="the state is not a vargain FMU state \\(a dict\\)"):
+        Setpoint2._fmu_state_to_bytes({"time": 0.0})
+    assert "fmi2SerializeFMUstate: the state is not a vargain FMU state" in s.log_queue[-1].msg
