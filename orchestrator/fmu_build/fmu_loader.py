@@ -157,7 +157,9 @@ def fmu_class(
     type
         The class, which is also bound in ``module_globals`` (where pythonfmu reads
         it); when pythonfmu re-executes the script, the stub it inspects instead
-        (:func:`_stub`).
+        (:func:`_stub`), and what it reads is a subclass of its own for the
+        instance it is creating (``next_instance_class``: the adapter's state
+        calls run on the instance's class, see ``VargainSlave._own_class``).
     """
     rerun = module_locals is not module_globals
     if rerun:
@@ -168,7 +170,7 @@ def fmu_class(
         resources = _current_resources(entry, module_globals.get("__file__"))
         cls = _class_of(resources, fmu)
         _forget_search_path(resources)
-        module_globals[name] = cls
+        module_globals[name] = cls.next_instance_class() if rerun else cls
         return _stub(name) if rerun else cls
 
 
