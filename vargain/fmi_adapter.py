@@ -35,8 +35,9 @@ law, a reference).  The mapping machinery lives here, once:
   release: the instance stays alive and usable after the failed call and is
   freed by ``fmi2FreeInstance`` as usual.  The class-level state calls run on
   the class, not on an instance: every instance pythonfmu creates therefore
-  gets a class of its own (:meth:`VargainSlave._own_class`), whose failure
-  path knows the instance to log to and to balance;
+  gets a class of its own (:meth:`VargainSlave.next_instance_class`, bound by
+  the FMU's entry script at every ``findClass``; :meth:`VargainSlave._own_class`),
+  whose failure path knows the instance to log to and to balance;
 * FMU states (:class:`FmuState`): a state carries the FMU's identity (model
   identifier and GUID) and everything the instance needs to continue,
   parameters included; restoring rebuilds the core from the state's
