@@ -38,7 +38,14 @@ import numpy as np
 from pythonfmu import Fmi2Causality
 from pythonfmu.default_experiment import DefaultExperiment
 
-from vargain.fmi_adapter import MAX_INTERNAL_STEPS, VargainSlave, check_finite, indexed
+from vargain.errors import SimulationError
+from vargain.fmi_adapter import (
+    MAX_INTERNAL_STEPS,
+    NonFiniteError,
+    VargainSlave,
+    check_finite,
+    indexed,
+)
 from vargain.records import flat_to_record
 
 _UNITS = {"q0": "rad", "dq0": "rad/s", "payload": "kg", "encoder_counts_per_rev": None}
@@ -131,7 +138,10 @@ class PlantSlave(VargainSlave):
     def _do_step(self, current_time: float, step_size: float) -> None:
         core = self._core
         before = (core.q, core.dq, core.t, core.tau_applied)  # step replaces, never mutates
-        core.step(self._tau, step_size)
+        try:
+            core.step(self._tau, step_size)
+        except SimulationError as exc:  # a non-finite state: the core kept the old one
+            raise NonFiniteError(str(exc)) from None
         q, dq = core.q.tolist(), core.dq.tolist()
         if not math.isfinite(sum(q) + sum(dq)):
             core.q, core.dq, core.t, core.tau_applied = before

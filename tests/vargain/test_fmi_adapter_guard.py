@@ -163,8 +163,8 @@ def _steps_until_failure(slave, steps: int, h: float = 0.0025):
 @pytest.mark.parametrize(
     ("params", "inputs", "variable"),
     [
-        ({"saturation": False}, {"tau[1]": 1e8}, "q[1] = nan"),
-        ({"dq0[1]": 1e4}, {}, "q[1] = nan"),
+        ({"saturation": False}, {"tau[1]": 1e8}, "q[1]"),
+        ({"dq0[1]": 1e4}, {}, "q[1]"),
     ],
     ids=["no saturation, tau=1e8", "dq0[1]=1e4"],
 )
@@ -182,7 +182,7 @@ def test_a_plant_blow_up_fails_the_step_that_produced_it(
     assert status == fh.ERROR
     text = fh.messages(s)[0]
     assert f"fmi2DoStep at t={k * 0.0025:.6g} s" in text and variable in text, text
-    assert f"at t={(k + 1) * 0.0025:.6g} s is not finite" in text, text
+    assert "not finite" in text and "nan" in text, text
     assert np.all(np.isfinite(fh.get_reals(s, outs)))  # the state before the failed step
 
 
