@@ -1,7 +1,7 @@
 """Figure of the `sofpd-constants` sweep (docs/controllers.md).
 
-    vargain sweep sofpd-constants --out results/sweeps/sofpd-constants --csv
-    python docs/figures/make_sofpd_constants.py results/sweeps/sofpd-constants/results.csv
+vargain sweep sofpd-constants --out results/sweeps/sofpd-constants --csv
+python docs/figures/make_sofpd_constants.py results/sweeps/sofpd-constants/results.csv
 """
 
 from __future__ import annotations
@@ -26,7 +26,9 @@ def main(path: str, out: str = "docs/figures/sofpd_constants.png") -> None:
     labels, l2, at_bound = [], [], []
     for r in rows:
         changed = [
-            f"{c[11:]}={float(r[c]):.3g}" for c in cols if not np.isclose(float(r[c]), float(base[c]))
+            f"{c[11:]}={float(r[c]):.3g}"
+            for c in cols
+            if not np.isclose(float(r[c]), float(base[c]))
         ]
         labels.append(changed[0] if changed else "defaults")
         l2.append(float(r["l2"]))
@@ -40,8 +42,10 @@ def main(path: str, out: str = "docs/figures/sofpd_constants.png") -> None:
     ax.axhline(0.0682, color="g", lw=0.8, ls="--", label="fixed PD (1100, 15), 864 N m at t=0")
     ax.set_xticks(range(len(l2)), labels, rotation=70, fontsize=7)
     ax.set_ylabel("L2 0-20 s [rad]")
-    ax.set_title("SOF-PD sensitivity to the unprinted constants\n"
-                 "grey: both P gains end at k_pu = 1100; blue: a gain settles inside the range")
+    ax.set_title(
+        "SOF-PD sensitivity to the unprinted constants\n"
+        "grey: both P gains end at k_pu = 1100; blue: a gain settles inside the range"
+    )
     ax.legend(fontsize=7)
     ax.grid(True, axis="y", alpha=0.3)
     fig.tight_layout()

@@ -32,8 +32,9 @@ def test_velocity_damping_is_the_regulator_form():
 
 
 def test_gravity_compensation_optional():
-    p = PdParams(n=2, kp=(1.0, 1.0), kv=(0.0, 0.0), gravity_compensation=True,
-                 velocity_source="measured")
+    p = PdParams(
+        n=2, kp=(1.0, 1.0), kv=(0.0, 0.0), gravity_compensation=True, velocity_source="measured"
+    )
     law = PdLaw(p, gravity=lambda q: np.array([5.0, -1.0]))
     out = law.step([0, 0], [0, 0], [1.0, 2.0], [0, 0], 0.0025)
     np.testing.assert_allclose(out.tau, [6.0, 1.0])

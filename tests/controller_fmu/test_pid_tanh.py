@@ -19,8 +19,15 @@ def g3(q):
 
 
 def test_pid_hand_computed_and_antiwindup():
-    p = PidParams(n=3, kp=(2.0, 3.0, 4.0), ki=(10.0, 0.0, 1.0), kv=(1.0, 1.0, 1.0),
-                  tau_max=(50.0, 150.0, 15.0), integral_fraction=0.2, velocity_source="measured")
+    p = PidParams(
+        n=3,
+        kp=(2.0, 3.0, 4.0),
+        ki=(10.0, 0.0, 1.0),
+        kv=(1.0, 1.0, 1.0),
+        tau_max=(50.0, 150.0, 15.0),
+        integral_fraction=0.2,
+        velocity_source="measured",
+    )
     law = PidLaw(p, gravity=g3)
     out = law.step([0, 0, 0], [1.0, 0, 0], [1.0, 1.0, 1.0], ZERO3, 0.1)
     # z = 0.1 * e = 0.1 ; tau1 = 2*1 + 10*0.1 - 1*1 + 0 = 2 ; tau2 = 3 + 0 + 10 ; tau3 = 4 + 0.1 + 1
@@ -48,16 +55,19 @@ def test_tanh_hand_computed():
     law = TanhLaw(p, gravity=g3)
     q, dq, qd = [0.1, 0.2, -0.3], [0.5, -1.0, 2.0], [1.0, 0.0, 0.0]
     out = law.step(q, dq, qd, ZERO3, 0.0025)
-    expect = [35 * math.tanh(0.9) - 6 * math.tanh(0.5),
-              85 * math.tanh(-0.2) - 20 * math.tanh(-1.0) + 10.0,
-              9 * math.tanh(0.3) - 1.5 * math.tanh(2.0) + 1.0]
+    expect = [
+        35 * math.tanh(0.9) - 6 * math.tanh(0.5),
+        85 * math.tanh(-0.2) - 20 * math.tanh(-1.0) + 10.0,
+        9 * math.tanh(0.3) - 1.5 * math.tanh(2.0) + 1.0,
+    ]
     np.testing.assert_allclose(out.tau, expect, rtol=1e-12)
 
 
 def test_tanh_default_worst_case_bound():
     p = TanhParams.default(3)
-    gmax = np.array([0.0, (23.902 * 0.091 + 3.88 * 0.45) * 9.81 + 3.88 * 0.048 * 9.81,
-                     3.88 * 0.048 * 9.81])
+    gmax = np.array(
+        [0.0, (23.902 * 0.091 + 3.88 * 0.45) * 9.81 + 3.88 * 0.048 * 9.81, 3.88 * 0.048 * 9.81]
+    )
     assert np.all(np.array(p.kp) + np.array(p.kv) + gmax < [50.0, 150.0, 15.0])
 
 

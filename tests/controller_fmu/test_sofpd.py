@@ -128,8 +128,10 @@ def _dyn(x, tau):
     c2, s2 = np.cos(q[1]), np.sin(q[1])
     m12 = M2 * (LC2**2 + L1 * LC2 * c2) + I2
     m = np.array(
-        [[M1 * LC1**2 + M2 * (L1**2 + LC2**2 + 2 * L1 * LC2 * c2) + I1 + I2, m12],
-         [m12, M2 * LC2**2 + I2]]
+        [
+            [M1 * LC1**2 + M2 * (L1**2 + LC2**2 + 2 * L1 * LC2 * c2) + I1 + I2, m12],
+            [m12, M2 * LC2**2 + I2],
+        ]
     )
     c = M2 * L1 * LC2 * s2 * np.array([[-dq[1], -(dq[0] + dq[1])], [dq[0], 0.0]])
     g2 = M2 * LC2 * G0 * np.sin(q[0] + q[1])

@@ -31,12 +31,20 @@ def hand(shape, a, b, c, d, q, dq, qd, speed=DEG):
     return out
 
 
-@pytest.mark.parametrize(("law_cls", "params_cls", "shape"),
-                         [(PdvLaw, PdvParams, "pd"), (SinhvLaw, SinhvParams, "sinh")])
+@pytest.mark.parametrize(
+    ("law_cls", "params_cls", "shape"), [(PdvLaw, PdvParams, "pd"), (SinhvLaw, SinhvParams, "sinh")]
+)
 @pytest.mark.parametrize(("unit", "speed"), [("deg/s", DEG), ("rad/s", 1.0)])
 def test_hand_computed_torque(law_cls, params_cls, shape, unit, speed):
-    p = params_cls(n=3, a=(1.0, 2.0, 0.5), b=(5.0, 6.0, 4.0), c=(0.1, 0.1, 0.01),
-                   d=(15.0, 60.0, 1.25), velocity_source="measured", kv_speed_unit=unit)
+    p = params_cls(
+        n=3,
+        a=(1.0, 2.0, 0.5),
+        b=(5.0, 6.0, 4.0),
+        c=(0.1, 0.1, 0.01),
+        d=(15.0, 60.0, 1.25),
+        velocity_source="measured",
+        kv_speed_unit=unit,
+    )
     law = law_cls(p, gravity=grav)
     q, dq, qd = [0.3, -0.2, 0.1], [1.0, -2.0, 0.5], [1.0, 0.5, -0.4]
     out = law.step(q, dq, qd, [0, 0, 0], 0.0025)

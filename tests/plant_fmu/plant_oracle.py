@@ -62,9 +62,7 @@ def gravity(q: np.ndarray, payload: float = 0.0) -> np.ndarray:
 
 def potential(q: np.ndarray) -> float:
     """U(q) with zero at the shoulder-axis height (its gradient is gravity(q))."""
-    return float(
-        -(M1 * LC1 + M2 * L1) * G * np.cos(q[0]) - M2 * LC2 * G * np.cos(q[0] + q[1])
-    )
+    return float(-(M1 * LC1 + M2 * L1) * G * np.cos(q[0]) - M2 * LC2 * G * np.cos(q[0] + q[1]))
 
 
 def tip(q: np.ndarray) -> np.ndarray:

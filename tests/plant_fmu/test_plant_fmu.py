@@ -32,8 +32,11 @@ def _torques(robot: str, steps: int, seed: int) -> np.ndarray:
 
 def _flat_params(p) -> dict:
     out = {
-        "substeps": p.substeps, "friction": p.friction, "saturation": p.saturation,
-        "quantization": p.quantization, "payload": p.payload,
+        "substeps": p.substeps,
+        "friction": p.friction,
+        "saturation": p.saturation,
+        "quantization": p.quantization,
+        "payload": p.payload,
         "friction_scale": p.friction_scale,
     }
     counts = p.encoder_counts_per_rev
@@ -91,9 +94,15 @@ def test_plant_fmu_matches_core_payload_and_quantization(fmu_dir, open_slave) ->
     from plant_fmu.plant import PlantParams
 
     counts = 4096
-    params = PlantParams(robot="cicese2", friction=True, quantization=True,
-                         encoder_counts_per_rev=counts, payload=1.5,
-                         q0=(0.1, 0.2), dq0=(0.0, 0.0))
+    params = PlantParams(
+        robot="cicese2",
+        friction=True,
+        quantization=True,
+        encoder_counts_per_rev=counts,
+        payload=1.5,
+        q0=(0.1, 0.2),
+        dq0=(0.0, 0.0),
+    )
     torques = _torques("cicese2", 800, seed=2)
     fmu = _run_fmu(open_slave, fmu_dir / "plant_cicese2.fmu", _flat_params(params), torques, 2)
     core = _run_core(params, torques)
@@ -103,9 +112,17 @@ def test_plant_fmu_matches_core_payload_and_quantization(fmu_dir, open_slave) ->
     q = fmu[:, :2]
     np.testing.assert_allclose(q / res, np.round(q / res), rtol=0, atol=1e-9)
     # and the payload changes the motion (not silently ignored)
-    nominal = _run_core(PlantParams(robot="cicese2", friction=True, quantization=True,
-                                    encoder_counts_per_rev=counts, q0=(0.1, 0.2),
-                                    dq0=(0.0, 0.0)), torques)
+    nominal = _run_core(
+        PlantParams(
+            robot="cicese2",
+            friction=True,
+            quantization=True,
+            encoder_counts_per_rev=counts,
+            q0=(0.1, 0.2),
+            dq0=(0.0, 0.0),
+        ),
+        torques,
+    )
     assert np.max(np.abs(nominal[:, :2] - q)) > 10 * res
 
 
@@ -157,8 +174,9 @@ def _plant_run(s, torques, k0):
     for j, tau in enumerate(torques):
         fh.set_reals(s, ["tau[1]", "tau[2]"], tau)
         s.doStep((k0 + j) * H, H)
-        rows.append(fh.get_reals(s, ["q[1]", "q[2]", "dq[1]", "dq[2]",
-                                     "tau_applied[1]", "tau_applied[2]"]))
+        rows.append(
+            fh.get_reals(s, ["q[1]", "q[2]", "dq[1]", "dq[2]", "tau_applied[1]", "tau_applied[2]"])
+        )
     return np.array(rows)
 
 

@@ -39,12 +39,22 @@ def _expected(ref, n: int, steps: int, k0: int = 0) -> np.ndarray:
 
 CASES = [
     ("reference_table3", 2, {}, "table3", {}),
-    ("reference_setpoint3", 3, {"setpoint[1]": 0.3, "setpoint[2]": -0.2, "setpoint[3]": 1.1},
-     "setpoint", {"qd": (0.3, -0.2, 1.1)}),
+    (
+        "reference_setpoint3",
+        3,
+        {"setpoint[1]": 0.3, "setpoint[2]": -0.2, "setpoint[3]": 1.1},
+        "setpoint",
+        {"qd": (0.3, -0.2, 1.1)},
+    ),
     ("reference_setpoint2", 2, {}, "setpoint", {"qd": (0.0, 0.0)}),
     ("reference_circle", 3, {}, "circle", {}),
-    ("reference_circle", 3, {"approach_time": 2.0, "phase": 0.5, "direction": "cw"}, "circle",
-     {"approach_time": 2.0, "phase": 0.5, "direction": "cw"}),
+    (
+        "reference_circle",
+        3,
+        {"approach_time": 2.0, "phase": 0.5, "direction": "cw"},
+        "circle",
+        {"approach_time": 2.0, "phase": 0.5, "direction": "cw"},
+    ),
 ]
 
 

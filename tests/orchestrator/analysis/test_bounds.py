@@ -47,8 +47,16 @@ def hand_certificate(alpha: float) -> dict[str, float]:
     k2 = eig((kpu + alpha * kvu) / 2, alpha * lmax / 2, lmax / 2)[1]
     k3 = eig(alpha * kpl, -alpha * d2, kvl - d2 - alpha * (lmax + kc * r))[0]
     mu = (alpha + 1) * d1 / (k3 * eps)
-    return {"d1": d1, "d2": d2, "k1": k1, "k2": k2, "k3": k3, "mu": mu,
-            "bound": math.sqrt(k2 / k1) * mu, "limit": math.sqrt(k1 / k2) * r}
+    return {
+        "d1": d1,
+        "d2": d2,
+        "k1": k1,
+        "k2": k2,
+        "k3": k3,
+        "mu": mu,
+        "bound": math.sqrt(k2 / k1) * mu,
+        "limit": math.sqrt(k1 / k2) * r,
+    }
 
 
 def test_section_4_2_printed_numbers() -> None:
@@ -78,17 +86,41 @@ def test_section_4_2_printed_numbers() -> None:
 def test_certificate_matches_hand_computation(alpha: float) -> None:
     c = sofpd_certificate(P, alpha)
     h = hand_certificate(alpha)
-    for key, val in [("d1", c.d1), ("d2", c.d2), ("k1", c.k1), ("k2", c.k2), ("k3", c.k3),
-                     ("mu", c.mu), ("bound", c.ultimate_bound), ("limit", c.mu_limit)]:
+    for key, val in [
+        ("d1", c.d1),
+        ("d2", c.d2),
+        ("k1", c.k1),
+        ("k2", c.k2),
+        ("k3", c.k3),
+        ("mu", c.mu),
+        ("bound", c.ultimate_bound),
+        ("limit", c.mu_limit),
+    ]:
         assert val == pytest.approx(h[key], rel=1e-9), key
-    np.testing.assert_allclose(c.P1, 0.5 * np.array([[150 + alpha * 10, -alpha * 2.533],
-                                                     [-alpha * 2.533, 0.102]]))
+    np.testing.assert_allclose(
+        c.P1, 0.5 * np.array([[150 + alpha * 10, -alpha * 2.533], [-alpha * 2.533, 0.102]])
+    )
 
 
 def test_certificate_to_dict_json() -> None:
     d = json.loads(json.dumps(sofpd_certificate(P, 5.81e-4).to_dict()))
-    for key in ["alpha", "alpha_1", "alpha_2", "k1", "k2", "k3", "d1", "d2", "b", "mu",
-                "ultimate_bound", "feasible", "P1", "P2", "Q"]:
+    for key in [
+        "alpha",
+        "alpha_1",
+        "alpha_2",
+        "k1",
+        "k2",
+        "k3",
+        "d1",
+        "d2",
+        "b",
+        "mu",
+        "ultimate_bound",
+        "feasible",
+        "P1",
+        "P2",
+        "Q",
+    ]:
         assert key in d
     assert d["feasible"] is True and len(d["Q"]) == 2
     assert d["inputs"]["k_pl"] == 150.0
@@ -104,7 +136,7 @@ def test_best_alpha_and_feasible_interval() -> None:
     assert best.ultimate_bound == pytest.approx(49898.1, rel=1e-5)
     for a in np.linspace(1e-5, best.alpha_2 * 0.9999, 50):
         assert sofpd_certificate(P, float(a)).ultimate_bound >= best.ultimate_bound * (1 - 1e-9)
-    (lo, hi), = sofpd_feasible_alpha_intervals(P)
+    ((lo, hi),) = sofpd_feasible_alpha_intervals(P)
     assert lo < 5.81e-4 < hi < 5.871e-4
     assert sofpd_certificate(P, lo * 0.999).cond_28 is False
     assert sofpd_certificate(P, lo * 1.001).feasible
@@ -169,8 +201,19 @@ def test_plot(tmp_path) -> None:
 
 
 def sinh_inputs(**kw) -> SinhBoundInputs:
-    base = dict(k_pl=15.0, k_pu=600.0, k_vl=1.25, k_vu=70.8, k_c1=0.672, lambda_min_M=0.0877,
-                lambda_max_M=2.819, b_min=0.175, b_max=2.288, error_norm=1.9, error0_norm=1.9)
+    base = dict(
+        k_pl=15.0,
+        k_pu=600.0,
+        k_vl=1.25,
+        k_vu=70.8,
+        k_c1=0.672,
+        lambda_min_M=0.0877,
+        lambda_max_M=2.819,
+        b_min=0.175,
+        b_max=2.288,
+        error_norm=1.9,
+        error0_norm=1.9,
+    )
     base.update(kw)
     return SinhBoundInputs(**base)
 
@@ -218,7 +261,9 @@ def test_sinh_designed_gains_rotradi3(shape: str) -> None:
     np.testing.assert_allclose(rep.b, b)
     # initial torque = 80 % of the limit at the largest error
     f = np.sinh if shape == "sinh" else (lambda x: x)
-    torques = np.array(rep.kp_at_initial_error) * f(np.array([math.pi / 2, math.pi / 4, math.pi / 4]))
+    torques = np.array(rep.kp_at_initial_error) * f(
+        np.array([math.pi / 2, math.pi / 4, math.pi / 4])
+    )
     np.testing.assert_allclose(torques, [40, 120, 12], rtol=1e-9)
     c = rep.certificate
     assert c.inputs.k_pl == pytest.approx(min(rep.kp_at_initial_error))

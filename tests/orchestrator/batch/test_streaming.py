@@ -95,6 +95,7 @@ def test_the_folder_reads_as_one_table_with_every_column_of_every_part(tmp_path:
 
 def test_pandas_reads_the_folder(tmp_path: Path) -> None:
     import pandas  # a test dependency: the docs promise pandas reads the dataset
+
     w = PartWriter(tmp_path, TARGETS)
     w.write([_row(0, status="failed")])
     w.write([_row(1, l2=0.5)])
