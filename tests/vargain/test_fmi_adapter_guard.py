@@ -142,7 +142,7 @@ def test_a_refused_call_fails_with_its_reason_and_the_host_stays_sound(fmu_dir, 
     names the call and the variable or value, the instance stays usable (steps,
     serializes, resets), and 10 ordinary cycles in the same process run clean."""
     got = _run_hostile(fmu_dir, case)
-    assert got["status"] in (fh.ERROR, fh.FATAL), got  # the front library maps Fatal to Error
+    assert got["status"] == fh.ERROR, got  # the front library reports the failure as fmi2Error
     reasons = reason if isinstance(reason, tuple) else (reason,)  # the front's or the adapter's
     assert any(r in m for r in reasons for m in got["errors"]), got["errors"]
     assert np.isfinite(got["tau"])
