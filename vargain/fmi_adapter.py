@@ -83,6 +83,7 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
 from pythonfmu.enums import Fmi2Status
 from pythonfmu.variables import Boolean, Integer, Real, String
 
+from vargain import native
 from vargain.records import flatten_record, record_to_flat, renamed
 
 # Module dictionaries pinned against pythonfmu 0.7.0's extra Py_DECREF (see above).
@@ -462,6 +463,16 @@ class VargainSlave(Fmi2Slave):
         self._get_plans: dict[tuple[int, ...], Callable[[], list[float]]] = {}
         self._set_plans: dict[tuple[int, ...], Callable[[list[float]], None]] = {}
         self._identity = (type(self).__name__, _build_guid(str(self.resources or "/")))
+        self._log_refused_cores()
+
+    def _log_refused_cores(self) -> None:
+        """Log the compiled cores :mod:`vargain.native` refused (damaged, no digest) as warnings.
+
+        Cores load when the FMU's modules are imported (before ``fmi2Instantiate``
+        returns) or when a core is built from the parameters; both paths end here.
+        """
+        for message in native.take_refusals():
+            self.log_warning(message)
 
     def _own_class(self) -> None:
         """Make the class pythonfmu's ``findClass`` hands out next a new one of its own.
@@ -1083,9 +1094,11 @@ class VargainSlave(Fmi2Slave):
                 )
             self._init_error = f"initialization failed: {detail}"
             self._set_initialized(True)
+            self._log_refused_cores()
             kind = MissingPackageError if isinstance(exc, ImportError) else FmiCallError
             raise kind(f"fmi2ExitInitializationMode: {self._init_error}") from None
         self._set_initialized(True)
+        self._log_refused_cores()
 
     def _initialize(self) -> None:  # pragma: no cover
         raise NotImplementedError
