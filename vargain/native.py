@@ -301,6 +301,32 @@ def load_library(source: str | Path) -> ctypes.CDLL | None:
     if path is None:
         return None
     try:
-        return ctypes.CDLL(str(path))
+        return ctypes.CDLL(str(shared_copy(path, _checked[path][1])))
     except OSError:
         return None
+
+
+def shared_copy(path: Path, digest: str) -> Path:
+    """The copy of the verified library ``path`` that every FMU of the process loads.
+
+    A library stays mapped until the process exits (ctypes never unloads one), and
+    each extraction of an FMU is a new folder: loading every extraction's own file
+    would map the same bytes again per ``fmpy.simulate_fmu`` call (1.1 MB for the
+    plant core).  The library is therefore loaded from a per-user copy named by its
+    SHA-256, ``$XDG_CACHE_HOME/vargain/cores/<sha256>.so`` (default ``~/.cache``),
+    written atomically and checked against ``digest`` before every load, so the
+    process maps each distinct library once.  Where the copy cannot be written,
+    ``path`` itself is loaded.
+    """
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    target = Path(base) / "vargain" / "cores" / f"{digest}{path.suffix}"
+    try:
+        if target.is_file() and file_sha256(target) == digest:
+            return target
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(path.read_bytes())
+        os.replace(tmp, target)
+    except OSError:
+        return path
+    return target if file_sha256(target) == digest else path

@@ -191,3 +191,36 @@ def test_a_damaged_core_in_the_cache_runs_the_python_path_in_a_subprocess(
     assert not damaged["native"] and damaged["rows"] == python["rows"]
     assert stderr.count("not loading the compiled core") == 1
     assert str(copy / good.name) in stderr
+
+
+def test_two_extractions_of_one_library_map_one_shared_copy(
+    tmp_path: Path, cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every extraction of an FMU loads the same digest-named copy: mapped once per process."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    (src_a, lib_a), (src_b, lib_b) = _fake_fmu(tmp_path / "a"), _fake_fmu(tmp_path / "b")
+    digest = runtime.file_sha256(lib_a)
+    assert runtime.file_sha256(lib_b) == digest
+    a, b = runtime.load_library(src_a), runtime.load_library(src_b)
+    assert a is not None and b is not None and a.vg_twice(3) == b.vg_twice(3) == 6
+    shared = tmp_path / "xdg" / "vargain" / "cores" / f"{digest}.so"
+    maps = Path("/proc/self/maps").read_text()
+    assert str(shared) in maps
+    assert str(lib_a) not in maps and str(lib_b) not in maps
+    assert a._name == b._name == str(shared)
+
+
+def test_a_damaged_shared_copy_is_replaced_and_an_unwritable_cache_loads_the_own_file(
+    tmp_path: Path, cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    src, lib_path = _fake_fmu(tmp_path / "a")
+    digest = runtime.file_sha256(lib_path)
+    shared = tmp_path / "xdg" / "vargain" / "cores" / f"{digest}.so"
+    shared.parent.mkdir(parents=True)
+    shared.write_bytes(lib_path.read_bytes()[:100])  # a torn copy of an earlier process
+    assert runtime.shared_copy(lib_path, digest) == shared
+    assert runtime.file_sha256(shared) == digest
+    (tmp_path / "not-a-folder").write_text("")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "not-a-folder"))
+    assert runtime.shared_copy(lib_path, digest) == lib_path

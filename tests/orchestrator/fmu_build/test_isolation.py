@@ -179,7 +179,7 @@ def watch(time, recorder):
         with open("/proc/self/maps") as f:
             maps = f.read()
         cores.append([(os.path.isfile(m.SOURCE),
-                       os.path.dirname(str(m.SOURCE)) + "/" in maps) for m in found])
+                       "/vargain/cores/" in maps) for m in found])
     return True
 
 for i in range(calls):
@@ -218,7 +218,8 @@ def test_simulate_fmu_20_times_in_one_process(fmus, name: str, core: str) -> Non
     assert out["failures"] == []
     assert out["rows"] > 10
     # while each call ran, exactly one copy of the core's binding was loaded: the live
-    # extraction's, whose source file exists, with the compiled library beside it mapped
+    # extraction's, whose source file exists, with the compiled library mapped from its
+    # one digest-named copy (vargain.native.shared_copy)
     assert len(out["cores"]) == 20
     for seen in out["cores"]:
         assert len(seen) == 1 and seen[0][0], seen
