@@ -41,7 +41,10 @@ def doubled_pd_copy(fmu: hc.Fmu, where: Path) -> hc.Fmu:
 
     The law is found where the FMU ships it: every Python file under ``resources/``
     defining ``class PdLaw`` has the ``return LawOutput(tau=tau, ...)`` of that class
-    rewritten to ``tau=2.0 * tau``.
+    rewritten to ``tau=2.0 * tau``.  Where its compiled core loads, the PD law runs
+    in ``laws_core.c``, not in that Python: the copy drops its compiled laws core
+    (a missing library is no library: the Python path runs), so what runs is the
+    copy's own patched law, while the shipped FMU runs its own compiled core.
     """
     copy = hc.extract(fmu.path, where, fmu.kind)
     patched = []
@@ -57,6 +60,8 @@ def doubled_pd_copy(fmu: hc.Fmu, where: Path) -> hc.Fmu:
         if n:
             py.write_text(text[:start] + new_cls + text[start + len(cls) :])
             patched.append(py)
+    for lib in (copy.root / "resources").rglob("laws_core.*.so"):
+        lib.unlink()
     for cache in (copy.root / "resources").rglob("__pycache__"):
         for pyc in cache.glob("*.pyc"):
             pyc.unlink()
