@@ -70,7 +70,8 @@ def _host(script: str, *args: str, pythonpath: Path | None = None) -> dict:
 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The FMUs of :data:`FMUS`, and ``pd2x2``: pd2 built from sources whose law returns 2 tau."""
+    """The FMUs of :data:`FMUS`, and ``pd2x2``: pd2 built from sources whose PD law
+    (Python and compiled core) returns 2 tau."""
     out = tmp_path_factory.mktemp("fmus")
     paths = dict(zip(FMUS, build.build_all(out, list(FMUS), force=True), strict=True))
     tree = tmp_path_factory.mktemp("modified")
@@ -83,6 +84,12 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     patched = text.replace("return LawOutput(tau=tau,", "return LawOutput(tau=2.0 * tau,")
     assert patched != text
     law.write_text(patched)
+    # ... and its compiled core, which is what runs where it loads (one law, two paths)
+    core = tree / "controller_fmu" / "laws" / "native" / "laws_core.c"
+    c_text = core.read_text()
+    pd_line = "t = ctx->kp[i] * e + ctx->kv[i] * (ctx->track ? (dqd[i] - v[i]) : -v[i]);"
+    assert pd_line in c_text
+    core.write_text(c_text.replace(pd_line, "t = 2.0 * (" + pd_line[4:-1] + ");"))
     copy = tree / "fmus"
     script = (
         "import sys; from pathlib import Path; from orchestrator.fmu_build import build_all;"
