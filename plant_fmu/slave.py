@@ -61,9 +61,9 @@ class PlantSlave(VargainSlave):
         super().__init__(**kwargs)
         self.require_modules("pinocchio", why="for the rigid-body dynamics")
         from plant_fmu.plant import PlantParams
-        from robot_models.model import load_robot
+        from robot_models.model import robot_dof
 
-        n = load_robot(self.robot).n
+        n = robot_dof(self.robot)  # from the URDF, without building the model
         self.n = n
         self.description = (
             f"{self.robot} robot arm, rigid-body dynamics by pinocchio (vargain); accepts any "
