@@ -72,7 +72,7 @@ def test_every_kind_of_step_gives_the_twins_outputs(
 def _failing_step(slave, t: float, h: float) -> tuple[int, str]:
     with pytest.raises(FMICallException) as info:
         slave.doStep(t, h)
-    return info.value.status, _reason(slave, "doStep at")
+    return info.value.status, _reason(slave, "fmi2DoStep at")
 
 
 def _reason(slave, start: str) -> str:
@@ -153,7 +153,9 @@ def test_bad_parameters_fail_exit_initialization_as_in_the_twin(
         with pytest.raises(FMICallException) as info:
             slave.exitInitializationMode()
         open_slave.dead(slave)
-        outcome.append((info.value.status, _reason(slave, "initialization failed")))
+        outcome.append(
+            (info.value.status, _reason(slave, "fmi2ExitInitializationMode: initialization failed"))
+        )
     (twin_status, twin_msg), (status, msg) = outcome
     assert status == ERROR == twin_status
     assert msg == twin_msg
@@ -176,7 +178,7 @@ def test_a_non_finite_input_discards_the_step_as_in_the_twin(
     assert outcome[0] == outcome[1]
     assert outcome[1] == (
         DISCARD,
-        "doStep at t=0.0025 s failed: qd must be finite; got qd[2]=inf (joint 2)",
+        "fmi2DoStep at t=0.0025 s (step 0.0025 s): qd must be finite; got qd[2]=inf (joint 2)",
     )
 
 
@@ -232,8 +234,8 @@ def test_plant_substeps_beyond_the_internal_step_limit_are_refused(
         slave.exitInitializationMode()
     open_slave.dead(slave)
     assert info.value.status == ERROR
-    assert _reason(slave, "initialization failed") == (
-        "initialization failed: substeps must be <= 10000 (MAX_INTERNAL_STEPS: RK4 substeps "
+    assert _reason(slave, "fmi2ExitInitializationMode: initialization failed") == (
+        "fmi2ExitInitializationMode: initialization failed: substeps must be <= 10000 (MAX_INTERNAL_STEPS: RK4 substeps "
         "one fmi2DoStep may run); got substeps=100000"
     )
 

@@ -106,6 +106,7 @@ typedef struct {
     size_t size;
     unsigned char *data; /* header | values | ctx | committed */
     void *live;          /* the model's object outside the block (vg_model.open), or NULL */
+    double step;         /* the step size of the fmi2DoStep under way (for its messages) */
     char msg[VG_MSG_MAX];
 } vg_instance;
 
@@ -340,11 +341,11 @@ static fmi2Status step_failed(vg_instance *I, vg_result r, double t)
 {
     vg_header *h = HEADER(I);
     if (r == VG_BAD_INPUT) {
-        vg_log(I, fmi2Error, "doStep at t=%.6g s failed: %s", t, I->msg);
+        vg_log(I, fmi2Error, "fmi2DoStep at t=%.6g s (step %.6g s): %s", t, I->step, I->msg);
         h->mode = S_STEP_FAILED;
         return fmi2Discard;
     }
-    vg_log(I, fmi2Error, "doStep at t=%.6g s failed: %s", t, I->msg);
+    vg_log(I, fmi2Error, "fmi2DoStep at t=%.6g s (step %.6g s): %s", t, I->step, I->msg);
     h->mode = S_ERROR;
     return fmi2Error;
 }
@@ -356,7 +357,7 @@ static fmi2Status step_error(vg_instance *I, double t, const char *fmt, ...)
     va_start(ap, fmt);
     vsnprintf(text, sizeof text, fmt, ap);
     va_end(ap);
-    vg_log(I, fmi2Error, "doStep at t=%.6g s failed: %s", t, text);
+    vg_log(I, fmi2Error, "fmi2DoStep at t=%.6g s (step %.6g s): %s", t, I->step, text);
     HEADER(I)->mode = S_ERROR;
     return fmi2Error;
 }
@@ -658,7 +659,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
         double T = sample_period(I);
         if (!(T > 0 && isfinite(T))) {
             vg_log(I, fmi2Error,
-                   "initialization failed: sample_period must be finite and > 0; got sample_period=%g", T);
+                   "fmi2ExitInitializationMode: initialization failed: sample_period must be finite and > 0; got sample_period=%g", T);
             h->mode = S_ERROR;
             return fmi2Error;
         }
@@ -672,7 +673,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
             r = VG_BAD_PARAMETER;
     }
     if (r != VG_OK) {
-        vg_log(I, fmi2Error, "initialization failed: %s", I->msg);
+        vg_log(I, fmi2Error, "fmi2ExitInitializationMode: initialization failed: %s", I->msg);
         h->mode = S_ERROR;
         return fmi2Error;
     }
@@ -688,7 +689,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
     if (!vg_model.sampled) {
         r = vg_model.evaluate(CTX(I), I->live, VALUES(I), h->time, 0.0, I->msg, sizeof I->msg);
         if (r != VG_OK) {
-            vg_log(I, fmi2Error, "initialization failed: %s", I->msg);
+            vg_log(I, fmi2Error, "fmi2ExitInitializationMode: initialization failed: %s", I->msg);
             h->mode = S_ERROR;
             return fmi2Error;
         }
@@ -1126,6 +1127,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     BEGIN(DoStep)
     vg_header *h = HEADER(I);
     const double t = currentCommunicationPoint, step = communicationStepSize;
+    I->step = step;
     if (!isfinite(t))
         return step_error(I, t, "currentCommunicationPoint must be finite; got %g", t);
     if (!(isfinite(step) && step > 0.0))
