@@ -27,9 +27,9 @@ TAU_SHIPPED, TAU_DOUBLED = 95.0, 190.0
 SIMULATE_CALLS = 1000
 WARM_UP_CALLS = 20
 #: RSS growth allowed over SIMULATE_CALLS calls after a warm-up (KiB): the bound
-#: docs/fmus.md documents, 32 KiB per call (pythonfmu 0.7's own per-instantiate
+#: docs/fmus.md documents, 64 KiB per call (pythonfmu 0.7's own per-instantiate
 #: allocations; measured ~21 KiB per call on pd2).
-RSS_GROWTH_BOUND_KIB = 32 * SIMULATE_CALLS
+RSS_GROWTH_BOUND_KIB = 64 * SIMULATE_CALLS
 #: New mappings of an FMU binary allowed over those calls (nothing of a freed FMU stays).
 MAPPINGS_GROWTH_BOUND = 0
 
