@@ -237,7 +237,7 @@ def test_a_failed_instance_can_still_be_terminated_and_freed(fmu_dir) -> None:
 
 
 _SIMULATE_WITH_CORES = """
-import hashlib, json, sys
+import json, os, sys, zipfile
 import numpy as np
 from fmpy import simulate_fmu
 
@@ -247,13 +247,19 @@ tau = np.array([(0.0, 30.0, 6.0), (10.0, -30.0, -4.0)],
 names = ("q[1]", "q[2]", "dq[1]", "dq[2]", "qd[1]", "qd[2]", "dqd[1]", "dqd[2]")
 ctrl = np.array([(0.0, 0.1, -0.1, 0.2, 0.0, 0.5, 0.2, 0.0, 0.0)],
                 dtype=[("time", float)] + [(n, float) for n in names])
-out = {}
+out, cores = {}, {}
 for name, inp in (("plant_cicese2", tau), ("sofpd2", ctrl), ("reference_table3", None)):
     r = simulate_fmu(f"{fmus}/{name}.fmu", input=inp)  # fmpy's defaults otherwise
-    out[name] = [len(r), hashlib.sha256(r.tobytes()).hexdigest()]
-maps = open("/proc/self/maps").read()
-out["loaded"] = sorted({line.rsplit("/", 1)[-1].split(".")[0]
-                        for line in maps.splitlines() if "/native/" in line and "_core." in line})
+    out[name] = [list(r.dtype.names), [list(map(float, row)) for row in r]]
+    with zipfile.ZipFile(f"{fmus}/{name}.fmu") as z:
+        record = json.loads(z.read("resources/vargain_build.json"))
+    for path, digest in record.get("native_sha256", {}).items():
+        cores[digest] = os.path.basename(path).split(".")[0]
+# vargain.native loads every verified core from one copy named by its SHA-256
+# (vargain.native.shared_copy); a library stays mapped until the process exits.
+mapped = {os.path.basename(line.split()[-1]).split(".")[0]
+          for line in open("/proc/self/maps") if "/vargain/cores/" in line}
+out["loaded"] = sorted(cores[d] for d in mapped if d in cores)
 print(json.dumps(out))
 """
 
@@ -264,9 +270,13 @@ def test_compiled_cores_load_in_fmpy_simulate_fmu_and_match_the_python_path(
     fmu_dir, tmp_path
 ) -> None:
     """Through fmpy's own simulate_fmu (its defaults, a stick-slip plant input): the FMUs
-    load their compiled cores from their resources, and every output equals the
-    VARGAIN_NATIVE=0 run's to the bit (the Python path is the oracle)."""
+    load their compiled cores from their resources, and every output agrees with the
+    VARGAIN_NATIVE=0 run's (the Python path is the oracle): the scalar SOF-PD and
+    table arithmetic to the bit, the plant (pinocchio's C++ against the Python RK4
+    over numpy) within 1e-12 rad and 1e-9 rad/s, N m."""
     import os
+
+    import numpy as np
 
     script = tmp_path / "sim.py"
     script.write_text(_SIMULATE_WITH_CORES)
@@ -275,15 +285,19 @@ def test_compiled_cores_load_in_fmpy_simulate_fmu_and_match_the_python_path(
         p = subprocess.run(
             [sys.executable, str(script), str(fmu_dir)],
             capture_output=True, text=True, timeout=300, check=False,
-            env={**os.environ, "VARGAIN_NATIVE": switch}, cwd=tmp_path,
+            env={**os.environ, "VARGAIN_NATIVE": switch, "XDG_CACHE_HOME": str(tmp_path)},
+            cwd=tmp_path,
         )  # fmt: skip
         assert p.returncode == 0, p.stderr
         runs[switch] = json.loads(p.stdout.strip().splitlines()[-1])
     compiled, python = runs["1"], runs["0"]
-    if not compiled["loaded"]:
-        pytest.skip("the FMUs were built without their compiled cores (no compiler)")
     assert compiled["loaded"] == ["plant_core", "sofpd_core", "table3_core"]
     assert python["loaded"] == []
-    for name in ("plant_cicese2", "sofpd2", "reference_table3"):
-        assert compiled[name][0] == 1001  # fmpy's default: 1000 output intervals
+    for name in ("sofpd2", "reference_table3"):
+        assert len(compiled[name][1]) == 1001  # fmpy's default: 1000 output intervals
         assert compiled[name] == python[name], name
+    columns, rows = compiled["plant_cicese2"]
+    assert columns == python["plant_cicese2"][0] and len(rows) == 1001
+    diff = np.abs(np.array(rows) - np.array(python["plant_cicese2"][1])).max(axis=0)
+    for column, worst in zip(columns, diff, strict=True):
+        assert worst <= (1e-12 if column.startswith("q[") else 1e-9), (column, worst)
