@@ -503,6 +503,16 @@ def _held_sweep(tmp_path: Path, fmu_dir: Path, name: str, hold_from: int) -> tup
     return cmd, env
 
 
+def _default_sigint() -> None:
+    """In the child before exec: SIGINT back to its default action.
+
+    A shell starts a background job (``pytest ... &``, some CI runners) with SIGINT
+    ignored, and an ignored SIGINT is inherited: Python then installs no
+    KeyboardInterrupt handler and the sweep would never see the interrupt.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _wait_for_runs(out: Path, n: int, proc: subprocess.Popen, timeout: float = 300) -> set[str]:
     """Wait until ``out``'s dataset records ``n`` runs (or the process ends)."""
     deadline = time.monotonic() + timeout
@@ -571,7 +581,10 @@ def test_ctrl_c_keeps_the_rows_written_so_far(fmu_dir: Path, tmp_path: Path) -> 
     status 130, and results.parquet holds every row finished before the interruption."""
     cmd, env = _held_sweep(tmp_path, fmu_dir, "int", hold_from=2)
     out = tmp_path / "out"
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_default_sigint,
+    )  # fmt: skip
     try:
         seen = _wait_for_runs(out, 2, proc)
         assert proc.poll() is None, "the held sweep ended by itself"
