@@ -1,15 +1,22 @@
 """Session fixtures shared by the FMU integration tests.
 
-``fmu_dir`` builds every FMU once per session (``orchestrator.fmu_build.build_all`` with
-``force=True``) into a temporary folder; ``open_slave`` instantiates one with a
-capturing logger and frees it at teardown.  The helpers themselves live in
-``tests/fmu_helpers.py`` (importable from any test folder: this file puts
-``tests/`` on ``sys.path``).
+``fmu_dir`` builds every FMU of both kinds once per test run
+(``orchestrator.fmu_build.build_all`` and ``build_all_standalone`` with ``force=True``)
+into a temporary folder; under pytest-xdist (``-n``) the workers share one build, made
+by the first worker that needs it while the others wait.  Tests that need no FMU run
+first (:func:`pytest_collection_modifyitems`), so that the build overlaps with them.
+``open_slave`` instantiates an FMU with a capturing logger and frees it at teardown.
+The helpers themselves live in ``tests/fmu_helpers.py`` (importable from any test
+folder: this file puts ``tests/`` on ``sys.path``).
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
+import shutil
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -29,13 +36,54 @@ if _TESTS not in sys.path:
 import fmu_helpers  # noqa: E402
 
 
-@pytest.fixture(scope="session")
-def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Folder holding every freshly built FMU (``<name>.fmu``)."""
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests without built FMUs first (a stable sort: file order otherwise kept)."""
+
+    def needs_fmus(item: pytest.Item) -> bool:
+        marked = any(item.get_closest_marker(m) for m in ("fmu", "hostile"))
+        return marked or "fmu_dir" in getattr(item, "fixturenames", ())
+
+    items.sort(key=needs_fmus)
+
+
+def _build_every_fmu(out: Path) -> None:
     from orchestrator.fmu_build import build_all
 
-    out = tmp_path_factory.mktemp("fmus")
     build_all(out, force=True)
+    if shutil.which("gcc") is not None and sys.platform.startswith("linux"):
+        from orchestrator.fmu_build.standalone import build_all_standalone
+
+        build_all_standalone(out, force=True)
+
+
+@contextlib.contextmanager
+def _exclusive(lock_path: Path) -> Iterator[None]:
+    import fcntl
+
+    with open(lock_path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """Folder holding every freshly built FMU: ``<name>.fmu`` and ``standalone/<name>.fmu``
+    (the standalone ones where gcc is available)."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        out = tmp_path_factory.mktemp("fmus")
+        _build_every_fmu(out)
+    else:  # one build for all workers, in the folder they share
+        shared = tmp_path_factory.getbasetemp().parent
+        out, complete = shared / "fmus", shared / "fmus.complete"
+        with _exclusive(shared / "fmus.lock"):
+            if not complete.is_file():
+                shutil.rmtree(out, ignore_errors=True)
+                out.mkdir()
+                _build_every_fmu(out)
+                complete.touch()
     yield out
     fmu_helpers.cleanup_unzipdirs()
 

@@ -323,9 +323,11 @@ def _class_entry(
 ) -> Callable[[Callable[..., Any]], classmethod]:
     """The guard for the class-level state calls: the failure goes to the class's instance.
 
-    If two live instances share the class (:meth:`VargainSlave._own_class`),
-    the failing one cannot be known: the call then returns ``fallback(exc)``
-    instead of failing, and the refusal comes at the next instance call.
+    If two live instances share the class (:meth:`VargainSlave._own_class`), or
+    no live instance of the class is known, the failing one cannot be told: the
+    call then returns ``fallback(exc)`` instead of failing, and the refusal comes
+    at the next instance call that uses the result (never an exception into
+    pythonfmu with no reason logged, which the host would see as fmi2Fatal).
     """
 
     def wrap(method: Callable[..., Any]) -> classmethod:
@@ -334,12 +336,10 @@ def _class_entry(
             try:
                 return method(cls, *args)
             except BaseException as exc:  # noqa: BLE001 - nothing may escape unbalanced
-                if cls.__dict__.get("_vargain_shared"):
-                    return fallback(exc)
                 owner = cls.__dict__.get("_vargain_owner")
                 instance = owner() if owner is not None else None
-                if instance is None:
-                    raise
+                if instance is None or cls.__dict__.get("_vargain_shared"):
+                    return fallback(exc)
                 return instance._refuse(call, exc, args)
 
         entry.fmi_call = call  # type: ignore[attr-defined]
@@ -463,6 +463,7 @@ class VargainSlave(Fmi2Slave):
         self._get_plans: dict[tuple[int, ...], Callable[[], list[float]]] = {}
         self._set_plans: dict[tuple[int, ...], Callable[[list[float]], None]] = {}
         self._identity = (type(self).__name__, _build_guid(str(self.resources or "/")))
+        type(self)._vargain_identity = self._identity  # the class-level state calls read it
         self._log_refused_cores()
 
     def _log_refused_cores(self) -> None:
@@ -1168,13 +1169,16 @@ class VargainSlave(Fmi2Slave):
 
     @_class_entry("fmi2DeSerializeFMUstate", RejectedState)
     def _fmu_state_from_bytes(cls, data: bytes) -> FmuState:  # noqa: N805 - a classmethod
-        """FMI deSerializeFMUstate: :func:`state_from_bytes` for this FMU's identity."""
-        owner = cls.__dict__.get("_vargain_owner")
-        instance = owner() if owner is not None else None
-        if instance is None:
-            raise StateError("fmi2DeSerializeFMUstate: no instance of this FMU is alive")
-        payload = state_from_bytes(bytes(data), instance._identity)
-        return FmuState(instance._identity, payload)
+        """FMI deSerializeFMUstate: :func:`state_from_bytes` for this FMU's identity.
+
+        The identity (model identifier, GUID) is the class's own, recorded by its
+        instance (:meth:`__init__`): reading a state needs no live instance.
+        """
+        identity = getattr(cls, "_vargain_identity", None)
+        if identity is None:
+            raise StateError("fmi2DeSerializeFMUstate: no instance of this FMU was created")
+        payload = state_from_bytes(bytes(data), identity)
+        return FmuState(identity, payload)
 
     # ------------------------------------------------------------------ XML
     def to_xml(self, model_options: dict[str, str] | None = None) -> Element:

@@ -25,13 +25,14 @@ Host-side build tooling only: nothing here runs inside an FMU.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
 import subprocess
 import sys
 import zipfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -391,13 +392,41 @@ def cached_core(source: Path, cache: Path | None = None, *, retry: bool = False)
         if not digest_path(target).is_file():  # compiled before digests were recorded
             write_digest(target)
         return target
+    cache.mkdir(parents=True, exist_ok=True)
+    with _exclusive(cache / f".{name}.lock"):  # one compiler per library, not one per build
+        if target.is_file():  # another build compiled it while this one waited
+            return target
+        return _compile_into_cache(source, cache, name, target, retry=retry)
+
+
+@contextlib.contextmanager
+def _exclusive(lock_path: Path) -> Iterator[None]:
+    """Hold an advisory lock on ``lock_path`` (POSIX ``flock``; no lock elsewhere).
+
+    Concurrent builds of one library (``vargain build`` twice, test workers) then
+    compile it once: the others wait and take the library (the plant core: about a
+    minute and 1.1 GB of compiler memory each).  The lock goes with the process.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: concurrent builds are still safe, only wasteful
+        yield
+        return
+    with open(lock_path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _compile_into_cache(source: Path, cache: Path, name: str, target: Path, *, retry: bool) -> Path:
     failed = cache / f"{name}.failed"
     if failed.is_file() and not retry:
         raise CoreCompileError(
             f"{failed.read_text().strip()} (earlier attempt; delete {failed} or rebuild "
             "with --force to retry)"
         )
-    cache.mkdir(parents=True, exist_ok=True)
     part = cache / f".{name}.{os.getpid()}.{os.urandom(4).hex()}.part"
     try:
         compile_core(source, part)

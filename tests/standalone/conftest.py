@@ -1,7 +1,7 @@
 """Fixtures of the standalone-FMU tests.
 
-``standalone_dir`` builds every standalone FMU once per session into the
-session's FMU folder (``fmu_dir/standalone/``, where ``vargain build`` puts
+``standalone_dir`` is the session's folder of standalone FMUs,
+``fmu_dir/standalone/`` (where ``vargain build`` puts them; ``fmu_dir`` builds
 them), beside the pythonfmu twins the back-to-back tests compare with.
 """
 
@@ -16,10 +16,9 @@ import pytest
 
 @pytest.fixture(scope="session")
 def standalone_dir(fmu_dir: Path) -> Path:
-    """``fmu_dir/standalone/`` with every standalone FMU freshly built."""
+    """``fmu_dir/standalone/``: every standalone FMU, freshly built."""
     if shutil.which("gcc") is None or not sys.platform.startswith("linux"):
         pytest.skip("standalone FMUs need gcc on Linux")
-    from orchestrator.fmu_build.standalone import SUBDIR, build_all_standalone
+    from orchestrator.fmu_build.standalone import SUBDIR
 
-    build_all_standalone(fmu_dir, force=True)
-    return fmu_dir / SUBDIR
+    return fmu_dir / SUBDIR  # built with the pythonfmu FMUs (tests/conftest.py)

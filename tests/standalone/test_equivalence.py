@@ -220,8 +220,11 @@ def _plant_run(path: Path, n: int, params: dict[str, Any], seed: int) -> np.ndar
             set_reals(slave, names("tau", n), limit * 0.2)
             slave.doStep(t + k * T, T)
             tail.append(get_reals(slave, outs))
-        restored = slave.deSerializeFMUstate(blob)
-        slave.setFMUstate(restored)
+        try:
+            restored = slave.deSerializeFMUstate(blob)
+            slave.setFMUstate(restored)
+        except Exception as exc:
+            raise AssertionError(f"{exc}; the FMU logged: {slave.log}") from exc
         again = [get_reals(slave, outs)]
         for k in range(50):
             set_reals(slave, names("tau", n), limit * 0.2)

@@ -119,3 +119,27 @@ def test_serializing_an_object_that_is_not_a_vargain_state_is_refused() -> None:
     with pytest.raises(StateError, match="the state is not a vargain FMU state \\(a dict\\)"):
         Setpoint2._fmu_state_to_bytes({"time": 0.0})
     assert "fmi2SerializeFMUstate: the state is not a vargain FMU state" in s.log_queue[-1].msg
+
+
+def test_reading_a_state_needs_no_live_instance_of_the_class() -> None:
+    """fmi2DeSerializeFMUstate runs on the class: it reads with the class's identity,
+    so it works (and refuses bad bytes without an exception into pythonfmu, which a
+    host would get as fmi2Fatal) even when the instance that recorded it is gone."""
+    import gc
+
+    from reference_fmu.slave import ReferenceSlave
+    from vargain.fmi_adapter import RejectedState
+
+    class Setpoint2(ReferenceSlave):
+        reference_kind = "setpoint"
+        n_joints = 2
+
+    s = Setpoint2(instance_name="a", resources="/tmp", logger=1)
+    blob = Setpoint2._fmu_state_to_bytes(s._get_fmu_state())
+    del s
+    gc.collect()
+    assert Setpoint2.__dict__["_vargain_owner"]() is None
+    state = Setpoint2._fmu_state_from_bytes(blob)
+    assert state.identity == ("Setpoint2", "") and "flat" in state.payload
+    rejected = Setpoint2._fmu_state_from_bytes(b"garbage")
+    assert isinstance(rejected, RejectedState) and "7 bytes" in rejected.reason

@@ -297,6 +297,50 @@ def test_a_failing_core_is_compiled_once_until_retried(tmp_path: Path) -> None:
     assert native.cached_core(src, cache).is_file()
 
 
+_COMPILE_COUNTING = """
+import os, sys, time
+from pathlib import Path
+from orchestrator.fmu_build import native
+
+real = native.compile_core
+
+def counted(source, target):
+    with open(sys.argv[3], "a") as log:
+        log.write(f"{os.getpid()}\\n")
+    time.sleep(1.0)  # a slow compiler: the other build arrives while this one compiles
+    return real(source, target)
+
+native.compile_core = counted
+print(native.cached_core(Path(sys.argv[1]), Path(sys.argv[2])))
+"""
+
+
+def test_concurrent_builds_compile_a_core_once(tmp_path: Path) -> None:
+    """Two processes that need the same uncompiled core: one compiles, the other
+    waits for it and takes the same library (the plant core costs a minute and
+    1.1 GB of compiler memory per compilation)."""
+    if shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("needs a C compiler")
+    src = tmp_path / "native" / "once.c"
+    src.parent.mkdir()
+    src.write_text('__attribute__((visibility("default"))) int vg_once(void) { return 1; }\n')
+    script, log, cache = tmp_path / "build.py", tmp_path / "compiles.log", tmp_path / "cache"
+    script.write_text(_COMPILE_COUNTING)
+    procs = [
+        subprocess.Popen(
+            [sys.executable, str(script), str(src), str(cache), str(log)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        for _ in range(2)
+    ]
+    outs = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [err for _, err in outs]
+    assert len({out.strip() for out, _ in outs}) == 1
+    assert len(log.read_text().split()) == 1
+
+
 @pytest.mark.filterwarnings("ignore:building the FMUs with pythonfmu's stock Linux binary")
 def test_a_plant_built_without_a_cxx_compiler_ships_no_core(tmp_path: Path, monkeypatch) -> None:
     """No compiler: a warning, the FMU without the library (its Python path runs)."""
