@@ -50,6 +50,7 @@ def _entries(tmp: Path) -> set[str]:
     return {x.name for x in tmp.iterdir()}
 
 
+@pytest.mark.slow
 def test_a_killed_run_is_marked_interrupted_and_the_next_run_cleans_up(
     fmu_dir: Path, tmp_path: Path
 ) -> None:

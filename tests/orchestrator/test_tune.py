@@ -408,6 +408,7 @@ def test_samplers_and_distributions_follow_the_spec() -> None:
         assert isinstance(make_sampler(tune_from_dict(_spec(**over))), cls)
 
 
+@pytest.mark.slow
 def test_tune_fmu_kind_standalone_loads_the_standalone_fmus_and_gives_the_same_trials(
     fmu_dir: Path, tmp_path: Path
 ) -> None:

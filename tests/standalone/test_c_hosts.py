@@ -84,6 +84,7 @@ def test_a_c_host_without_python_runs_every_fmu(
     ["sofpd2", "pid3", "sinhv3", "reference_circle", "reference_table3"]
     + [n for n in NAMES if n.startswith("plant_")],
 )
+@pytest.mark.slow
 def test_valgrind_sees_no_invalid_access_and_no_leak_over_500_cycles(
     name: str, host: Path, standalone_dir: Path, tmp_path: Path
 ) -> None:

@@ -77,6 +77,7 @@ def urdf_constants():
 
 
 @pytest.mark.parametrize("source", ["urdf", "closed_form"])
+@pytest.mark.slow
 def test_cicese2_constants_match_closed_form_oracle(source: str, urdf_constants) -> None:
     c = urdf_constants if source == "urdf" else compute_robot_constants(ClosedFormCicese2())
     o = oracle()
@@ -141,6 +142,7 @@ def test_unknown_robot() -> None:
         robot_constants("puma560")
 
 
+@pytest.mark.slow
 def test_disk_cache_returns_the_computed_constants_and_survives_a_corrupt_file(
     tmp_path, monkeypatch
 ):

@@ -29,6 +29,7 @@ def _sweep(spec: Path, out: Path, fmu_dir: Path, kind: str) -> list[dict]:
     return read_results(out)
 
 
+@pytest.mark.slow
 def test_sweep_fmu_kind_standalone_loads_the_standalone_fmus_and_gives_the_same_rows(
     fmu_dir: Path, tmp_path: Path
 ) -> None:

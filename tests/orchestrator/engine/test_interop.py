@@ -51,6 +51,7 @@ def ssp_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.mark.interop
 @pytest.mark.fmu
 @pytest.mark.parametrize(("experiment", "run"), RUNS, ids=[f"{e}/{r}" for e, r in RUNS])
+@pytest.mark.slow
 def test_libcosim_equals_jacobi(fmu_dir: Path, ssp_dir: Path, experiment: str, run: str) -> None:
     """libcosim (from the .ssp, and built through the API) == our jacobi mode, row for row."""
     pytest.importorskip("libcosimpy")

@@ -63,6 +63,7 @@ def _wait_for(condition, proc: subprocess.Popen, what: str, limit: float = 600.0
     pytest.fail(f"no {what} within {limit} s")
 
 
+@pytest.mark.slow
 def test_a_killed_run_says_incomplete_and_the_next_run_cleans_up(
     fmu_dir: Path, tmp_path: Path
 ) -> None:

@@ -64,6 +64,7 @@ def test_cli_reports_an_output_error_with_exit_1(tmp_path, fmu_dir, monkeypatch,
     assert err.startswith("vargain: output error: cannot write") and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_runs_are_bit_identical_across_processes(tmp_path, fmu_dir):
     outs = []
     for name in ("a", "b"):
