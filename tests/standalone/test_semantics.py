@@ -116,14 +116,21 @@ def test_a_bad_step_fails_as_in_the_twin(
         assert msg == twin_msg
 
 
-def test_steps_beyond_the_internal_sample_limit_are_refused(
-    standalone_dir: Path, open_slave
+def test_the_internal_sample_limit_is_the_twins(
+    fmu_dir: Path, standalone_dir: Path, open_slave
 ) -> None:
-    slave = open_slave(standalone_dir / "pd2.fmu", "huge")
-    initialize(slave)
-    status, msg = _failing_step(slave, 0.0, 2e6 * T)
-    assert status == ERROR
-    assert "2000000 x sample_period 0.0025 s exceeds the limit of 1000000" in msg
+    """MAX_INTERNAL_STEPS = 10 000 law samples per fmi2DoStep in both kinds: a step of
+    10 000 T runs, one of 10 001 T is refused with fmi2Error (the time is unchanged)."""
+    from vargain.fmi_adapter import MAX_INTERNAL_STEPS
+
+    for path in (fmu_dir / "pd2.fmu", standalone_dir / "pd2.fmu"):
+        slave = open_slave(path, "huge")
+        initialize(slave)
+        slave.doStep(0.0, MAX_INTERNAL_STEPS * T)
+        status, msg = _failing_step(slave, MAX_INTERNAL_STEPS * T, (MAX_INTERNAL_STEPS + 1) * T)
+        assert status == ERROR, path
+        assert "10001" in msg and "10000" in msg and "MAX_INTERNAL_STEPS" in msg, msg
+        open_slave.dead(slave)
 
 
 @pytest.mark.parametrize(

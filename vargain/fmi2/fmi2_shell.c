@@ -25,8 +25,8 @@
  *   h = T / d  sample-and-hold between sample instants;
  *   otherwise  fmi2Error naming h, T and the allowed steps.
  * Steps match within a relative tolerance of 1e-9 T; the clock is a sample
- * counter plus an exact fraction of T.  At most VG_MAX_SAMPLES internal samples
- * per step (m) and divisors up to VG_MAX_SAMPLES (d).
+ * counter plus an exact fraction of T.  At most VG_MAX_INTERNAL_STEPS internal samples
+ * per step (m) and divisors up to VG_MAX_INTERNAL_STEPS (d), as the pythonfmu twin.
  */
 #include <ctype.h>
 #include <math.h>
@@ -43,7 +43,6 @@
 #define VG_STATE_MAGIC "VGFMUST\0"
 #define VG_STATE_VERSION 1u
 #define VG_STEP_TOLERANCE 1e-9
-#define VG_MAX_SAMPLES 1000000LL
 #define VG_DATA_MAGIC 0x7661726761696e31ULL /* "vargain1" */
 
 /* FMI 2.0 co-simulation states */
@@ -381,11 +380,11 @@ static fmi2Status sampled_step(vg_instance *I, double t, double step)
     }
     double mr = round(step / T);
     if (mr >= 1 && fabs(step - mr * T) <= tol) {
-        if (mr > (double)VG_MAX_SAMPLES)
+        if (mr > (double)VG_MAX_INTERNAL_STEPS)
             return step_error(I, t,
                               "step size %g s = %.0f x sample_period %g s exceeds the limit of %lld "
-                              "internal samples per communication step",
-                              step, mr, T, VG_MAX_SAMPLES);
+                              "internal samples per communication step (MAX_INTERNAL_STEPS)",
+                              step, mr, T, (long long)VG_MAX_INTERNAL_STEPS);
         long long m = (long long)mr;
         if (h->between)
             return step_error(I, t,
@@ -415,7 +414,7 @@ static fmi2Status sampled_step(vg_instance *I, double t, double step)
         return fmi2OK;
     }
     double dr = round(T / step);
-    if (dr >= 2 && dr <= (double)VG_MAX_SAMPLES && fabs(dr * step - T) <= tol) {
+    if (dr >= 2 && dr <= (double)VG_MAX_INTERNAL_STEPS && fabs(dr * step - T) <= tol) {
         long long d = (long long)dr;
         /* phase + 1/d, exact */
         long long num = h->phase_num * d + h->phase_den;
@@ -447,11 +446,11 @@ static fmi2Status sampled_step(vg_instance *I, double t, double step)
         }
         return fmi2OK;
     }
-    if (dr > (double)VG_MAX_SAMPLES && fabs(dr * step - T) <= tol)
+    if (dr > (double)VG_MAX_INTERNAL_STEPS && fabs(dr * step - T) <= tol)
         return step_error(I, t,
                           "step size %g s = sample_period/%.0f: at most %lld steps per sample "
                           "period are supported",
-                          step, dr, VG_MAX_SAMPLES);
+                          step, dr, (long long)VG_MAX_INTERNAL_STEPS);
     return step_error(I, t,
                       "step size %g s is neither an integer multiple nor an integer divisor of the "
                       "law's sample_period %g s (relative tolerance %g); use e.g. %g, %g, %g or %g "
