@@ -97,7 +97,8 @@ def source_digest(source: str | Path) -> str:
     -------
     str
         The first 16 hex digits of SHA-256 over the platform tag, the source's name
-        and bytes, and its declaration's bytes (if any).
+        and bytes, its declaration's bytes (if any) and the names and bytes of the
+        headers beside it (``*.h``: a changed header is a new library).
     """
     source = Path(source)
     h = hashlib.sha256()
@@ -107,6 +108,9 @@ def source_digest(source: str | Path) -> str:
     decl = declaration_path(source)
     if decl.is_file():
         h.update(decl.read_bytes())
+    for header in sorted(source.parent.glob("*.h")):
+        h.update(header.name.encode())
+        h.update(header.read_bytes())
     return h.hexdigest()[:_DIGEST_CHARS]
 
 

@@ -224,3 +224,18 @@ def test_a_damaged_shared_copy_is_replaced_and_an_unwritable_cache_loads_the_own
     (tmp_path / "not-a-folder").write_text("")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "not-a-folder"))
     assert runtime.shared_copy(lib_path, digest) == lib_path
+
+
+def test_a_changed_header_beside_the_source_is_a_new_library(tmp_path: Path) -> None:
+    """The cache key covers the headers a core includes from its folder: a library
+    compiled against an old header is never taken for the new one."""
+    from vargain import native as runtime
+
+    src = tmp_path / "native" / "core.c"
+    src.parent.mkdir()
+    src.write_text('#include "core.h"\nint vg_f(void) { return VALUE; }\n')
+    header = src.parent / "core.h"
+    header.write_text("#define VALUE 1\n")
+    before = runtime.library_name(src)
+    header.write_text("#define VALUE 2\n")
+    assert runtime.library_name(src) != before
