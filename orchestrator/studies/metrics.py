@@ -46,6 +46,27 @@ def l2_per_joint(
     return [l2_norm(t, error[:, i], window) for i in range(error.shape[1])]
 
 
+def l2_norms(
+    t: np.ndarray, error: np.ndarray, window: tuple[float, float] | None = None
+) -> tuple[float, list[float]]:
+    """:func:`l2_norm` and :func:`l2_per_joint` of an (N, n) error trace in one pass.
+
+    The same trapezoidal integrals, all joints in one array operation (a sweep
+    computes them for every run); the total is the root of the summed joint
+    integrals, equal to :func:`l2_norm` up to the order of the additions.  The
+    squares are laid out joint by joint first, so the sums (and the result, to
+    the bit) do not depend on the memory layout of ``error``.
+    """
+    t, e = _window(t, error, window)
+    n = e.shape[1]
+    if len(t) < 2:
+        return float("nan"), [float("nan")] * n
+    sq = np.ascontiguousarray((e * e).T)  # (n, N): one row per joint
+    integrals = np.sum(0.5 * (sq[:, 1:] + sq[:, :-1]) * np.diff(t), axis=1)
+    span = t[-1] - t[0]
+    return float(np.sqrt(np.sum(integrals) / span)), np.sqrt(integrals / span).tolist()
+
+
 def _window(
     t: np.ndarray, y: np.ndarray, window: tuple[float, float] | None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -94,12 +115,11 @@ def run_metrics(exp: Experiment, result: SimulationResult) -> dict[str, Any]:
     if len(t) < 2:
         return out
     e = tracking_error(exp, result)
-    out["l2"] = l2_norm(t, e)
-    out["l2_per_joint"] = l2_per_joint(t, e)
-    out["l2_windows"] = {
-        name: {"l2": l2_norm(t, e, w), "l2_per_joint": l2_per_joint(t, e, w), "window": list(w)}
-        for name, w in exp.windows.items()
-    }
+    out["l2"], out["l2_per_joint"] = l2_norms(t, e)
+    out["l2_windows"] = {}
+    for name, w in exp.windows.items():
+        total, per_joint = l2_norms(t, e, w)
+        out["l2_windows"][name] = {"l2": total, "l2_per_joint": per_joint, "window": list(w)}
     tau = result.signal("controller", "tau", n)
     limits = np.asarray(torque_limits(exp.robot))
     out["max_abs_tau"] = [float(x) for x in np.max(np.abs(tau), axis=0)]
