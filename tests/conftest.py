@@ -12,7 +12,6 @@ folder: this file puts ``tests/`` on ``sys.path``).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import shutil
 import sys
@@ -56,18 +55,6 @@ def _build_every_fmu(out: Path) -> None:
         build_all_standalone(out, force=True)
 
 
-@contextlib.contextmanager
-def _exclusive(lock_path: Path) -> Iterator[None]:
-    import fcntl
-
-    with open(lock_path, "a") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """Folder holding every freshly built FMU: ``<name>.fmu`` and ``standalone/<name>.fmu``
@@ -78,7 +65,9 @@ def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     else:  # one build for all workers, in the folder they share
         shared = tmp_path_factory.getbasetemp().parent
         out, complete = shared / "fmus", shared / "fmus.complete"
-        with _exclusive(shared / "fmus.lock"):
+        from orchestrator.fmu_build.native import exclusive
+
+        with exclusive(shared / "fmus.lock"):
             if not complete.is_file():
                 shutil.rmtree(out, ignore_errors=True)
                 out.mkdir()

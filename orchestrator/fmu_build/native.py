@@ -393,14 +393,14 @@ def cached_core(source: Path, cache: Path | None = None, *, retry: bool = False)
             write_digest(target)
         return target
     cache.mkdir(parents=True, exist_ok=True)
-    with _exclusive(cache / f".{name}.lock"):  # one compiler per library, not one per build
+    with exclusive(cache / f".{name}.lock"):  # one compiler per library, not one per build
         if target.is_file():  # another build compiled it while this one waited
             return target
         return _compile_into_cache(source, cache, name, target, retry=retry)
 
 
 @contextlib.contextmanager
-def _exclusive(lock_path: Path) -> Iterator[None]:
+def exclusive(lock_path: Path) -> Iterator[None]:
     """Hold an advisory lock on ``lock_path`` (POSIX ``flock``; no lock elsewhere).
 
     Concurrent builds of one library (``vargain build`` twice, test workers) then
