@@ -41,6 +41,10 @@ there, else gathered by ``memmove``), one doStep per component.  pythonfmu
 FMUs (:func:`is_python_fmu`) are called with :class:`ctypes.PyDLL` semantics
 (the GIL stays held; pythonfmu's bridge takes it on entry anyway), any other
 FMU with :class:`ctypes.CDLL` semantics (the GIL is released during the call).
+Where no FMU of the system is a pythonfmu FMU, the call plan runs in a compiled
+loop (:mod:`orchestrator.engine.compiled_loop`: the same calls, checks and
+records, tested equal to the Python loop to the bit), in chunks of 1 % of the
+run between which progress is reported and Ctrl-C is served.
 """
 
 from __future__ import annotations
@@ -57,7 +61,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from orchestrator.engine import extraction
+from orchestrator.engine import compiled_loop, extraction
 from vargain.errors import ConfigurationError, SimulationError
 
 _CONNECTION_RE = re.compile(
@@ -537,6 +541,9 @@ class System:
             raise ConfigurationError("the system cannot run:\n  - " + "\n  - ".join(problems))
         self.order = _component_order(spec, self.fmus)
         self._prepare_transfers()
+        #: Step in the compiled loop where every FMU runs without Python
+        #: (:mod:`orchestrator.engine.compiled_loop`); False: always the Python loop.
+        self.compiled_loop = True
 
     @staticmethod
     def _load(comp: Component, unzipdir: str | None) -> LoadedFmu:
@@ -826,8 +833,32 @@ class System:
         recording = True
         t0 = _time.perf_counter()
         report_every = max(1, n_steps // 100)
+        plan = self._compiled_plan(ops_rec, ops_skip, step_ops)
         try:
-            for k in range(n_steps + 1):
+            if plan is not None:  # the same loop in C (orchestrator.engine.compiled_loop)
+                k0 = 0
+                while True:
+                    # chunks end at multiples of report_every, where the loop below reports
+                    k1 = k0 + 1 if k0 == 0 else k0 + report_every
+                    code = plan.run_chunk(start_time, h, k0, k1, n_steps, every, out, limit, values)
+                    j = plan.j.value
+                    if code in (compiled_loop.CALL_FAILED, compiled_loop.SIGNAL):
+                        k = plan.stop.k
+                        t = start_time + h * k
+                        recording = k % every == 0 or k == n_steps
+                        if code == compiled_loop.SIGNAL:
+                            raise _SignalError(self._bad_signal(out, limit), t)
+                        op = plan.failed_op()
+                        raise _FmuCallError(op[3], op[4], t, plan.stop.status)
+                    if code == compiled_loop.FINISHED:
+                        k, t = n_steps, start_time + h * n_steps
+                        break
+                    k = k1 - 1
+                    t = start_time + h * k
+                    if progress is not None and k % report_every == 0:
+                        progress(float(t))
+                    k0 = k1
+            for k in range(n_steps + 1 if plan is None else 0):
                 t = start_time + h * k
                 recording = k % every == 0 or k == n_steps
                 for op in ops_rec if recording else ops_skip:
@@ -889,6 +920,15 @@ class System:
             error=error,
             wall_time=wall,
         )
+
+    def _compiled_plan(
+        self, ops_rec: list[Any], ops_skip: list[Any], step_ops: list[Any]
+    ) -> compiled_loop.CompiledPlan | None:
+        """The call plan for the compiled loop, where every FMU runs without Python."""
+        if not self.compiled_loop or any(f.python_fmu for f in self.fmus.values()):
+            return None
+        lib = compiled_loop.library()
+        return None if lib is None else compiled_loop.CompiledPlan(lib, ops_rec, ops_skip, step_ops)
 
     def call_plan(self, t_now: Any, h: float) -> tuple[list[Any], list[Any], list[Any]]:
         """The FMI calls of one communication step, with every argument prebuilt.

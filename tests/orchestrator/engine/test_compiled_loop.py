@@ -1,0 +1,110 @@
+"""The compiled communication loop against the Python loop (its oracle), on standalone FMUs.
+
+``System.run`` steps systems whose FMUs all run without Python in
+``orchestrator/engine/native/step_loop.c`` (:mod:`orchestrator.engine.compiled_loop`);
+``System.compiled_loop = False`` runs the same call plan in the Python loop.  Both
+must give the same recorded rows, times, progress reports, errors and last rows, to
+the bit: they make the same FMI calls with the same arguments.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.engine import compiled_loop
+from orchestrator.engine.master import System
+from orchestrator.studies.experiments import load_experiment
+from orchestrator.studies.runs import resolve_fmu, system_spec
+
+pytestmark = pytest.mark.fmu
+
+
+def _standalone_spec(fmu_dir: Path, experiment: str, run: str, **spec_changes):
+    exp = load_experiment(experiment)
+
+    def res(name: str) -> str:
+        return str(Path(resolve_fmu(name, fmu_dir, "standalone")).resolve())
+
+    exp = dataclasses.replace(
+        exp,
+        reference=dataclasses.replace(exp.reference, fmu=res(exp.reference.fmu)),
+        plant=dataclasses.replace(exp.plant, fmu=res(exp.plant.fmu)),
+        controllers=tuple(dataclasses.replace(c, fmu=res(c.fmu)) for c in exp.controllers),
+    )
+    return dataclasses.replace(system_spec(exp, run, Path(".")), **spec_changes)
+
+
+def _both(spec, stop: float, **kw):
+    if compiled_loop.library() is None:
+        pytest.skip("the compiled loop cannot be built here (no C compiler)")
+    results = []
+    with System(spec) as system:
+        for compiled in (True, False):
+            system.compiled_loop = compiled
+            calls: list[float] = []
+            r = system.run(stop, progress=calls.append, **kw)
+            results.append((r, calls))
+        assert not any(f.python_fmu for f in system.fmus.values())
+        system.compiled_loop = True  # the first run did take the compiled loop
+        assert system._compiled_plan(*system.call_plan(ctypes.c_double(0.0), 0.0025)) is not None
+    return results
+
+
+@pytest.mark.parametrize(
+    ("experiment", "run", "mode", "record_every"),
+    [
+        ("sofpd-vs-pd", "sofpd", "sampled", 1),
+        ("sofpd-vs-pd", "pd", "jacobi", 3),
+        ("regulation", "sinhv", "sampled", 7),
+        ("circle", "pd", "jacobi", 1),
+    ],
+)
+def test_the_compiled_loop_records_what_the_python_loop_records(
+    fmu_dir: Path, experiment: str, run: str, mode: str, record_every: int
+) -> None:
+    spec = _standalone_spec(fmu_dir, experiment, run, mode=mode)
+    (fast, fast_calls), (slow, slow_calls) = _both(spec, 1.0, record_every=record_every)
+    assert fast.completed and slow.completed
+    assert np.array_equal(fast.time, slow.time)
+    assert np.array_equal(fast.values, slow.values)
+    assert fast_calls == slow_calls and len(fast_calls) == 101
+
+
+def test_a_divergence_stops_both_loops_at_the_same_sample(fmu_dir: Path) -> None:
+    spec = _standalone_spec(fmu_dir, "sofpd-vs-pd", "sofpd", divergence_limit=50.0)
+    (fast, _), (slow, _) = _both(spec, 1.0, record_every=4)
+    assert not fast.completed and fast.error == slow.error
+    assert "diverged" in fast.error and "run stopped" in fast.error
+    assert np.array_equal(fast.time, slow.time)
+    assert np.array_equal(fast.values, slow.values)
+
+
+def test_a_failing_fmu_call_stops_both_loops_with_the_same_error(fmu_dir: Path) -> None:
+    """An unsaturated plant driven by a stiff PD blows up: the plant's fmi2DoStep fails
+    (a non-finite state) at the same point in both loops."""
+    spec = _standalone_spec(fmu_dir, "sofpd-vs-pd", "pd")
+    plant = next(c for c in spec.components if c.name == "plant")
+    controller = next(c for c in spec.components if c.name == "controller")
+    stiff = {"Kp[1]": 1e9, "Kp[2]": 1e9}
+    spec = dataclasses.replace(
+        spec,
+        components=tuple(
+            dataclasses.replace(c, parameters={**c.parameters, "saturation": False})
+            if c is plant
+            else dataclasses.replace(c, parameters={**c.parameters, **stiff})
+            if c is controller
+            else c
+            for c in spec.components
+        ),
+        divergence_limit=1e300,
+    )
+    (fast, _), (slow, _) = _both(spec, 2.0)
+    assert not fast.completed and fast.error == slow.error, (fast.error, slow.error)
+    assert fast.error.startswith("plant: fmi2DoStep failed"), fast.error
+    assert np.array_equal(fast.time, slow.time)
+    assert np.array_equal(fast.values, slow.values)
