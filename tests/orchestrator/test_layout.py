@@ -25,7 +25,11 @@ ENGINE = {
     "orchestrator.engine.interop",
     "orchestrator.engine.extraction",
     "orchestrator.engine.progress",
+    "orchestrator.engine.compiled_loop",
 }
+#: The one import across the two layers: the engine compiles its communication loop
+#: with the build's compiler front (one implementation of compiling a core).
+ALLOWED_ACROSS = {"orchestrator.engine.compiled_loop -> orchestrator.fmu_build.native"}
 BUILD = {
     "orchestrator.fmu_build",
     "orchestrator.fmu_build.fmus",
@@ -134,7 +138,7 @@ def test_engine_and_build_import_no_other_orchestrator_package(
         for b in graph.get(a, ())
         if b not in own and b.startswith("orchestrator.")
     }
-    assert out == set()
+    assert out - ALLOWED_ACROSS == set()
 
 
 def test_the_cycle_check_catches_runner_and_report_importing_each_other(
