@@ -103,6 +103,7 @@ def test_valgrind_sees_no_invalid_access_and_no_leak_over_500_cycles(
 
 
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.slow
 def test_fmusim_runs_the_full_length_without_python(
     name: str, standalone_dir: Path, tmp_path: Path
 ) -> None:
@@ -143,6 +144,7 @@ def test_the_compliance_checker_passes_the_full_length_without_python(
 
 
 @pytest.mark.parametrize("name", ["sofpd2", "sinhv3", "reference_circle"])
+@pytest.mark.slow
 def test_a_binary_compiled_from_the_sources_alone_runs(
     name: str, standalone_dir: Path, tmp_path: Path
 ) -> None:

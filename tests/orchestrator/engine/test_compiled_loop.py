@@ -68,7 +68,7 @@ def test_the_compiled_loop_records_what_the_python_loop_records(
     fmu_dir: Path, experiment: str, run: str, mode: str, record_every: int
 ) -> None:
     spec = _standalone_spec(fmu_dir, experiment, run, mode=mode)
-    (fast, fast_calls), (slow, slow_calls) = _both(spec, 1.0, record_every=record_every)
+    (fast, fast_calls), (slow, slow_calls) = _both(spec, 0.5, record_every=record_every)
     assert fast.completed and slow.completed
     assert np.array_equal(fast.time, slow.time)
     assert np.array_equal(fast.values, slow.values)

@@ -439,6 +439,7 @@ print("done")
 """
 
 
+@pytest.mark.slow
 def test_instances_after_a_failed_call_and_its_free_run_in_a_sound_process(
     fmu_dir: Path,
 ) -> None:

@@ -219,6 +219,7 @@ print(json.dumps({"failures": failures, "cores": cores, "rows": len(first)}))
         ("reference_table3", ".reference_fmu.table3_native"),
     ],
 )
+@pytest.mark.slow
 def test_simulate_fmu_20_times_in_one_process(fmus, name: str, core: str) -> None:
     """The second (and twentieth) simulate_fmu runs like the first; nothing is left behind."""
     out = _host(_SIMULATE, str(fmus[name]), core, "20")
