@@ -146,6 +146,7 @@ def check_invariants(run: hc.Run, reference: list[list[float]]) -> None:
 
 
 @pytest.mark.parametrize(("target", "driver"), TARGETS, ids=[f"{t}-{d}" for t, d in TARGETS])
+@pytest.mark.slow
 def test_random_call_sequences_never_break_the_host(
     fmus, script_host, reference_cycle, target: str, driver: str
 ) -> None:

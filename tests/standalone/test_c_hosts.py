@@ -61,6 +61,7 @@ def _run_clean(cmd: list[str], cwd: Path, timeout: float = 300) -> subprocess.Co
 
 
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.slow
 def test_a_c_host_without_python_runs_every_fmu(
     name: str, host: Path, standalone_dir: Path, tmp_path: Path
 ) -> None:
@@ -125,6 +126,7 @@ def test_fmusim_runs_the_full_length_without_python(
 
 
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.slow
 def test_the_compliance_checker_passes_the_full_length_without_python(
     name: str, standalone_dir: Path, tmp_path: Path
 ) -> None:
