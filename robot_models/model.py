@@ -95,31 +95,8 @@ def robot_dof(name: str) -> int:
     ParameterError
         If ``name`` is not one of :data:`ROBOTS`.
     """
-    return sum(1 for j in _urdf_root(urdf_path(name)).iter("joint") if j.get("type") != "fixed")
-
-
-def _urdf_root(path: Path) -> ET.Element:
-    """The parsed URDF ``path``, parsed once per file version (modification time and
-    size): every fmi2Reset of a plant FMU reads it several times.  Read-only."""
-    stat = path.stat()
-    return _parsed_urdf(str(path), stat.st_mtime_ns, stat.st_size)
-
-
-def _base_model(path: Path) -> pin.Model:
-    """pinocchio's model of the URDF ``path`` as the file stands (built once per file
-    version, like :func:`_urdf_root`; callers copy it)."""
-    stat = path.stat()
-    return _built_model(str(path), stat.st_mtime_ns, stat.st_size)
-
-
-@functools.lru_cache(maxsize=16)
-def _built_model(path: str, mtime_ns: int, size: int) -> pin.Model:
-    return pin.buildModelFromUrdf(path)
-
-
-@functools.lru_cache(maxsize=16)
-def _parsed_urdf(path: str, mtime_ns: int, size: int) -> ET.Element:
-    return ET.parse(path).getroot()
+    root = ET.parse(urdf_path(name)).getroot()
+    return sum(1 for j in root.iter("joint") if j.get("type") != "fixed")
 
 
 def _read_joint_parameters(
@@ -141,7 +118,8 @@ def _read_joint_parameters(
         joint.  A missing ``<dynamics>`` element or attribute means zero friction (the
         URDF default); a missing ``<limit effort>`` is an error.
     """
-    joints = {j.get("name"): j for j in _urdf_root(path).iter("joint")}
+    root = ET.parse(path).getroot()
+    joints = {j.get("name"): j for j in root.iter("joint")}
     n = len(joint_names)
     tau_max, fv, fc = np.zeros(n), np.zeros(n), np.zeros(n)
     for i, jname in enumerate(joint_names):
@@ -435,7 +413,7 @@ def load_robot(name: str, *, payload: float = 0.0, friction_scale: float = 1.0) 
     path = urdf_path(name)
     payload = check_positive("payload", payload, strict=False)
     friction_scale = check_positive("friction_scale", friction_scale, strict=False)
-    model = pin.Model(_base_model(path))  # a copy: the payload changes its inertias
+    model = pin.buildModelFromUrdf(str(path))
     tip_id = model.getFrameId(_TIP_FRAME)
     if payload > 0.0:
         frame = model.frames[tip_id]
