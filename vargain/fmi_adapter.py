@@ -194,13 +194,16 @@ class RejectedState:
     """What ``fmi2DeSerializeFMUstate`` gives where it cannot fail (see :func:`_class_entry`)."""
 
     __slots__ = ("reason",)
+    #: Recognized by attribute, like FmuState: a copy of this module in another
+    #: extraction of the FMU has its own class.
+    vargain_rejected_state = True
 
     def __init__(self, reason: BaseException) -> None:
         self.reason = str(reason)
 
 
 def _state_parts(state: Any, call: str, label: str) -> tuple[tuple[str, str], dict[str, Any]]:
-    if isinstance(state, RejectedState):
+    if getattr(state, "vargain_rejected_state", False) is True:
         raise StateError(f"{call}: the state was refused when read: {state.reason}")
     if getattr(state, "vargain_fmu_state", False) is not True:
         raise StateError(
@@ -286,6 +289,16 @@ def state_from_bytes(data: bytes, identity: tuple[str, str]) -> dict[str, Any]:
     if not isinstance(payload, dict):
         raise StateError(f"{what}: the state data are not a record")
     return payload
+
+
+def _state_identity(data: bytes) -> tuple[str, str] | None:
+    """The (model identifier, GUID) a serialized state names, unchecked (None if unreadable)."""
+    try:
+        _, _, ident_len = _STATE_HEAD.unpack_from(data)
+        ident = json.loads(data[_STATE_HEAD.size : _STATE_HEAD.size + ident_len])
+        return (str(ident[0]), str(ident[1]))
+    except (struct.error, ValueError, TypeError, IndexError, KeyError, RecursionError):
+        return None
 
 
 @functools.cache
@@ -1174,10 +1187,20 @@ class VargainSlave(Fmi2Slave):
         The identity (model identifier, GUID) is the class's own, recorded by its
         instance (:meth:`__init__`): reading a state needs no live instance.
         """
+        data = bytes(data)
         identity = getattr(cls, "_vargain_identity", None)
         if identity is None:
-            raise StateError("fmi2DeSerializeFMUstate: no instance of this FMU was created")
-        payload = state_from_bytes(bytes(data), identity)
+            # pythonfmu calls this on the class it found at fmi2Instantiate, which can be
+            # another extraction's copy than the instance's own (never instantiated):
+            # the state's own identity is read, its model identifier checked here and
+            # its GUID by fmi2SetFMUstate on the instance.
+            identity = _state_identity(data) or (cls.__name__, "")
+            if identity[0] != cls.__name__:
+                raise StateError(
+                    f"fmi2DeSerializeFMUstate: {len(data)} bytes are a state of FMU "
+                    f"{identity[0]}, not of this FMU {cls.__name__}"
+                )
+        payload = state_from_bytes(data, identity)
         return FmuState(identity, payload)
 
     # ------------------------------------------------------------------ XML

@@ -143,3 +143,32 @@ def test_reading_a_state_needs_no_live_instance_of_the_class() -> None:
     assert state.identity == ("Setpoint2", "") and "flat" in state.payload
     rejected = Setpoint2._fmu_state_from_bytes(b"garbage")
     assert isinstance(rejected, RejectedState) and "7 bytes" in rejected.reason
+
+
+def test_a_class_that_never_had_an_instance_reads_its_fmus_states() -> None:
+    """pythonfmu may call the class-level read on another extraction's copy of the class
+    (one that never had an instance): it reads a state of the same model identifier
+    (the instance checks the GUID when it is set) and refuses one of another FMU."""
+    from reference_fmu.slave import ReferenceSlave
+
+    class Setpoint2(ReferenceSlave):
+        reference_kind = "setpoint"
+        n_joints = 2
+
+    class Fresh(ReferenceSlave):  # a copy with the same model identifier, never instantiated
+        reference_kind = "setpoint"
+        n_joints = 2
+
+    Fresh.__name__ = "Setpoint2"
+    s = Setpoint2(instance_name="a", resources="/tmp", logger=1)
+    blob = Setpoint2._fmu_state_to_bytes(s._get_fmu_state())
+    state = Fresh._fmu_state_from_bytes(blob)
+    assert state.identity == s._identity
+    s._set_fmu_state(state)  # the instance takes it: same identity
+
+    class Other(ReferenceSlave):
+        reference_kind = "setpoint"
+        n_joints = 2
+
+    with pytest.raises(StateError, match="are a state of FMU Setpoint2, not of this FMU Other"):
+        Other._fmu_state_from_bytes.__wrapped__(Other, blob)
