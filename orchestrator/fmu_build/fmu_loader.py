@@ -70,13 +70,17 @@ if TYPE_CHECKING:
 # a list of the ``__mro__`` of every class it finds in the script's namespace, at
 # every fmi2Instantiate, so such a class (and all it references) would never be
 # freed.  Records are SimpleNamespaces; the FMU class pythonfmu inspects is a
-# two-class stub per build (:func:`_stub`).
+# two-class stub per class name (:func:`_stub`).
 
 _lock = threading.RLock()
 #: Loaded extractions of this build: real path of ``resources/`` -> :func:`_extraction`.
 _extractions: dict[str, types.SimpleNamespace] = {}
-#: The stub class of each FMU class name (:func:`_stub`).
-_stubs: dict[str, type] = {}
+#: The stub class of each FMU class name (:func:`_stub`), shared by every import of
+#: every entry script in the process: the MRO lists pythonfmu leaks keep each stub it
+#: has seen for the life of the process anyway, so a stub made per import (the entry
+#: script is imported again after its last extraction was unloaded) would be one
+#: more pair of classes kept at every such ``fmi2Instantiate``.
+_stubs: dict[str, type] = sys.__dict__.setdefault("_vargain_fmu_stubs", {})
 
 
 def _extraction(resources: str, package: str, fmu: types.SimpleNamespace) -> types.SimpleNamespace:
@@ -113,7 +117,8 @@ def _stub(name: str) -> type:
     findClass takes the *name* of the class whose ``__mro__`` holds a class named
     ``Fmi2Slave`` deepest, then reads that name from the module, where
     :func:`fmu_class` has put the extraction's real class.  The stub is made once
-    per build, so the MRO lists pythonfmu leaks reference nothing else.
+    per class name and process, so the MRO lists pythonfmu leaks reference nothing
+    else.
     """
     if name not in _stubs:
         base = type("Fmi2Slave", (), {"__doc__": "pythonfmu's findClass looks for this name"})

@@ -72,7 +72,12 @@ def test_500_instantiate_free_cycles_leak_nothing_measurable(fmu_dir, name):
         fmu.slave.doStep(0.0, 0.0025)
         fmu.free()
 
-    for _ in range(50):  # warm-up: imports, caches, allocator pools
+    # Warm-up: imports, allocator pools, and the bounded caches that keep copies of a
+    # re-imported FMU's classes until they are evicted (each cycle frees the last
+    # instance, so the next one imports the extraction again; typing's 128-entry
+    # caches hold ``List[ModelOptions]`` of the vendored pythonfmu, say).  Measured:
+    # 0.1-1.2 MB per cycle over the first 50-100 cycles, 1-3 kB per cycle after 200.
+    for _ in range(300):
         cycle()
     gc.collect()
     before = proc.memory_info().rss
@@ -81,4 +86,31 @@ def test_500_instantiate_free_cycles_leak_nothing_measurable(fmu_dir, name):
     gc.collect()
     growth = proc.memory_info().rss - before
     fmu.close()
-    assert growth < 8 * 2**20, f"RSS grew by {growth / 2**20:.1f} MB over 500 cycles"
+    assert growth < 4 * 2**20, f"RSS grew by {growth / 2**20:.1f} MB over 500 cycles"
+
+
+@pytest.mark.fmu
+def test_the_entry_script_imported_again_reuses_its_stub_class(fmu_dir):
+    # Each cycle frees the last instance, so pythonfmu imports the entry script again
+    # at the next fmi2Instantiate; the stub its findClass inspects (and leaks a list
+    # of the MRO of) must be the same class every time, not a new pair per import.
+    from orchestrator.engine.master import Component, LoadedFmu
+
+    fmu = LoadedFmu(Component("x", fmu_dir / "reference_table3.fmu"))
+    for _ in range(20):
+        fmu.instantiate()
+        fmu.slave.setupExperiment(startTime=0.0)
+        fmu.slave.enterInitializationMode()
+        fmu.slave.exitInitializationMode()
+        fmu.free()
+    fmu.close()
+    gc.collect()
+    stubs = [
+        o
+        for o in gc.get_objects()
+        if isinstance(o, type)
+        and o.__qualname__ in ("ReferenceTable3Fmu", "Fmi2Slave")
+        and o.__doc__
+        in ("read by name: see fmu_class", "pythonfmu's findClass looks for this name")
+    ]
+    assert len(stubs) == 2, stubs
