@@ -10,8 +10,9 @@ one invocation.  For every sweep it reports
 ``efficiency``
     ideal / wall, where ideal = the same runs stepped back to back in one
     process / workers.  The stepping time per run is measured right before
-    the sweep in a separate process on ``--ideal-sample`` runs spread over the
-    sweep (``ideal``) and, for reference, summed over the sweep's own rows
+    and right after the sweep in a separate process on ``--ideal-sample`` runs
+    spread over the sweep (``ideal``: the mean of the two; ``after/before``:
+    their ratio, the machine's drift over the sweep) and, for reference, summed over the sweep's own rows
     (``ideal_rows``: the stepping the workers did);
 ``overhead``
     the worker time per run that is not stepping: ``init_overhead_ms``, the
@@ -325,8 +326,13 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for tree in args.trees:
         load0 = os.getloadavg()[0]
-        ideal = _child(Path(tree).resolve(), "ideal", args)
+        # the ideal sample before and after the sweep (the machine's speed drifts by
+        # ±20 % over minutes): their mean is the ideal, their ratio is printed
+        before = _child(Path(tree).resolve(), "ideal", args)
         res = _child(Path(tree).resolve(), "sweep", args)
+        after = _child(Path(tree).resolve(), "ideal", args)
+        ideal = {k: (before[k] + after[k]) / 2 for k in before}
+        res["ideal_drift"] = after["stepping_per_run_s"] / before["stepping_per_run_s"]
         ideal_s = ideal["stepping_per_run_s"] * res["runs"] / args.workers
         res.update(
             tree=str(tree),
@@ -365,6 +371,7 @@ def main(argv: list[str] | None = None) -> int:
         ("run_overhead_median_ms", "run ovh ms", "10.2f"),
         ("cost_overhead_ms", "all ovh ms", "10.2f"),
         ("ideal_stepping_per_run_ms", "step ms", "7.2f"),
+        ("ideal_drift", "after/before", "12.2f"),
         ("driver_rss_mb", "driver MB", "9.0f"),
         ("scheduler_rss_mb", "sched MB", "8.0f"),
         ("output_mb", "out MB", "7.2f"),

@@ -87,6 +87,7 @@ direct-drive family, so the same 1,024,000 counts/rev is the documented default
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -94,7 +95,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from plant_fmu.native_core import NativePlantCore
-from robot_models.model import ROBOTS, RobotModel, load_robot, robot_dof
+from robot_models.model import ROBOTS, RobotModel, joint_parameters, load_robot, robot_dof
 from vargain.errors import ParameterError, SimulationError
 from vargain.validation import as_vector, check_int, check_positive
 
@@ -264,25 +265,30 @@ class PlantCore:
     def __init__(self, params: PlantParams | None = None) -> None:
         self.params = PlantParams() if params is None else params
         p = self.params
-        self.robot: RobotModel = load_robot(
-            p.robot, payload=p.payload, friction_scale=p.friction_scale
-        )
-        self.n = self.robot.n
-        n = self.n
+        # The pinocchio model (:attr:`robot`) is built when first used: the compiled
+        # core steps without it (0.6 ms of every plant fmi2Reset otherwise).
+        self.n = n = robot_dof(p.robot)
+        tau_max, viscous, coulomb = joint_parameters(p.robot, friction_scale=p.friction_scale)
         self._friction = p.friction
-        self._fv = self.robot.viscous.copy() if p.friction else np.zeros(n)
-        self._fc = self.robot.coulomb.copy() if p.friction else np.zeros(n)
+        self._fv = viscous if p.friction else np.zeros(n)
+        self._fc = coulomb if p.friction else np.zeros(n)
         self._coulomb = bool(p.friction and np.any(self._fc > 0.0))
         self._viscous = bool(p.friction and np.any(self._fv > 0.0))
         counts = np.broadcast_to(np.asarray(p.encoder_counts_per_rev, dtype=float), (n,))
         self._resolution = 2.0 * math.pi / counts
-        self._tau_max = self.robot.tau_max.copy()
+        self._tau_max = tau_max
         # substeps of the stick–slip path per substep of sliding motion (see step)
         self._refine = -(-_STICK_SUBSTEPS // p.substeps)
         # The compiled core (plant_fmu.native_core), None where unavailable or
         # disabled (VARGAIN_NATIVE=0): then the Python path below runs.
         self._native: NativePlantCore | None = NativePlantCore.create(p)
         self.reset()
+
+    @functools.cached_property
+    def robot(self) -> RobotModel:
+        """The rigid-body model (payload and friction scale applied), built on first use."""
+        p = self.params
+        return load_robot(p.robot, payload=p.payload, friction_scale=p.friction_scale)
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:

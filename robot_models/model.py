@@ -43,7 +43,7 @@ import pinocchio as pin
 from vargain.errors import ParameterError
 from vargain.validation import check_positive
 
-__all__ = ["ROBOTS", "RobotModel", "load_robot", "robot_dof", "urdf_path"]
+__all__ = ["ROBOTS", "RobotModel", "joint_parameters", "load_robot", "robot_dof", "urdf_path"]
 
 #: Names of the robots that :func:`load_robot` knows.
 ROBOTS: tuple[str, ...] = ("cicese2", "rotradi3")
@@ -95,8 +95,52 @@ def robot_dof(name: str) -> int:
     ParameterError
         If ``name`` is not one of :data:`ROBOTS`.
     """
-    root = ET.parse(urdf_path(name)).getroot()
+    return _actuated_joint_count(urdf_path(name))
+
+
+@functools.cache
+def _actuated_joint_count(path: Path) -> int:
+    # One int per URDF file and process (module copy): a plant's fmi2Reset and every
+    # PlantParams check read it, 5 parses (0.8 ms) per reset otherwise.
+    root = ET.parse(path).getroot()
     return sum(1 for j in root.iter("joint") if j.get("type") != "fixed")
+
+
+def joint_parameters(
+    name: str, *, friction_scale: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Actuator limits and friction of robot ``name``, without building its model.
+
+    The same arrays as :attr:`RobotModel.tau_max`, :attr:`RobotModel.viscous` and
+    :attr:`RobotModel.coulomb` of ``load_robot(name, friction_scale=...)``.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`ROBOTS`.
+    friction_scale : float, optional
+        Factor (>= 0) applied to the viscous and Coulomb coefficients.
+
+    Returns
+    -------
+    tau_max, viscous, coulomb : numpy.ndarray
+        N m, N m s/rad, N m per joint, in pinocchio's joint order (new arrays).
+
+    Raises
+    ------
+    ParameterError
+        Unknown robot, negative or non-finite ``friction_scale``.
+    """
+    path = urdf_path(name)
+    friction_scale = check_positive("friction_scale", friction_scale, strict=False)
+    tau_max, fv, fc = _read_joint_parameters(path, list(_joint_names(path)))
+    return tau_max, fv * friction_scale, fc * friction_scale
+
+
+@functools.cache
+def _joint_names(path: Path) -> tuple[str, ...]:
+    # the actuated joints in pinocchio's order (a few names per URDF file and process)
+    return tuple(pin.buildModelFromUrdf(str(path)).names[1:])
 
 
 def _read_joint_parameters(
@@ -118,6 +162,15 @@ def _read_joint_parameters(
         joint.  A missing ``<dynamics>`` element or attribute means zero friction (the
         URDF default); a missing ``<limit effort>`` is an error.
     """
+    tau_max, fv, fc = _joint_parameters(path, tuple(joint_names))
+    return tau_max.copy(), fv.copy(), fc.copy()
+
+
+@functools.cache
+def _joint_parameters(
+    path: Path, joint_names: tuple[str, ...]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # a few floats per URDF file and process: read once (0.2 ms per plant reset)
     root = ET.parse(path).getroot()
     joints = {j.get("name"): j for j in root.iter("joint")}
     n = len(joint_names)

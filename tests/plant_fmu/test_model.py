@@ -9,7 +9,7 @@ import pinocchio as pin
 import plant_oracle as o
 import pytest
 
-from robot_models.model import ROBOTS, load_robot, robot_dof, urdf_path
+from robot_models.model import ROBOTS, joint_parameters, load_robot, robot_dof, urdf_path
 from vargain.errors import ParameterError
 
 N_RANDOM = 1000
@@ -167,6 +167,19 @@ def test_friction_scale_and_urdf_is_single_source():
     np.testing.assert_array_equal(pm.damping, o.FV3)
     np.testing.assert_array_equal(pm.friction, o.FC3)
     np.testing.assert_array_equal(pm.effortLimit, o.TAU_MAX3)
+
+
+def test_joint_parameters_without_the_model_equal_the_models():
+    for name in ROBOTS:
+        robot = load_robot(name, friction_scale=0.7)
+        tau_max, viscous, coulomb = joint_parameters(name, friction_scale=0.7)
+        np.testing.assert_array_equal(tau_max, robot.tau_max)
+        np.testing.assert_array_equal(viscous, robot.viscous)
+        np.testing.assert_array_equal(coulomb, robot.coulomb)
+        tau_max[:] = 0.0  # new arrays: the cached URDF numbers are not changed
+        np.testing.assert_array_equal(joint_parameters(name)[0], robot.tau_max)
+    with pytest.raises(ParameterError, match=r"^friction_scale must be >= 0"):
+        joint_parameters("cicese2", friction_scale=-0.1)
 
 
 def test_urdf_has_tip_frame_and_gravity():

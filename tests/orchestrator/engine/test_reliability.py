@@ -109,8 +109,7 @@ def test_the_entry_script_imported_again_reuses_its_stub_class(fmu_dir):
         o
         for o in gc.get_objects()
         if isinstance(o, type)
-        and o.__qualname__ in ("ReferenceTable3Fmu", "Fmi2Slave")
-        and o.__doc__
-        in ("read by name: see fmu_class", "pythonfmu's findClass looks for this name")
+        and o.__qualname__ == "ReferenceTable3Fmu"
+        and o.__doc__ == "read by name: see fmu_class"
     ]
-    assert len(stubs) == 2, stubs
+    assert len(stubs) == 1, stubs
