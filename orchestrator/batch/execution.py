@@ -171,17 +171,22 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def run_batch(batch: dict[str, Any], exp: Experiment) -> list[dict[str, Any]]:
+def run_batch(batch: dict[str, Any], exp: Experiment, table: RunTable) -> list[dict[str, Any]]:
     """Execute a batch of sweep runs one after the other (on a Dask worker).
 
     Parameters
     ----------
     batch : dict
-        ``runs`` (entries of :func:`~orchestrator.batch.spec.expand`) and what
-        :func:`run_task` needs besides (``exp_key``, ``stop_time``, ``traces``,
-        ``exec_log``).
+        ``ranges``: the runs' indices in ``table`` as ``(start, stop)`` pairs, and
+        what :func:`run_task` needs besides (``exp_key``, ``stop_time``,
+        ``traces``, ``exec_log``).  A task carries indices, not runs: the
+        scheduler keeps the last messages it sent to each worker
+        (``distributed.admin.low-level-log-length``, 1000 by default), so run
+        entries in the task would stay in its memory (~300 bytes per run).
     exp : Experiment
         With resolved FMU paths (scattered once to every worker).
+    table : RunTable
+        The sweep's runs (scattered once to every worker).
 
     Returns
     -------
@@ -189,15 +194,33 @@ def run_batch(batch: dict[str, Any], exp: Experiment) -> list[dict[str, Any]]:
         One row per run, in order; ``task_time_s`` is the worker's wall time
         for the run (``wall_time_s`` of it is stepping, the rest is overhead).
     """
-    common = {k: v for k, v in batch.items() if k != "runs"}
+    common = {k: v for k, v in batch.items() if k != "ranges"}
     common["experiment"] = exp
     rows = []
-    for run in batch["runs"]:
-        t0 = time.perf_counter()
-        row = run_task({**common, **run})
-        row["task_time_s"] = time.perf_counter() - t0
-        rows.append(row)
+    for start, stop in batch["ranges"]:
+        for i in range(start, stop):
+            t0 = time.perf_counter()
+            row = run_task({**common, **table[i]})
+            row["task_time_s"] = time.perf_counter() - t0
+            rows.append(row)
     return rows
+
+
+def index_ranges(indices: list[int]) -> list[tuple[int, int]]:
+    """``(start, stop)`` pairs of the runs of consecutive integers in ``indices``.
+
+    Examples
+    --------
+    >>> index_ranges([3, 4, 5, 9, 11, 12])
+    [(3, 6), (9, 10), (11, 13)]
+    """
+    ranges: list[tuple[int, int]] = []
+    for i in indices:
+        if ranges and ranges[-1][1] == i:
+            ranges[-1] = (ranges[-1][0], i + 1)
+        else:
+            ranges.append((i, i + 1))
+    return ranges
 
 
 # ---------------------------------------------------------------------- the runs
@@ -737,7 +760,9 @@ class _Execution:
             "traces": traces,
             "exec_log": str(exec_log) if exec_log else None,
         }
-        [self.exp_future] = client.scatter([exp], broadcast=True, hash=False)
+        self.exp_future, self.table_future = client.scatter(
+            [exp, table], broadcast=True, hash=False
+        )
         self.tasks_per_worker = max(1, int(tasks_per_worker))
         self.window = 1
         self._sized_at = -math.inf
@@ -761,12 +786,12 @@ class _Execution:
             self.unsubmitted -= len(idxs)
         if not idxs:
             return False
-        runs = [self.table[i] for i in idxs]
         self.n_submitted += 1
         fut = self.client.submit(
             run_batch,
-            {**self.common, "runs": runs},
+            {**self.common, "ranges": index_ranges(idxs)},
             self.exp_future,
+            self.table_future,
             key=(self.group, self.n_submitted),  # one Dask task group for the sweep
             pure=False,
         )

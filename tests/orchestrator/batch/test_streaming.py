@@ -4,12 +4,13 @@ table and the batch sizes -- without FMUs or a cluster."""
 from __future__ import annotations
 
 import json
+import pickle
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from orchestrator.batch.execution import RunTable, _CostEstimate, done_mask
+from orchestrator.batch.execution import RunTable, _CostEstimate, done_mask, index_ranges
 from orchestrator.batch.results import (
     RESULTS,
     PartWriter,
@@ -209,3 +210,18 @@ def test_batch_sizes_follow_the_measured_cost_and_shrink_at_the_end() -> None:
     assert cost.size(unsubmitted=3, window=4) == 1
     cost.add([{"task_time_s": 5.0}] * 20)  # runs got long: one per task
     assert cost.size(unsubmitted=10_000, window=4) == 1
+
+
+def test_a_task_carries_index_ranges_whose_runs_are_the_tables() -> None:
+    # what a batch task sends through the scheduler: a few integers, not run entries
+    # (the scheduler keeps its last 1000 messages to each worker)
+    assert index_ranges([]) == []
+    assert index_ranges([7]) == [(7, 8)]
+    assert index_ranges([0, 1, 2, 5, 6, 9]) == [(0, 3), (5, 7), (9, 10)]
+    pending = [i for i in range(5000) if i % 997]  # a resumed sweep: a few runs done
+    ranges = index_ranges(pending)
+    assert [i for a, b in ranges for i in range(a, b)] == pending
+    assert len(pickle.dumps(ranges)) < 200
+    table = RunTable(_spec())
+    again = pickle.loads(pickle.dumps(table))
+    assert [again[i] for i in range(len(table))] == [table[i] for i in range(len(table))]
