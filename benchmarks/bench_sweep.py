@@ -12,8 +12,9 @@ one invocation.  For every sweep it reports
     process / workers.  The stepping time per run is measured right before
     and right after the sweep in a separate process on ``--ideal-sample`` runs
     spread over the sweep (``ideal``: the mean of the two; ``after/before``:
-    their ratio, the machine's drift over the sweep) and, for reference, summed over the sweep's own rows
-    (``ideal_rows``: the stepping the workers did);
+    their ratio, the machine's drift over the sweep) and, for reference,
+    summed over the sweep's own rows (``ideal_rows``: the stepping the workers
+    did);
 ``overhead``
     the worker time per run that is not stepping: ``init_overhead_ms``, the
     reset and initialization of a reused ``System`` (``System.run`` minus its
@@ -30,7 +31,8 @@ one invocation.  For every sweep it reports
     from the call of ``run_sweep`` to the first row in the driver;
 ``driver_rss_mb``, ``scheduler_rss_mb``
     peak resident memory, sampled every 0.2 s (with the embedded cluster the
-    scheduler lives in the driver process: one number);
+    scheduler lives in the driver process: one number); the benchmark keeps
+    sums and one float per run of the rows it is handed, not the rows;
 ``output_mb``
     bytes in the output folder.
 
@@ -47,6 +49,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import array
 import json
 import os
 import shutil
@@ -216,14 +219,20 @@ def _sweep(args: argparse.Namespace) -> dict[str, Any]:
         else:
             client, cluster = execution.local_cluster(args.workers)
         first: list[float] = []
-        rows: list[dict[str, Any]] = []
+        # sums and one float per run, not the rows: the driver's memory is measured
+        tally = {"runs": 0, "failed": 0, "stepping": 0.0, "timed": 0}
+        over = array.array("d")
 
         def on_row(row: dict[str, Any]) -> None:
             if not first:
                 first.append(time.perf_counter())
-            rows.append(
-                {k: row.get(k) for k in ("wall_time_s", "cpu_time_s", "task_time_s", "status")}
-            )
+            tally["runs"] += 1
+            tally["failed"] += row.get("status") != "ok"
+            stepping = row.get("wall_time_s") or 0.0
+            tally["stepping"] += stepping
+            if row.get("task_time_s") is not None:
+                tally["timed"] += 1
+                over.append(row["task_time_s"] - stepping)
 
         peak = _Peak({"driver": os.getpid(), "scheduler": scheduler_pid})
         kwargs: dict[str, Any] = {"client": client, "progress": False, "on_row": on_row}
@@ -253,12 +262,12 @@ def _sweep(args: argparse.Namespace) -> dict[str, Any]:
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     parts = len(list(out.glob("results.parquet/part-*.parquet")))
     shutil.rmtree(tmp, ignore_errors=True)
-    failed = sum(1 for r in rows if r["status"] != "ok")
-    n = len(rows)
-    stepping = sum(r["wall_time_s"] or 0.0 for r in rows)
-    if all(r["task_time_s"] is not None for r in rows):
-        over = sorted(r["task_time_s"] - r["wall_time_s"] for r in rows)
-        run_over, run_over_median = sum(over) / n, over[n // 2]
+    failed = tally["failed"]
+    n = tally["runs"]
+    stepping = tally["stepping"]
+    if tally["timed"] == n:
+        ordered = sorted(over)
+        run_over, run_over_median = sum(ordered) / n, ordered[n // 2]
     else:  # the previous engine times no task: see the ideal child's init_overhead_ms
         run_over = run_over_median = None
     return {
