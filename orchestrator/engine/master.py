@@ -43,8 +43,9 @@ FMUs (:func:`is_python_fmu`) are called with :class:`ctypes.PyDLL` semantics
 FMU with :class:`ctypes.CDLL` semantics (the GIL is released during the call).
 Where no FMU of the system is a pythonfmu FMU, the call plan runs in a compiled
 loop (:mod:`orchestrator.engine.compiled_loop`: the same calls, checks and
-records, tested equal to the Python loop to the bit), in chunks of 1 % of the
-run between which progress is reported and Ctrl-C is served.
+records, tested equal to the Python loop to the bit), in chunks between which
+progress is reported and Ctrl-C is served: 1 % of the run with a progress
+callback, else at least ``_MIN_CHUNK_STEPS`` points.
 """
 
 from __future__ import annotations
@@ -68,6 +69,10 @@ _CONNECTION_RE = re.compile(
     r"^\s*(?P<sc>[A-Za-z_][\w]*)\.(?P<sv>[^\s]+)\s*->\s*(?P<dc>[A-Za-z_][\w]*)\.(?P<dv>[^\s]+)\s*$"
 )
 MODES = ("sampled", "jacobi")
+#: Communication points per call of the compiled loop when no progress is reported
+#: (a chunk costs ~2 µs of argument passing; 4096 points of a standalone system
+#: take ~30 ms).
+_MIN_CHUNK_STEPS = 4096
 
 
 @dataclass(frozen=True)
@@ -836,10 +841,15 @@ class System:
         plan = self._compiled_plan(ops_rec, ops_skip, step_ops)
         try:
             if plan is not None:  # the same loop in C (orchestrator.engine.compiled_loop)
+                # Chunks end at multiples of report_every, where the loop below reports;
+                # without a progress callback they are at least _MIN_CHUNK_STEPS long
+                # (Ctrl-C is seen between chunks: every ~10-100 ms).
+                chunk = report_every
+                if progress is None:
+                    chunk *= max(1, -(-_MIN_CHUNK_STEPS // report_every))
                 k0 = 0
                 while True:
-                    # chunks end at multiples of report_every, where the loop below reports
-                    k1 = k0 + 1 if k0 == 0 else k0 + report_every
+                    k1 = k0 + 1 if k0 == 0 else k0 + chunk
                     code = plan.run_chunk(start_time, h, k0, k1, n_steps, every, out, limit, values)
                     j = plan.j.value
                     if code in (compiled_loop.CALL_FAILED, compiled_loop.SIGNAL):

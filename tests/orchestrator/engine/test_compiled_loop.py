@@ -108,3 +108,27 @@ def test_a_failing_fmu_call_stops_both_loops_with_the_same_error(fmu_dir: Path) 
     assert fast.error.startswith("plant: fmi2DoStep failed"), fast.error
     assert np.array_equal(fast.time, slow.time)
     assert np.array_equal(fast.values, slow.values)
+
+
+def test_without_progress_the_loop_runs_in_long_chunks_with_the_same_rows(
+    fmu_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if compiled_loop.library() is None:
+        pytest.skip("the compiled loop cannot be built here (no C compiler)")
+    chunks: list[tuple[int, int]] = []
+    real = compiled_loop.CompiledPlan.run_chunk
+
+    def counted(self, start, h, k0, k1, *rest):
+        chunks.append((k0, k1))
+        return real(self, start, h, k0, k1, *rest)
+
+    monkeypatch.setattr(compiled_loop.CompiledPlan, "run_chunk", counted)
+    with System(_standalone_spec(fmu_dir, "sofpd-vs-pd", "sofpd")) as system:
+        with_progress = system.run(1.0, progress=lambda t: None)  # 400 steps
+        n_progress = len(chunks)
+        chunks.clear()
+        without = system.run(1.0)
+    assert n_progress == 101  # the first point, then 1 % of the run each
+    assert chunks == [(0, 1), (1, 4097)]  # the first point, then the whole run
+    np.testing.assert_array_equal(without.values, with_progress.values)
+    np.testing.assert_array_equal(without.time, with_progress.time)
