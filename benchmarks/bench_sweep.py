@@ -15,6 +15,10 @@ one invocation.  For every sweep it reports
     their ratio, the machine's drift over the sweep) and, for reference,
     summed over the sweep's own rows (``ideal_rows``: the stepping the workers
     did);
+``eff(N at once)``, ``N at once x``
+    the same against the stepping of the ideal sample in N (= workers)
+    processes at once, after the sweep: what the machine gives N processes
+    (``N at once x``: N x alone / at once, N if its cores scale perfectly);
 ``overhead``
     the worker time per run that is not stepping: ``init_overhead_ms``, the
     reset and initialization of a reused ``System`` (``System.run`` minus its
@@ -297,6 +301,11 @@ def _has_plugins() -> bool:
 
 # ---------------------------------------------------------------------- parent
 def _child(tree: Path, mode: str, args: argparse.Namespace) -> dict[str, Any]:
+    return _children(tree, mode, args, 1)[0]
+
+
+def _children(tree: Path, mode: str, args: argparse.Namespace, n: int) -> list[dict[str, Any]]:
+    """``n`` children running ``mode`` at the same time."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", mode,
            "--fmus", str(Path(args.fmus).resolve()), "--runs", str(args.runs),
@@ -306,10 +315,19 @@ def _child(tree: Path, mode: str, args: argparse.Namespace) -> dict[str, Any]:
         cmd.append("--external")
     if args.fmu_kind != "pythonfmu":
         cmd += ["--fmu-kind", args.fmu_kind]
-    p = subprocess.run(cmd, env=env, cwd=str(tree), capture_output=True, text=True, check=False)
-    if p.returncode != 0:
-        raise RuntimeError(f"{mode} in {tree} failed:\n{p.stderr[-3000:]}")
-    return json.loads(p.stdout.strip().splitlines()[-1])
+    procs = [
+        subprocess.Popen(
+            cmd, env=env, cwd=str(tree), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+        for _ in range(n)
+    ]
+    results = []
+    for p in procs:
+        out, err = p.communicate()
+        if p.returncode != 0:
+            raise RuntimeError(f"{mode} in {tree} failed:\n{err[-3000:]}")
+        results.append(json.loads(out.strip().splitlines()[-1]))
+    return results
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -342,12 +360,26 @@ def main(argv: list[str] | None = None) -> int:
         after = _child(Path(tree).resolve(), "ideal", args)
         ideal = {k: (before[k] + after[k]) / 2 for k in before}
         res["ideal_drift"] = after["stepping_per_run_s"] / before["stepping_per_run_s"]
+        # what this machine gives `workers` processes stepping at once (its cores
+        # may not scale: shared caches, SMT siblings, a hypervisor)
+        together = _children(Path(tree).resolve(), "ideal", args, args.workers)
+        res["together_stepping_per_run_ms"] = (
+            1e3 * sum(c["stepping_per_run_s"] for c in together) / len(together)
+        )
         ideal_s = ideal["stepping_per_run_s"] * res["runs"] / args.workers
         res.update(
             tree=str(tree),
             ideal_s=ideal_s,
             efficiency=ideal_s / res["wall_s"],
             efficiency_rows=res["ideal_rows_s"] / res["wall_s"],
+            efficiency_together=res["together_stepping_per_run_ms"]
+            * 1e-3
+            * res["runs"]
+            / args.workers
+            / res["wall_s"],
+            machine_scaling=args.workers
+            * ideal["stepping_per_run_s"]
+            / (1e-3 * res["together_stepping_per_run_ms"]),
             ideal_stepping_per_run_ms=1e3 * ideal["stepping_per_run_s"],
             init_overhead_ms=1e3 * ideal["init_overhead_s"],
             init_overhead_cpu_ms=1e3 * ideal["init_overhead_cpu_s"],
@@ -373,6 +405,8 @@ def main(argv: list[str] | None = None) -> int:
         ("ideal_s", "ideal s", "8.1f"),
         ("efficiency", "eff", "5.2f"),
         ("efficiency_rows", "eff(rows)", "9.2f"),
+        ("efficiency_together", "eff(N at once)", "14.2f"),
+        ("machine_scaling", "N at once x", "11.2f"),
         ("first_row_s", "1st row s", "9.2f"),
         ("cpu_efficiency", "cpu eff", "7.2f"),
         ("cpu_overhead_ms", "cpu ovh ms", "10.2f"),

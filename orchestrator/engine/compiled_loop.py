@@ -21,7 +21,7 @@ from typing import Any
 SOURCE = Path(__file__).resolve().parent / "native" / "step_loop.c"
 
 #: Return codes of ``vg_run_chunk``.
-CHUNK_DONE, CALL_FAILED, SIGNAL, FINISHED = 0, 1, 2, 3
+CHUNK_DONE, CALL_FAILED, SIGNAL, FINISHED, NO_ROW = 0, 1, 2, 3, 4
 
 
 class _Move(ctypes.Structure):
@@ -75,7 +75,7 @@ def library() -> Any:
         ctypes.POINTER(_Ops), ctypes.POINTER(_Ops), ctypes.POINTER(_Ops),
         ctypes.c_double, ctypes.c_double, ctypes.c_longlong, ctypes.c_longlong,
         ctypes.c_longlong, ctypes.c_longlong, ctypes.c_void_p, ctypes.c_size_t,
-        ctypes.c_double, ctypes.c_void_p, ctypes.POINTER(ctypes.c_longlong),
+        ctypes.c_double, ctypes.c_void_p, ctypes.c_longlong, ctypes.POINTER(ctypes.c_longlong),
         ctypes.POINTER(Stop),
     ]  # fmt: skip
     return lib
@@ -97,6 +97,11 @@ class CompiledPlan:
         self._ops = [self._pack(ops) for ops in self.lists]
         self.stop = Stop()
         self.j = ctypes.c_longlong(0)
+
+    def restart(self) -> None:
+        """Before another run: no row recorded, no stop."""
+        self.j.value = 0
+        self.stop = Stop()
 
     def _pack(self, ops: list[Any]) -> _Ops:
         arr = (_Op * max(1, len(ops)))()
@@ -134,7 +139,7 @@ class CompiledPlan:
         return self._fn(
             ctypes.byref(rec), ctypes.byref(skip), ctypes.byref(steps), start, h, k0, k1,
             n_steps, every, out.ctypes.data, out.shape[0], limit, values.ctypes.data,
-            ctypes.byref(self.j), ctypes.byref(self.stop),
+            values.shape[0], ctypes.byref(self.j), ctypes.byref(self.stop),
         )  # fmt: skip
 
     def failed_op(self) -> Any:

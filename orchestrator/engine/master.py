@@ -549,6 +549,7 @@ class System:
         #: Step in the compiled loop where every FMU runs without Python
         #: (:mod:`orchestrator.engine.compiled_loop`); False: always the Python loop.
         self.compiled_loop = True
+        self._packed_plan: tuple[tuple[Any, ...], compiled_loop.CompiledPlan] | None = None
 
     @staticmethod
     def _load(comp: Component, unzipdir: str | None) -> LoadedFmu:
@@ -860,6 +861,11 @@ class System:
                             raise _SignalError(self._bad_signal(out, limit), t)
                         op = plan.failed_op()
                         raise _FmuCallError(op[3], op[4], t, plan.stop.status)
+                    if code == compiled_loop.NO_ROW:  # a stale row index: a bug here
+                        raise RuntimeError(
+                            f"compiled loop: no row left for point {plan.stop.k} "
+                            f"(row {plan.j.value} of {len(values)})"
+                        )
                     if code == compiled_loop.FINISHED:
                         k, t = n_steps, start_time + h * n_steps
                         break
@@ -938,7 +944,18 @@ class System:
         if not self.compiled_loop or any(f.python_fmu for f in self.fmus.values()):
             return None
         lib = compiled_loop.library()
-        return None if lib is None else compiled_loop.CompiledPlan(lib, ops_rec, ops_skip, step_ops)
+        if lib is None:
+            return None
+        # The packed plan holds the instance pointers and this system's buffers: it is
+        # kept for the next run while every instance is the same (a sweep's runs).
+        key = tuple(f.fast_component.value for f in self.fmus.values())
+        if self._packed_plan is not None and self._packed_plan[0] == key:
+            plan = self._packed_plan[1]
+            plan.restart()
+            return plan
+        plan = compiled_loop.CompiledPlan(lib, ops_rec, ops_skip, step_ops)
+        self._packed_plan = (key, plan)
+        return plan
 
     def call_plan(self, t_now: Any, h: float) -> tuple[list[Any], list[Any], list[Any]]:
         """The FMI calls of one communication step, with every argument prebuilt.

@@ -80,7 +80,7 @@ def _window(
 
 def value_range(x: np.ndarray) -> list[list[float]]:
     """Per-column [min, max] of an (N, n) array."""
-    return [[float(np.min(x[:, i])), float(np.max(x[:, i]))] for i in range(x.shape[1])]
+    return np.stack((x.min(axis=0), x.max(axis=0)), axis=1).tolist()
 
 
 def tracking_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
@@ -122,17 +122,19 @@ def run_metrics(exp: Experiment, result: SimulationResult) -> dict[str, Any]:
         out["l2_windows"][name] = {"l2": total, "l2_per_joint": per_joint, "window": list(w)}
     tau = result.signal("controller", "tau", n)
     limits = np.asarray(torque_limits(exp.robot))
-    out["max_abs_tau"] = [float(x) for x in np.max(np.abs(tau), axis=0)]
-    out["saturated"] = bool(np.any(np.abs(tau) > limits + 1e-12))
-    out["saturated_fraction"] = float(np.mean(np.any(np.abs(tau) > limits + 1e-12, axis=1)))
+    abs_tau = np.abs(tau)
+    over = np.any(abs_tau > limits + 1e-12, axis=1)  # per sample: some joint saturated
+    out["max_abs_tau"] = abs_tau.max(axis=0).tolist()
+    out["saturated"] = bool(over.any())
+    out["saturated_fraction"] = float(np.mean(over))
     for gain in ("kp", "kv"):
         name = f"controller.{gain}[1]"
         if name in result.names:
             g = result.signal("controller", gain, n)
             out[f"{gain}_range"] = value_range(g)
-            out[f"{gain}_initial"] = [float(x) for x in g[0]]  # gain at t0 (first sample)
-            out[f"{gain}_final"] = [float(x) for x in g[-1]]  # gain at the stop time
-    out["final_error"] = [float(x) for x in e[-1]]
+            out[f"{gain}_initial"] = g[0].tolist()  # gain at t0 (first sample)
+            out[f"{gain}_final"] = g[-1].tolist()  # gain at the stop time
+    out["final_error"] = e[-1].tolist()
     if exp.cartesian:
         ce = cartesian_error(exp, result)
         out["cartesian_l2"] = l2_norm(t, ce)

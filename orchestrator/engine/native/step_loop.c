@@ -46,7 +46,7 @@ typedef struct {
     int status;      /* the fmi2Status (> fmi2Warning) */
 } vg_stop;
 
-enum { VG_CHUNK_DONE = 0, VG_CALL_FAILED = 1, VG_SIGNAL = 2, VG_FINISHED = 3 };
+enum { VG_CHUNK_DONE = 0, VG_CALL_FAILED = 1, VG_SIGNAL = 2, VG_FINISHED = 3, VG_NO_ROW = 4 };
 
 static int sweep(const vg_ops* ops, int which, long long k, vg_stop* stop) {
     for (size_t i = 0; i < ops->n; ++i) {
@@ -63,11 +63,13 @@ static int sweep(const vg_ops* ops, int which, long long k, vg_stop* stop) {
 }
 
 /* Points k0 .. k1 - 1 (and the last point n_steps, which ends the run).  ``*j`` is the
- * next row of ``values`` (n_sig doubles per row). */
+ * next row of ``values`` (n_sig doubles per row, ``rows`` rows: a point to record
+ * beyond them stops the chunk with VG_NO_ROW, nothing written). */
 VG_EXPORT int vg_run_chunk(const vg_ops* rec, const vg_ops* skip, const vg_ops* steps,
                            double start, double h, long long k0, long long k1,
                            long long n_steps, long long every, const double* out, size_t n_sig,
-                           double limit, double* values, long long* j, vg_stop* stop) {
+                           double limit, double* values, long long rows, long long* j,
+                           vg_stop* stop) {
     const double limit_sq = limit * limit;
     for (long long k = k0; k < k1 && k <= n_steps; ++k) {
         const double t = start + h * (double)k;
@@ -84,6 +86,10 @@ VG_EXPORT int vg_run_chunk(const vg_ops* rec, const vg_ops* skip, const vg_ops* 
             }
         }
         if (recording) {
+            if (*j < 0 || *j >= rows) {
+                stop->k = k;
+                return VG_NO_ROW;
+            }
             memcpy(values + (size_t)(*j) * n_sig, out, n_sig * sizeof(double));
             *j += 1;
         }

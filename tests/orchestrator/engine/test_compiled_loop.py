@@ -132,3 +132,24 @@ def test_without_progress_the_loop_runs_in_long_chunks_with_the_same_rows(
     assert chunks == [(0, 1), (1, 4097)]  # the first point, then the whole run
     np.testing.assert_array_equal(without.values, with_progress.values)
     np.testing.assert_array_equal(without.time, with_progress.time)
+
+
+def test_the_packed_plan_kept_for_the_next_run_starts_it_afresh(fmu_dir: Path) -> None:
+    # A sweep's runs reuse the packed call plan: after a run that stopped (the
+    # plant's fmi2DoStep failed, at its own row and point), the next run records
+    # from row 0 and equals the same run of a fresh system.
+    if compiled_loop.library() is None:
+        pytest.skip("the compiled loop cannot be built here (no C compiler)")
+    spec = _standalone_spec(fmu_dir, "sofpd-vs-pd", "pd")
+    blow_up = {"controller": {"Kp[1]": 1e9, "Kp[2]": 1e9}, "plant": {"saturation": False}}
+    with System(spec) as fresh:
+        expected = fresh.run(0.5, parameters={"plant": {"payload": 0.5}})
+    with System(spec) as system:
+        first = system.run(0.3)
+        plan = system._packed_plan
+        stopped = system.run(1.0, parameters=blow_up)
+        again = system.run(0.5, parameters={"plant": {"payload": 0.5}})
+        assert system._packed_plan is plan  # the same instances: the same packed plan
+    assert first.completed and not stopped.completed and again.completed
+    np.testing.assert_array_equal(again.time, expected.time)
+    np.testing.assert_array_equal(again.values, expected.values)
