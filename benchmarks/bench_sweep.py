@@ -87,16 +87,12 @@ def _ideal(args: argparse.Namespace) -> dict[str, Any]:
     from orchestrator.studies.runs import system_spec
 
     spec = sweep_from_dict(_spec_dict(args.runs, args.stop_time), source="bench_sweep")
-    exp = resolved_experiment(spec, Path(args.fmus))
+    exp = resolved_experiment(spec, Path(args.fmus), args.fmu_kind)
     runs = expand(spec)
     k = min(len(runs), args.ideal_sample)
     sample = [runs[(i * len(runs)) // k] for i in range(k)]
     systems: dict[str, Any] = {}
     stepping = 0.0
-    if args.fmu_kind != "pythonfmu":
-        from orchestrator.batch.execution import _experiment_of_kind
-
-        exp = _experiment_of_kind(spec, exp, Path(args.fmus), args.fmu_kind)
     for run in spec.runs:  # warm: loading is neither stepping nor per-run overhead
         systems[run] = System(system_spec(exp, run, Path(".")))
         systems[run].run(spec.stop_time)

@@ -620,9 +620,7 @@ def run_sweep(
     """
     out_dir = Path(out_dir)
     spec = validate_targets(spec, Path(fmu_dir))  # builds the FMUs here, once
-    exp = resolved_experiment(spec, Path(fmu_dir))
-    if fmu_kind != "pythonfmu":
-        exp = _experiment_of_kind(spec, exp, Path(fmu_dir), fmu_kind)
+    exp = resolved_experiment(spec, Path(fmu_dir), fmu_kind)
     # Worker cache key: the experiment with its FMU files (a rebuilt FMU is a new system).
     assert exp.reference is not None and exp.plant is not None
     fmu_files = sorted(
@@ -675,32 +673,6 @@ def run_sweep(
     finally:
         if own:
             close(client, cluster)
-
-
-def _experiment_of_kind(spec: SweepSpec, exp: Experiment, fmu_dir: Path, kind: str) -> Experiment:
-    """``exp`` with the FMUs of ``kind`` where a component has one (built here, once)."""
-    import dataclasses
-
-    from orchestrator.studies.runs import resolve_fmu
-
-    if kind not in ("pythonfmu", "standalone"):
-        raise ConfigurationError(f"fmu_kind must be pythonfmu or standalone; got {kind!r}")
-    named = spec.experiment
-    assert named.reference is not None and named.plant is not None
-    assert exp.reference is not None and exp.plant is not None
-
-    def res(name: str) -> str:
-        return str(Path(resolve_fmu(name, fmu_dir, kind)).resolve())
-
-    return dataclasses.replace(
-        exp,
-        reference=dataclasses.replace(exp.reference, fmu=res(named.reference.fmu)),
-        plant=dataclasses.replace(exp.plant, fmu=res(named.plant.fmu)),
-        controllers=tuple(
-            dataclasses.replace(c, fmu=res(n.fmu)) if c.name in spec.runs else c
-            for c, n in zip(exp.controllers, named.controllers, strict=True)
-        ),
-    )
 
 
 class _CostEstimate:

@@ -63,12 +63,24 @@ class RunOutcome:
     metrics: dict[str, Any]
 
 
+#: The two kinds of FMU ``vargain build`` makes (docs/standalone.md).
+FMU_KINDS: tuple[str, ...] = ("pythonfmu", "standalone")
+
+
 def resolve_fmu(name: str, fmu_dir: Path, fmu_kind: str = "pythonfmu") -> Path:
     """Path of an FMU given by build name (built on demand) or by file path.
 
     With ``fmu_kind="standalone"`` a build name that has a standalone FMU
     resolves to it (``fmu_dir/standalone/NAME.fmu``); the others stay pythonfmu.
+
+    Raises
+    ------
+    ConfigurationError
+        ``fmu_kind`` not one of :data:`FMU_KINDS`, an unknown build name or a
+        missing file.
     """
+    if fmu_kind not in FMU_KINDS:
+        raise ConfigurationError(f"fmu_kind must be pythonfmu or standalone; got {fmu_kind!r}")
     if name.endswith(".fmu"):
         path = Path(name)
         if not path.is_file():

@@ -17,7 +17,7 @@ from orchestrator.studies.experiments import (
     load_experiment,
     save_experiment,
 )
-from orchestrator.studies.runs import run_experiment
+from orchestrator.studies.runs import resolve_fmu, run_experiment
 from vargain.errors import ConfigurationError
 
 SHIPPED = ["sofpd-vs-pd", "sofpd-table7", "regulation", "regulation-tuned", "circle", "paper"]
@@ -81,6 +81,14 @@ def test_unknown_experiment_and_bad_toml(tmp_path):
     bad.write_text("name = \n")
     with pytest.raises(ConfigurationError, match="invalid TOML"):
         load_experiment(bad)
+
+
+def test_an_unknown_fmu_kind_is_refused_before_anything_is_built(tmp_path):
+    with pytest.raises(
+        ConfigurationError, match=r"^fmu_kind must be pythonfmu or standalone; got 'c'$"
+    ):
+        resolve_fmu("pd2", tmp_path, "c")
+    assert not any(tmp_path.iterdir())
 
 
 def test_wildcard_connections_expand_per_joint():
