@@ -4,6 +4,9 @@ instantiate/free cycles in one process leak nothing measurable."""
 from __future__ import annotations
 
 import gc
+import json
+import subprocess
+import sys
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -53,39 +56,58 @@ def test_random_valid_experiment_files_round_trip(tmp_path_factory, data):
     assert experiment_to_dict(again) == experiment_to_dict(exp)
 
 
+_CYCLES = """
+import gc, json, sys
+import psutil
+from orchestrator.engine.master import Component, LoadedFmu
+
+proc = psutil.Process()
+fmu = LoadedFmu(Component("x", sys.argv[1]))
+
+
+def cycle():
+    fmu.instantiate()
+    fmu.slave.setupExperiment(startTime=0.0)
+    fmu.slave.enterInitializationMode()
+    fmu.slave.exitInitializationMode()
+    fmu.slave.doStep(0.0, 0.0025)
+    fmu.free()
+
+
+for _ in range(300):
+    cycle()
+gc.collect()
+before = proc.memory_info().rss
+for _ in range(500):
+    cycle()
+gc.collect()
+growth = proc.memory_info().rss - before
+fmu.close()
+print(json.dumps({"growth": growth}))
+"""
+
+
 @pytest.mark.fmu
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["plant_cicese2", "sofpd2", "reference_table3"])
 def test_500_instantiate_free_cycles_leak_nothing_measurable(fmu_dir, name):
-    import psutil
-
-    from orchestrator.engine.master import Component, LoadedFmu
-
-    proc = psutil.Process()
-    fmu = LoadedFmu(Component("x", fmu_dir / f"{name}.fmu"))
-
-    def cycle():
-        fmu.instantiate()
-        fmu.slave.setupExperiment(startTime=0.0)
-        fmu.slave.enterInitializationMode()
-        fmu.slave.exitInitializationMode()
-        fmu.slave.doStep(0.0, 0.0025)
-        fmu.free()
-
+    # In a fresh interpreter: the RSS of a process that ran other tests before
+    # depends on what their imports left in the bounded caches (measured in a
+    # pytest worker: 10.3 MB over the same 500 cycles; in a fresh process 1-2 MB).
     # Warm-up: imports, allocator pools, and the bounded caches that keep copies of a
     # re-imported FMU's classes until they are evicted (each cycle frees the last
     # instance, so the next one imports the extraction again; typing's 128-entry
     # caches hold ``List[ModelOptions]`` of the vendored pythonfmu, say).  Measured:
     # 0.1-1.2 MB per cycle over the first 50-100 cycles, 1-3 kB per cycle after 200.
-    for _ in range(300):
-        cycle()
-    gc.collect()
-    before = proc.memory_info().rss
-    for _ in range(500):
-        cycle()
-    gc.collect()
-    growth = proc.memory_info().rss - before
-    fmu.close()
+    out = subprocess.run(
+        [sys.executable, "-c", _CYCLES, str(fmu_dir / f"{name}.fmu")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    growth = json.loads(out.stdout.strip().splitlines()[-1])["growth"]
     assert growth < 4 * 2**20, f"RSS grew by {growth / 2**20:.1f} MB over 500 cycles"
 
 
