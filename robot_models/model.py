@@ -133,8 +133,8 @@ def joint_parameters(
     """
     path = urdf_path(name)
     friction_scale = check_positive("friction_scale", friction_scale, strict=False)
-    tau_max, fv, fc = _read_joint_parameters(path, list(_joint_names(path)))
-    return tau_max, fv * friction_scale, fc * friction_scale
+    tau_max, fv, fc = _read_joint_parameters(path, _joint_names(path))
+    return tau_max.copy(), fv * friction_scale, fc * friction_scale
 
 
 @functools.cache
@@ -143,8 +143,9 @@ def _joint_names(path: Path) -> tuple[str, ...]:
     return tuple(pin.buildModelFromUrdf(str(path)).names[1:])
 
 
+@functools.cache
 def _read_joint_parameters(
-    path: Path, joint_names: list[str]
+    path: Path, joint_names: tuple[str, ...]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Read ``tau_max``, ``fv`` and ``fc`` of the named joints from a URDF file.
 
@@ -152,7 +153,7 @@ def _read_joint_parameters(
     ----------
     path : pathlib.Path
         URDF file.
-    joint_names : list of str
+    joint_names : tuple of str
         Actuated joints, in pinocchio's joint order.
 
     Returns
@@ -160,17 +161,9 @@ def _read_joint_parameters(
     tau_max, fv, fc : numpy.ndarray
         ``<limit effort>``, ``<dynamics damping>`` and ``<dynamics friction>`` of each
         joint.  A missing ``<dynamics>`` element or attribute means zero friction (the
-        URDF default); a missing ``<limit effort>`` is an error.
+        URDF default); a missing ``<limit effort>`` is an error.  Read once per
+        file and process (a plant's fmi2Reset needs them): read-only arrays.
     """
-    tau_max, fv, fc = _joint_parameters(path, tuple(joint_names))
-    return tau_max.copy(), fv.copy(), fc.copy()
-
-
-@functools.cache
-def _joint_parameters(
-    path: Path, joint_names: tuple[str, ...]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    # a few floats per URDF file and process: read once (0.2 ms per plant reset)
     root = ET.parse(path).getroot()
     joints = {j.get("name"): j for j in root.iter("joint")}
     n = len(joint_names)
@@ -189,6 +182,8 @@ def _joint_parameters(
             fc[i] = check_positive(
                 f"{jname} friction", float(dyn.get("friction", 0.0)), strict=False
             )
+    for arr in (tau_max, fv, fc):
+        arr.setflags(write=False)
     return tau_max, fv, fc
 
 
@@ -473,5 +468,5 @@ def load_robot(name: str, *, payload: float = 0.0, friction_scale: float = 1.0) 
         point = pin.Inertia(payload, frame.placement.translation.copy(), np.zeros((3, 3)))
         jid = frame.parentJoint
         model.inertias[jid] = model.inertias[jid] + point
-    tau_max, fv, fc = _read_joint_parameters(path, list(model.names[1:]))
+    tau_max, fv, fc = _read_joint_parameters(path, tuple(model.names[1:]))
     return RobotModel(name, model, tau_max, fv * friction_scale, fc * friction_scale, payload)

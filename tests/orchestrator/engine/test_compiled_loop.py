@@ -19,24 +19,14 @@ import pytest
 from orchestrator.engine import compiled_loop
 from orchestrator.engine.master import System
 from orchestrator.studies.experiments import load_experiment
-from orchestrator.studies.runs import resolve_fmu, system_spec
+from orchestrator.studies.runs import system_spec
 
 pytestmark = pytest.mark.fmu
 
 
 def _standalone_spec(fmu_dir: Path, experiment: str, run: str, **spec_changes):
-    exp = load_experiment(experiment)
-
-    def res(name: str) -> str:
-        return str(Path(resolve_fmu(name, fmu_dir, "standalone")).resolve())
-
-    exp = dataclasses.replace(
-        exp,
-        reference=dataclasses.replace(exp.reference, fmu=res(exp.reference.fmu)),
-        plant=dataclasses.replace(exp.plant, fmu=res(exp.plant.fmu)),
-        controllers=tuple(dataclasses.replace(c, fmu=res(c.fmu)) for c in exp.controllers),
-    )
-    return dataclasses.replace(system_spec(exp, run, Path(".")), **spec_changes)
+    spec = system_spec(load_experiment(experiment), run, fmu_dir, fmu_kind="standalone")
+    return dataclasses.replace(spec, **spec_changes)
 
 
 def _both(spec, stop: float, **kw):
