@@ -228,7 +228,12 @@ def _pad(values: list[Any], fill: Any) -> list[Any]:
     return list(values) + [fill] * (MAX_JOINTS - len(values))
 
 
-def _model_struct(record: dict[str, Any]) -> VgPlantModel:
+@functools.cache
+def _model_struct(robot: str) -> VgPlantModel | None:
+    """``vg_plant_model`` of ``robot``, filled once (read only: ``vg_plant_create`` copies it)."""
+    record = model_record(robot)
+    if record is None:
+        return None
     s = VgPlantModel()
     s.n = record["n"]
     s.tip_joint = record["tip_joint"]
@@ -384,11 +389,11 @@ class NativePlantCore:
         lib = library()
         if lib is None:
             return None
-        record = model_record(params.robot)
-        if record is None:
+        model = _model_struct(params.robot)
+        if model is None:
             return None
-        n = record["n"]
-        model, cparams = _model_struct(record), _params_struct(params, n)
+        n = model.n
+        cparams = _params_struct(params, n)
         msg = ctypes.create_string_buffer(_MESSAGE_SIZE)
         handle = lib.vg_plant_create(ctypes.byref(model), ctypes.byref(cparams), msg, _MESSAGE_SIZE)
         if not handle:

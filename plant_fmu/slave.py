@@ -51,6 +51,23 @@ from vargain.records import flat_to_record
 _UNITS = {"q0": "rad", "dq0": "rad/s", "payload": "kg", "encoder_counts_per_rev": None}
 
 
+@functools.cache
+def _template(robot: str) -> Any:
+    """The default :class:`~plant_fmu.plant.PlantParams` of ``robot``, zero initial state.
+
+    Once per robot and module copy: every ``fmi2Reset`` of a pythonfmu FMU
+    builds its slave again from it (a frozen record, shared).
+    """
+    from plant_fmu.plant import PlantParams
+    from robot_models.model import robot_dof
+
+    n = robot_dof(robot)  # from the URDF, without building the model
+    template = PlantParams(robot=robot)
+    if template.q0 is None or template.dq0 is None:
+        template = dataclasses.replace(template, q0=tuple([0.0] * n), dq0=tuple([0.0] * n))
+    return template
+
+
 class PlantSlave(VargainSlave):
     """Maps FMI variables onto a :class:`plant_fmu.plant.PlantCore`."""
 
@@ -60,19 +77,14 @@ class PlantSlave(VargainSlave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.require_modules("pinocchio", why="for the rigid-body dynamics")
-        from plant_fmu.plant import PlantParams
-        from robot_models.model import robot_dof
-
-        n = robot_dof(self.robot)  # from the URDF, without building the model
+        template = _template(self.robot)
+        n = len(template.q0)
         self.n = n
         self.description = (
             f"{self.robot} robot arm, rigid-body dynamics by pinocchio (vargain); accepts any "
             "communication step (RK4 with `substeps` substeps per step).  Host: Python >= 3.10 "
             "with numpy and pinocchio (pip install pin)."
         )
-        template = PlantParams(robot=self.robot)
-        if template.q0 is None or template.dq0 is None:
-            template = dataclasses.replace(template, q0=tuple([0.0] * n), dq0=tuple([0.0] * n))
         self._template = template
         self._tau = np.zeros(n)
         self._core: Any = None

@@ -151,9 +151,12 @@ class SimulationResult:
         return self.values[:, self.names.index(name)]
 
     def signal(self, component: str, variable: str, n: int) -> np.ndarray:
-        """Stack ``component.variable[1..n]`` as an (N+1, n) array."""
-        cols = [self.names.index(f"{component}.{variable}[{i + 1}]") for i in range(n)]
-        return self.values[:, cols]
+        """``component.variable[1..n]`` as an (N+1, n) array (a view of ``values`` if adjacent)."""
+        names = [f"{component}.{variable}[{i + 1}]" for i in range(n)]
+        first = self.names.index(names[0])
+        if self.names[first : first + n] == names:  # recorded side by side: a view
+            return self.values[:, first : first + n]
+        return self.values[:, [self.names.index(name) for name in names]]
 
     def unit_of(self, name: str) -> str:
         """Unit of one recorded signal."""

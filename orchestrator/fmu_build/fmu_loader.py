@@ -85,8 +85,10 @@ _stubs: dict[str, type] = sys.__dict__.setdefault("_vargain_fmu_stubs", {})
 
 def _extraction(resources: str, package: str, fmu: types.SimpleNamespace) -> types.SimpleNamespace:
     """One extraction folder of this build, imported under its own package name."""
+    # ``spelled``: the resource paths instances were created with that name this folder
+    # (an fmi2Reset creates the next instance with the same string: no realpath again)
     return types.SimpleNamespace(
-        resources=resources, package=package, fmu=fmu, live=0, cls=None, modules={}
+        resources=resources, package=package, fmu=fmu, live=0, cls=None, modules={}, spelled=set()
     )
 
 
@@ -264,7 +266,12 @@ def _subclass(base: type, ext: types.SimpleNamespace) -> type:
 
     def __new__(cls: type, **kwargs: Any) -> Any:  # noqa: N807 - the class's constructor
         resources = kwargs.get("resources")
-        own = os.path.realpath(resources) if isinstance(resources, str) else ext.resources
+        if not isinstance(resources, str) or resources in ext.spelled:
+            own = ext.resources
+        else:
+            own = os.path.realpath(resources)
+            if own == ext.resources:
+                ext.spelled.add(resources)
         if own != ext.resources:
             # A concurrent instantiation made the script pick this extraction; the
             # instance is created from its own.  pythonfmu releases the class it

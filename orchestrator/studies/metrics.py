@@ -15,6 +15,7 @@ gain ranges and, where asked, the Cartesian error.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -57,30 +58,64 @@ def l2_norms(
     squares are laid out joint by joint first, so the sums (and the result, to
     the bit) do not depend on the memory layout of ``error``.
     """
-    t, e = _window(t, error, window)
-    n = e.shape[1]
-    if len(t) < 2:
-        return float("nan"), [float("nan")] * n
-    sq = np.ascontiguousarray((e * e).T)  # (n, N): one row per joint
-    integrals = np.sum(0.5 * (sq[:, 1:] + sq[:, :-1]) * np.diff(t), axis=1)
-    span = t[-1] - t[0]
-    return float(np.sqrt(np.sum(integrals) / span)), np.sqrt(integrals / span).tolist()
+    return _l2_of_segments(_segments(t, error), t, window)
+
+
+def _segments(t: np.ndarray, error: np.ndarray) -> np.ndarray:
+    """The trapezoids of an (N, n) error trace, see :func:`_trapezoids`."""
+    return _trapezoids(t, np.ascontiguousarray((error * error).T))
+
+
+def _trapezoids(t: np.ndarray, sq: np.ndarray) -> np.ndarray:
+    """The trapezoids ``(e_k² + e_{k+1}²)/2 · (t_{k+1} − t_k)`` of every joint, shape (n, N−1).
+
+    ``sq`` holds the squared errors joint by joint, shape (n, N), C order: so
+    a window's integral is the pairwise sum of a contiguous slice of each row,
+    the same additions as the trapezoidal rule applied to the window's samples
+    alone.
+    """
+    return 0.5 * (sq[:, 1:] + sq[:, :-1]) * np.diff(t)
+
+
+def _joint_rows(result: SimulationResult, component: str, variable: str, n: int) -> np.ndarray:
+    """``component.variable[1..n]`` one joint per row, shape (n, N+1), C order.
+
+    Reductions over time then run along contiguous rows (over the recorded
+    (N+1, n) columns they are several times slower).
+    """
+    return np.ascontiguousarray(result.signal(component, variable, n).T)
+
+
+def _l2_of_segments(
+    seg: np.ndarray, t: np.ndarray, window: tuple[float, float] | None
+) -> tuple[float, list[float]]:
+    a, b = _window_slice(t, window)
+    if b - a < 2:
+        return float("nan"), [float("nan")] * seg.shape[0]
+    integrals = np.sum(seg[:, a : b - 1], axis=1).tolist()
+    span = float(t[b - 1] - t[a])
+    return math.sqrt(sum(integrals) / span), [math.sqrt(x / span) for x in integrals]
+
+
+#: Samples within this distance (s) of a window's ends belong to the window.
+_WINDOW_TOLERANCE = 1e-9
+
+
+def _window_slice(t: np.ndarray, window: tuple[float, float] | None) -> tuple[int, int]:
+    """``(start, stop)`` indices of the samples of the sorted times ``t`` inside ``window``."""
+    if window is None:
+        return 0, len(t)
+    lo, hi = window
+    start = int(np.searchsorted(t, lo - _WINDOW_TOLERANCE, side="left"))
+    stop = int(np.searchsorted(t, hi + _WINDOW_TOLERANCE, side="right"))
+    return start, max(start, stop)
 
 
 def _window(
     t: np.ndarray, y: np.ndarray, window: tuple[float, float] | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    if window is None:
-        return t, y
-    a, b = window
-    tol = 1e-9
-    mask = (t >= a - tol) & (t <= b + tol)
-    return t[mask], y[mask]
-
-
-def value_range(x: np.ndarray) -> list[list[float]]:
-    """Per-column [min, max] of an (N, n) array."""
-    return np.stack((x.min(axis=0), x.max(axis=0)), axis=1).tolist()
+    a, b = _window_slice(t, window)
+    return t[a:b], y[a:b]
 
 
 def tracking_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
@@ -114,27 +149,29 @@ def run_metrics(exp: Experiment, result: SimulationResult) -> dict[str, Any]:
     }
     if len(t) < 2:
         return out
-    e = tracking_error(exp, result)
-    out["l2"], out["l2_per_joint"] = l2_norms(t, e)
+    # q̃ = qd − q one joint per row, shape (n, N+1): the same numbers as tracking_error
+    e = _joint_rows(result, "reference", "qd", n) - _joint_rows(result, "plant", "q", n)
+    seg = _trapezoids(t, e * e)  # once: every window sums a slice of it
+    out["l2"], out["l2_per_joint"] = _l2_of_segments(seg, t, None)
     out["l2_windows"] = {}
     for name, w in exp.windows.items():
-        total, per_joint = l2_norms(t, e, w)
+        total, per_joint = _l2_of_segments(seg, t, w)
         out["l2_windows"][name] = {"l2": total, "l2_per_joint": per_joint, "window": list(w)}
-    tau = result.signal("controller", "tau", n)
-    limits = np.asarray(torque_limits(exp.robot))
-    abs_tau = np.abs(tau)
-    over = np.any(abs_tau > limits + 1e-12, axis=1)  # per sample: some joint saturated
-    out["max_abs_tau"] = abs_tau.max(axis=0).tolist()
+    abs_tau = np.abs(_joint_rows(result, "controller", "tau", n))
+    limits = np.asarray(torque_limits(exp.robot), dtype=float) + 1e-12
+    over = np.logical_or.reduce(abs_tau > limits[:, None], axis=0)  # some joint saturated
+    out["max_abs_tau"] = abs_tau.max(axis=1).tolist()
     out["saturated"] = bool(over.any())
-    out["saturated_fraction"] = float(np.mean(over))
+    out["saturated_fraction"] = np.count_nonzero(over) / len(over)
     for gain in ("kp", "kv"):
         name = f"controller.{gain}[1]"
         if name in result.names:
-            g = result.signal("controller", gain, n)
-            out[f"{gain}_range"] = value_range(g)
-            out[f"{gain}_initial"] = g[0].tolist()  # gain at t0 (first sample)
-            out[f"{gain}_final"] = g[-1].tolist()  # gain at the stop time
-    out["final_error"] = e[-1].tolist()
+            g = _joint_rows(result, "controller", gain, n)
+            lo, hi = g.min(axis=1).tolist(), g.max(axis=1).tolist()
+            out[f"{gain}_range"] = [[a, b] for a, b in zip(lo, hi, strict=True)]
+            out[f"{gain}_initial"] = g[:, 0].tolist()  # gain at t0 (first sample)
+            out[f"{gain}_final"] = g[:, -1].tolist()  # gain at the stop time
+    out["final_error"] = e[:, -1].tolist()
     if exp.cartesian:
         ce = cartesian_error(exp, result)
         out["cartesian_l2"] = l2_norm(t, ce)

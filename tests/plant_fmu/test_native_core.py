@@ -362,8 +362,7 @@ def test_the_c_api_refuses_null_pointers(compiled: Path) -> None:
 
 def test_the_c_api_checks_parameters_with_the_fmu_names(compiled: Path) -> None:
     lib = native_core.library()
-    record = native_core.model_record("cicese2")
-    model = native_core._model_struct(record)
+    model = native_core._model_struct("cicese2")
     msg = ctypes.create_string_buffer(512)
     for field, value, want in (
         ("substeps", 0, "substeps must be an integer in [1, inf]; got substeps=0"),
@@ -394,8 +393,7 @@ def test_model_source_is_the_record_in_c(compiled: Path, tmp_path: Path) -> None
     assert '#include "plant_core.h"' in text and "const vg_plant_model vg_model_test" in text
     with pytest.raises(ParameterError, match="C identifier"):
         native_core.model_source("rotradi3", "not an identifier")
-    record = native_core.model_record("rotradi3")
-    want = bytes(native_core._model_struct(record))
+    want = bytes(native_core._model_struct("rotradi3"))
     tmp = tmp_path
     (tmp / "model.c").write_text(
         text + "\n#include <stdio.h>\nint main(void) {\n"
