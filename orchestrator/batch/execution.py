@@ -25,7 +25,7 @@ import os
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -41,6 +41,9 @@ from orchestrator.batch.spec import SweepSpec, resolved_experiment, validate_tar
 from orchestrator.studies.experiments import Experiment, experiment_to_dict
 from orchestrator.studies.parameters import complete
 from vargain.errors import ConfigurationError, SimulationError
+
+if TYPE_CHECKING:
+    from orchestrator.engine.master import SimulationResult
 
 #: Lean Dask settings for the workers (and the embedded cluster's scheduler).
 #: The worker processes share the cores with the runs, and Dask's defaults
@@ -122,8 +125,18 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
         The result row; with ``traces`` a ``_trace`` entry holding the
         recorded arrays.
     """
+    return _with_metrics(task["experiment"], [execute_run(task)], traces=bool(task.get("traces")))[
+        0
+    ]
+
+
+def execute_run(task: dict[str, Any]) -> tuple[dict[str, Any], SimulationResult | None]:
+    """Run one sweep run: its row without the metrics, and its result.
+
+    The row of a run that raised is complete (``status="failed"``, the error)
+    and comes with no result.  See :func:`run_task`.
+    """
     from orchestrator.engine.master import System
-    from orchestrator.studies.metrics import run_metrics
     from orchestrator.studies.runs import system_spec
 
     exp: Experiment = task["experiment"]
@@ -155,24 +168,55 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
                 "worker_pid": os.getpid(),
             }
         )
-        return row
-    metrics = flatten_metrics(run_metrics(exp, result))
+        return row, None
     row["status"] = "ok" if result.completed else "failed"
-    row.update(metrics)
     row["cpu_time_s"] = time.process_time() - c0  # worker CPU time, incl. loading
     row["worker_pid"] = os.getpid()
-    if task.get("traces"):
-        row["_trace"] = {
-            "time": result.time,
-            "values": result.values,
-            "names": np.array(result.names),
-            "units": np.array(result.units),
-        }
-    return row
+    return row, result
+
+
+def _with_metrics(
+    exp: Experiment,
+    done: list[tuple[dict[str, Any], SimulationResult | None]],
+    *,
+    traces: bool,
+) -> list[dict[str, Any]]:
+    """The rows of runs :func:`execute_run` did, with their metrics (one stack of arrays,
+    :func:`~orchestrator.studies.metrics.run_metrics_many`), in order.
+
+    The time the metrics took is shared equally among the rows' ``cpu_time_s``
+    and ``task_time_s`` (where present).
+    """
+    from orchestrator.studies.metrics import run_metrics_many
+
+    ran = [(row, result) for row, result in done if result is not None]
+    w0, c0 = time.perf_counter(), time.process_time()
+    metrics = run_metrics_many(exp, [result for _, result in ran])
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    for (row, result), entry in zip(ran, metrics, strict=True):
+        # the metrics go between the status and the worker's figures (the columns' order)
+        tail = {k: row.pop(k) for k in ("cpu_time_s", "worker_pid", "task_time_s") if k in row}
+        row.update(flatten_metrics(entry))
+        tail["cpu_time_s"] += cpu / len(ran)
+        if "task_time_s" in tail:
+            tail["task_time_s"] += wall / len(ran)
+        row.update(tail)
+        if traces:
+            row["_trace"] = {
+                "time": result.time,
+                "values": result.values,
+                "names": np.array(result.names),
+                "units": np.array(result.units),
+            }
+    return [row for row, _ in done]
 
 
 def run_batch(batch: dict[str, Any], exp: Experiment, table: RunTable) -> list[dict[str, Any]]:
     """Execute a batch of sweep runs one after the other (on a Dask worker).
+
+    The metrics of every :data:`~orchestrator.studies.metrics.STACK_RUNS`
+    runs are computed together (one stack of arrays), then their results are
+    dropped: the memory is that of those runs, whatever the batch's size.
 
     Parameters
     ----------
@@ -192,17 +236,26 @@ def run_batch(batch: dict[str, Any], exp: Experiment, table: RunTable) -> list[d
     -------
     list of dict
         One row per run, in order; ``task_time_s`` is the worker's wall time
-        for the run (``wall_time_s`` of it is stepping, the rest is overhead).
+        for the run (``wall_time_s`` of it is stepping, the rest is overhead,
+        a share of the metrics of its stack included).
     """
+    from orchestrator.studies.metrics import STACK_RUNS
+
     common = {k: v for k, v in batch.items() if k != "ranges"}
     common["experiment"] = exp
-    rows = []
+    traces = bool(batch.get("traces"))
+    rows: list[dict[str, Any]] = []
+    done: list[tuple[dict[str, Any], SimulationResult | None]] = []
     for start, stop in batch["ranges"]:
         for i in range(start, stop):
             t0 = time.perf_counter()
-            row = run_task({**common, **table[i]})
+            row, result = execute_run({**common, **table[i]})
             row["task_time_s"] = time.perf_counter() - t0
-            rows.append(row)
+            done.append((row, result))
+            if len(done) == STACK_RUNS:
+                rows += _with_metrics(exp, done, traces=traces)
+                done = []
+    rows += _with_metrics(exp, done, traces=traces)
     return rows
 
 

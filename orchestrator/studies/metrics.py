@@ -16,6 +16,7 @@ gain ranges and, where asked, the Cartesian error.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -67,34 +68,35 @@ def _segments(t: np.ndarray, error: np.ndarray) -> np.ndarray:
 
 
 def _trapezoids(t: np.ndarray, sq: np.ndarray) -> np.ndarray:
-    """The trapezoids ``(e_k² + e_{k+1}²)/2 · (t_{k+1} − t_k)`` of every joint, shape (n, N−1).
+    """The trapezoids ``(e_k² + e_{k+1}²)/2 · (t_{k+1} − t_k)`` of every joint, shape (..., n, N−1).
 
-    ``sq`` holds the squared errors joint by joint, shape (n, N), C order: so
-    a window's integral is the pairwise sum of a contiguous slice of each row,
-    the same additions as the trapezoidal rule applied to the window's samples
-    alone.
+    ``sq`` holds the squared errors joint by joint, shape (..., n, N), C
+    order: so a window's integral is the pairwise sum of a contiguous slice of
+    each row, the same additions as the trapezoidal rule applied to the
+    window's samples alone (and the same for a run alone or in a stack of runs).
     """
-    return 0.5 * (sq[:, 1:] + sq[:, :-1]) * np.diff(t)
-
-
-def _joint_rows(result: SimulationResult, component: str, variable: str, n: int) -> np.ndarray:
-    """``component.variable[1..n]`` one joint per row, shape (n, N+1), C order.
-
-    Reductions over time then run along contiguous rows (over the recorded
-    (N+1, n) columns they are several times slower).
-    """
-    return np.ascontiguousarray(result.signal(component, variable, n).T)
+    return 0.5 * (sq[..., 1:] + sq[..., :-1]) * np.diff(t)
 
 
 def _l2_of_segments(
     seg: np.ndarray, t: np.ndarray, window: tuple[float, float] | None
 ) -> tuple[float, list[float]]:
+    return _l2_of_stack(seg[None], t, window)[0]
+
+
+def _l2_of_stack(
+    seg: np.ndarray, t: np.ndarray, window: tuple[float, float] | None
+) -> list[tuple[float, list[float]]]:
+    """``(total, per joint)`` L2 norms over ``window`` of each run's trapezoids ``seg[r]``."""
     a, b = _window_slice(t, window)
+    runs, n = seg.shape[0], seg.shape[1]
     if b - a < 2:
-        return float("nan"), [float("nan")] * seg.shape[0]
-    integrals = np.sum(seg[:, a : b - 1], axis=1).tolist()
+        return [(float("nan"), [float("nan")] * n) for _ in range(runs)]
     span = float(t[b - 1] - t[a])
-    return math.sqrt(sum(integrals) / span), [math.sqrt(x / span) for x in integrals]
+    out = []
+    for integrals in np.sum(seg[..., a : b - 1], axis=-1).tolist():
+        out.append((math.sqrt(sum(integrals) / span), [math.sqrt(x / span) for x in integrals]))
+    return out
 
 
 #: Samples within this distance (s) of a window's ends belong to the window.
@@ -138,43 +140,113 @@ def cartesian_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
 
 
 def run_metrics(exp: Experiment, result: SimulationResult) -> dict[str, Any]:
-    """The summary.json entry of one run."""
-    n = exp.n
-    t = result.time
-    out: dict[str, Any] = {
+    """The summary.json entry of one run (:func:`run_metrics_many` of one)."""
+    return run_metrics_many(exp, [result])[0]
+
+
+#: Runs whose metrics :func:`run_metrics_many` computes in one stack of arrays.
+STACK_RUNS = 64
+
+
+def run_metrics_many(exp: Experiment, results: Sequence[SimulationResult]) -> list[dict[str, Any]]:
+    """The summary.json entries of several runs of ``exp``, in order.
+
+    Runs recorded at the same times with the same signals (a sweep's runs of
+    one controller) are stacked, up to :data:`STACK_RUNS` at a time, and
+    every metric is one array operation over the stack: per run, the numbers
+    are those of the run alone (the same elementwise operations and the same
+    pairwise sums along each run's rows).
+    """
+    out: list[dict[str, Any]] = [{} for _ in results]
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, r in enumerate(results):
+        t = r.time
+        if len(t) < 2:
+            out[i] = _header(r)
+            continue
+        key = (len(t), float(t[0]), float(t[-1]), tuple(r.names))
+        groups.setdefault(key, []).append(i)
+    for members in groups.values():
+        first = results[members[0]].time
+        same = [i for i in members if np.array_equal(results[i].time, first)]
+        stacked = set(same)
+        rest = [[i] for i in members if i not in stacked]
+        for chunk in [same[k : k + STACK_RUNS] for k in range(0, len(same), STACK_RUNS)] + rest:
+            for i, entry in zip(
+                chunk, _stack_metrics(exp, [results[i] for i in chunk]), strict=True
+            ):
+                out[i] = entry
+    return out
+
+
+def _header(result: SimulationResult) -> dict[str, Any]:
+    return {
         "completed": result.completed,
         "error": result.error,
-        "steps": max(len(t) - 1, 0),
+        "steps": max(len(result.time) - 1, 0),
         "wall_time_s": result.wall_time,
     }
-    if len(t) < 2:
-        return out
-    # q̃ = qd − q one joint per row, shape (n, N+1): the same numbers as tracking_error
-    e = _joint_rows(result, "reference", "qd", n) - _joint_rows(result, "plant", "q", n)
+
+
+def _stack_metrics(exp: Experiment, results: Sequence[SimulationResult]) -> list[dict[str, Any]]:
+    """:func:`run_metrics_many` of runs with the same times and signals (>= 2 samples)."""
+    n = exp.n
+    t = results[0].time
+    names = results[0].names
+    values = np.stack([r.values for r in results])  # (runs, N+1, signals)
+
+    def rows(component: str, variable: str) -> np.ndarray:
+        """``component.variable[1..n]`` one joint per row: (runs, n, N+1), C order (the
+        reductions over time then run along contiguous rows)."""
+        wanted = [f"{component}.{variable}[{i + 1}]" for i in range(n)]
+        first = names.index(wanted[0])
+        if names[first : first + n] == wanted:
+            block = values[:, :, first : first + n]
+        else:
+            block = values[:, :, [names.index(w) for w in wanted]]
+        return np.ascontiguousarray(block.transpose(0, 2, 1))
+
+    entries = [_header(r) for r in results]
+    # q̃ = qd − q: the same numbers as tracking_error
+    e = rows("reference", "qd") - rows("plant", "q")
     seg = _trapezoids(t, e * e)  # once: every window sums a slice of it
-    out["l2"], out["l2_per_joint"] = _l2_of_segments(seg, t, None)
-    out["l2_windows"] = {}
+    for entry, (total, per_joint) in zip(entries, _l2_of_stack(seg, t, None), strict=True):
+        entry["l2"], entry["l2_per_joint"] = total, per_joint
+        entry["l2_windows"] = {}
     for name, w in exp.windows.items():
-        total, per_joint = _l2_of_segments(seg, t, w)
-        out["l2_windows"][name] = {"l2": total, "l2_per_joint": per_joint, "window": list(w)}
-    abs_tau = np.abs(_joint_rows(result, "controller", "tau", n))
+        for entry, (total, per_joint) in zip(entries, _l2_of_stack(seg, t, w), strict=True):
+            entry["l2_windows"][name] = {"l2": total, "l2_per_joint": per_joint, "window": list(w)}
+    abs_tau = np.abs(rows("controller", "tau"))
     limits = np.asarray(torque_limits(exp.robot), dtype=float) + 1e-12
-    over = np.logical_or.reduce(abs_tau > limits[:, None], axis=0)  # some joint saturated
-    out["max_abs_tau"] = abs_tau.max(axis=1).tolist()
-    out["saturated"] = bool(over.any())
-    out["saturated_fraction"] = np.count_nonzero(over) / len(over)
+    over = np.logical_or.reduce(abs_tau > limits[:, None], axis=1)  # (runs, N+1)
+    n_over = np.count_nonzero(over, axis=1).tolist()
+    samples = over.shape[1]
+    for entry, peak, k in zip(entries, abs_tau.max(axis=2).tolist(), n_over, strict=True):
+        entry["max_abs_tau"] = peak
+        entry["saturated"] = k > 0
+        entry["saturated_fraction"] = k / samples
     for gain in ("kp", "kv"):
-        name = f"controller.{gain}[1]"
-        if name in result.names:
-            g = _joint_rows(result, "controller", gain, n)
-            lo, hi = g.min(axis=1).tolist(), g.max(axis=1).tolist()
-            out[f"{gain}_range"] = [[a, b] for a, b in zip(lo, hi, strict=True)]
-            out[f"{gain}_initial"] = g[:, 0].tolist()  # gain at t0 (first sample)
-            out[f"{gain}_final"] = g[:, -1].tolist()  # gain at the stop time
-    out["final_error"] = e[:, -1].tolist()
+        if f"controller.{gain}[1]" in names:
+            g = rows("controller", gain)
+            columns = zip(
+                g.min(axis=2).tolist(),
+                g.max(axis=2).tolist(),
+                g[:, :, 0].tolist(),  # gain at t0 (first sample)
+                g[:, :, -1].tolist(),  # gain at the stop time
+                strict=True,
+            )
+            for entry, (lo, hi, initial, final) in zip(entries, columns, strict=True):
+                entry[f"{gain}_range"] = [[a, b] for a, b in zip(lo, hi, strict=True)]
+                entry[f"{gain}_initial"] = initial
+                entry[f"{gain}_final"] = final
+    for entry, final in zip(entries, e[:, :, -1].tolist(), strict=True):
+        entry["final_error"] = final
     if exp.cartesian:
-        ce = cartesian_error(exp, result)
-        out["cartesian_l2"] = l2_norm(t, ce)
-        out["cartesian_l2_windows"] = {name: l2_norm(t, ce, w) for name, w in exp.windows.items()}
-        out["cartesian_max_error"] = float(np.max(np.linalg.norm(ce, axis=1)))
-    return out
+        for entry, result in zip(entries, results, strict=True):
+            ce = cartesian_error(exp, result)
+            entry["cartesian_l2"] = l2_norm(t, ce)
+            entry["cartesian_l2_windows"] = {
+                name: l2_norm(t, ce, w) for name, w in exp.windows.items()
+            }
+            entry["cartesian_max_error"] = float(np.max(np.linalg.norm(ce, axis=1)))
+    return entries

@@ -460,7 +460,7 @@ from pathlib import Path
 def dask_setup(worker):
     from orchestrator.batch import execution
 
-    real = execution.run_task
+    real = execution.execute_run
     gate = Path(os.environ["VARGAIN_TEST_GATE"])
     hold_from = int(os.environ["VARGAIN_TEST_HOLD_FROM"])
 
@@ -469,7 +469,7 @@ def dask_setup(worker):
             time.sleep(0.05)
         return real(task)
 
-    execution.run_task = gated
+    execution.execute_run = gated
 """
 
 

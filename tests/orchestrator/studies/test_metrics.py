@@ -35,3 +35,62 @@ def test_one_pass_l2_does_not_depend_on_the_memory_layout() -> None:
     e = rng.normal(size=(1001, 2))
     assert l2_norms(t, e) == l2_norms(t, np.asfortranarray(e))
     assert l2_norms(t, e) == l2_norms(t, np.hstack([e, e])[:, :2])  # a strided view
+
+
+def _result(rng, n_samples: int, *, gains: bool, completed: bool = True):
+    from orchestrator.engine.master import SimulationResult
+
+    names = [f"reference.qd[{i}]" for i in (1, 2)] + [f"plant.q[{i}]" for i in (1, 2)]
+    names += [f"controller.tau[{i}]" for i in (1, 2)]
+    if gains:
+        names += [f"controller.{g}[{i}]" for g in ("kp", "kv") for i in (1, 2)]
+    values = rng.normal(size=(n_samples, len(names))) * 50.0  # some torques saturate
+    return SimulationResult(
+        time=np.arange(n_samples) * 0.0025,
+        names=names,
+        units=[""] * len(names),
+        values=values,
+        completed=completed,
+        error=None if completed else "stopped",
+        wall_time=0.01,
+    )
+
+
+def test_metrics_of_a_stack_of_runs_are_those_of_each_run_alone() -> None:
+    """A sweep's batch (two controllers, a run cut short, one of one sample) in one call:
+    every entry equals, to the bit, the run's metrics alone, and those equal the
+    definitions (L2 of the trapezoidal rule, peaks, saturation against the limits)."""
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.metrics import STACK_RUNS, run_metrics, run_metrics_many
+    from orchestrator.studies.robots import torque_limits
+
+    exp = load_experiment("sofpd-vs-pd")
+    rng = np.random.default_rng(11)
+    results = [_result(rng, 1001, gains=i % 2 == 0) for i in range(STACK_RUNS + 5)]
+    results.insert(7, _result(rng, 300, gains=True, completed=False))
+    results.insert(9, _result(rng, 1, gains=False))
+    many = run_metrics_many(exp, results)
+    assert len(many) == len(results)
+    for entry, result in zip(many, results, strict=True):
+        alone = run_metrics(exp, result)
+        assert repr(entry) == repr(alone)  # the same numbers (nan included), the same keys
+        if len(result.time) < 2:
+            assert "l2" not in entry and entry["steps"] == 0
+            continue
+        t = result.time
+        e = result.signal("reference", "qd", 2) - result.signal("plant", "q", 2)
+        assert entry["l2"] == pytest.approx(l2_norm(t, e), rel=1e-13)
+        assert entry["l2_windows"]["transient"]["l2"] == pytest.approx(
+            l2_norm(t, e, (0.0, 2.0)), rel=1e-13
+        )
+        tau = np.abs(result.signal("controller", "tau", 2))
+        assert entry["max_abs_tau"] == tau.max(axis=0).tolist()
+        over = (tau > np.asarray(torque_limits(exp.robot)) + 1e-12).any(axis=1)
+        assert entry["saturated_fraction"] == over.mean()
+        assert entry["final_error"] == e[-1].tolist()
+        if "controller.kp[1]" in result.names:
+            kp = result.signal("controller", "kp", 2)
+            assert entry["kp_range"] == [[kp[:, i].min(), kp[:, i].max()] for i in range(2)]
+            assert entry["kp_initial"] == kp[0].tolist()
+        else:
+            assert "kp_range" not in entry
