@@ -234,13 +234,16 @@ def _convert(value: Any, typ: Any) -> Any:
 
 
 def dataset(out_dir: Path) -> Any:
-    """``pyarrow.dataset`` over the part files, with the newest part's (whole) schema."""
-    import pyarrow.dataset as ds
-    import pyarrow.parquet as pq
+    """``pyarrow.dataset`` over the part files, with the newest part's (whole) schema.
 
+    None if there is no part (then ``pyarrow.dataset``, ~0.3 s to import, is not).
+    """
     parts = part_files(out_dir)
     if not parts:
         return None
+    import pyarrow.dataset as ds
+    import pyarrow.parquet as pq
+
     return ds.dataset([str(p) for p in parts], schema=pq.read_schema(parts[0]), format="parquet")
 
 

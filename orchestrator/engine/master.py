@@ -356,19 +356,27 @@ class LoadedFmu:
         return self.variables[name].valueReference
 
     def set_start_values(self, values: dict[str, Any]) -> None:
-        """Set parameters by name with the right FMI type (before initialization)."""
+        """Set parameters by name with the right FMI type (before initialization).
+
+        One ``fmi2SetX`` call per FMI type, the variables in the order given.
+        """
         s = self.slave
+        by_type: dict[str, tuple[list[int], list[Any]]] = {}
         for name, value in values.items():
             var = self.variables[name]
-            vr = [var.valueReference]
-            if var.type == "Real":
-                s.setReal(vr, [float(value)])
-            elif var.type in ("Integer", "Enumeration"):
-                s.setInteger(vr, [int(value)])
-            elif var.type == "Boolean":
-                s.setBoolean(vr, [bool(value)])
+            kind = "Integer" if var.type == "Enumeration" else var.type
+            vrs, vals = by_type.setdefault(kind, ([], []))
+            vrs.append(var.valueReference)
+            vals.append(value)
+        for kind, (vrs, vals) in by_type.items():
+            if kind == "Real":
+                s.setReal(vrs, [float(v) for v in vals])
+            elif kind == "Integer":
+                s.setInteger(vrs, [int(v) for v in vals])
+            elif kind == "Boolean":
+                s.setBoolean(vrs, [bool(v) for v in vals])
             else:
-                s.setString(vr, [str(value)])
+                s.setString(vrs, [str(v) for v in vals])
 
     def real_array(self, names: Sequence[str]) -> tuple[Any, Any, int]:
         n = len(names)
@@ -830,7 +838,12 @@ class System:
         out = self.out_all
         j = 0  # next row of ``values``
         t_now = ctypes.c_double(start_time)
-        ops_rec, ops_skip, step_ops = self.call_plan(t_now, h)
+        plan = self._kept_plan()
+        if plan is not None:  # the same instances as the last run: its plan
+            ops_rec, ops_skip, step_ops = plan.lists
+        else:
+            ops_rec, ops_skip, step_ops = self.call_plan(t_now, h)
+            plan = self._compiled_plan(ops_rec, ops_skip, step_ops)
         move = _MEMMOVE
         absolute, reduce_max = np.abs, np.maximum.reduce
         limit = self.spec.divergence_limit
@@ -842,7 +855,6 @@ class System:
         recording = True
         t0 = _time.perf_counter()
         report_every = max(1, n_steps // 100)
-        plan = self._compiled_plan(ops_rec, ops_skip, step_ops)
         try:
             if plan is not None:  # the same loop in C (orchestrator.engine.compiled_loop)
                 # Chunks end at multiples of report_every, where the loop below reports;
@@ -949,15 +961,28 @@ class System:
         lib = compiled_loop.library()
         if lib is None:
             return None
-        # The packed plan holds the instance pointers and this system's buffers: it is
-        # kept for the next run while every instance is the same (a sweep's runs).
-        key = tuple(f.fast_component.value for f in self.fmus.values())
-        if self._packed_plan is not None and self._packed_plan[0] == key:
-            plan = self._packed_plan[1]
-            plan.restart()
-            return plan
         plan = compiled_loop.CompiledPlan(lib, ops_rec, ops_skip, step_ops)
-        self._packed_plan = (key, plan)
+        self._packed_plan = (self._instances(), plan)
+        return plan
+
+    def _instances(self) -> tuple[Any, ...]:
+        return tuple(f.fast_component.value for f in self.fmus.values())
+
+    def _kept_plan(self) -> compiled_loop.CompiledPlan | None:
+        """The last run's packed plan, restarted, if every instance is still the same.
+
+        The packed plan (and the call plan it was packed from) holds the instance
+        pointers and this system's buffers, nothing of a run: a sweep's runs on
+        one system share it.
+        """
+        if (
+            not self.compiled_loop
+            or self._packed_plan is None
+            or self._packed_plan[0] != self._instances()
+        ):
+            return None
+        plan = self._packed_plan[1]
+        plan.restart()
         return plan
 
     def call_plan(self, t_now: Any, h: float) -> tuple[list[Any], list[Any], list[Any]]:
