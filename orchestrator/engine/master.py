@@ -196,6 +196,19 @@ def fast_library(dll: ctypes.CDLL, *, gil: bool) -> ctypes.CDLL:
     return cls(dll._name, handle=dll._handle)
 
 
+#: The FMI functions of a (re)initialization that :meth:`LoadedFmu.fmi` calls directly.
+_INIT_CALLS = (
+    "fmi2Reset",
+    "fmi2SetupExperiment",
+    "fmi2EnterInitializationMode",
+    "fmi2ExitInitializationMode",
+    "fmi2SetFMUstate",
+    "fmi2SetReal",
+    "fmi2SetInteger",
+    "fmi2SetBoolean",
+)
+
+
 class LoadedFmu:
     """One extracted FMU and its instance; hot-path calls go straight to ctypes."""
 
@@ -291,6 +304,39 @@ class LoadedFmu:
             fn.restype = ctypes.c_int  # fmi2Status; argtypes stay None: no conversion
         self.fast_get, self.fast_set, self.fast_step = get, set_, step
         self.fast_component = ctypes.c_void_p(self.slave.component)
+        # the calls of a (re)initialization, every run of a sweep (fmpy converts the
+        # arguments and wraps each call: ~8 us a call, more than most FMUs take)
+        self._init_calls: dict[str, Any] = {}
+        for name in _INIT_CALLS:
+            fn = getattr(lib, name, None)  # None: not exported (a defective FMU)
+            if fn is not None:
+                fn.restype = ctypes.c_int
+            self._init_calls[name] = fn
+
+    def fmi(self, function: str, *args: Any) -> None:
+        """``function(component, *args)`` of :data:`_INIT_CALLS`, C arguments already built.
+
+        Raises fmpy's ``FMICallException`` for a status above warning, as fmpy does.
+        """
+        fn = self._init_calls[function]
+        if fn is None:
+            raise SimulationError(f"{self.name}: the FMU does not export {function}")
+        status = fn(self.fast_component, *args)
+        if status > 1:
+            from fmpy.fmi1 import FMICallException
+
+            raise FMICallException(function=function, status=status)
+
+    def setup_experiment(self, start_time: float, stop_time: float | None) -> None:
+        """``fmi2SetupExperiment`` without a tolerance (as ``FMU2Slave.setupExperiment``)."""
+        self.fmi(
+            "fmi2SetupExperiment",
+            0,
+            ctypes.c_double(0.0),
+            ctypes.c_double(start_time),
+            int(stop_time is not None),
+            ctypes.c_double(0.0 if stop_time is None else stop_time),
+        )
 
     def last_errors(self) -> str:
         """Log messages with status warning or worse, formatted for a diagnosis."""
@@ -369,12 +415,14 @@ class LoadedFmu:
             vrs.append(var.valueReference)
             vals.append(value)
         for kind, (vrs, vals) in by_type.items():
+            n = len(vrs)
+            refs = (ctypes.c_uint * n)(*vrs)
             if kind == "Real":
-                s.setReal(vrs, [float(v) for v in vals])
+                self.fmi("fmi2SetReal", refs, n, (ctypes.c_double * n)(*map(float, vals)))
             elif kind == "Integer":
-                s.setInteger(vrs, [int(v) for v in vals])
+                self.fmi("fmi2SetInteger", refs, n, (ctypes.c_int * n)(*map(int, vals)))
             elif kind == "Boolean":
-                s.setBoolean(vrs, [bool(v) for v in vals])
+                self.fmi("fmi2SetBoolean", refs, n, (ctypes.c_int * n)(*map(bool, vals)))
             else:
                 s.setString(vrs, [str(v) for v in vals])
 
@@ -735,7 +783,7 @@ class System:
                     # the same start values as the kept state: restore it instead of
                     # fmi2Reset + initialization (pythonfmu's reset rebuilds the slave)
                     f.log.clear()
-                    f.slave.setFMUstate(f.snapshot[1])
+                    f.fmi("fmi2SetFMUstate", f.snapshot[1])
                     continue
                 if f.slave is None:
                     f.log.clear()
@@ -746,13 +794,13 @@ class System:
                     # fmi2Reset builds a new slave object, into which an old state does
                     # not restore everything
                     f.drop_snapshot()
-                    f.slave.reset()
+                    f.fmi("fmi2Reset")
                 f.failed = False
                 f.fatal = False
-                f.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
-                f.slave.enterInitializationMode()
+                f.setup_experiment(start_time, stop_time)
+                f.fmi("fmi2EnterInitializationMode")
                 f.set_start_values(values)
-                f.slave.exitInitializationMode()
+                f.fmi("fmi2ExitInitializationMode")
                 errors = [m for status, m in f.log if status == 3]
                 if errors:
                     # an FMU that logged an error but returned OK: a failed initialization
