@@ -309,7 +309,7 @@ def fmpy_loop_once(spec: Any, system: Any, stop: float) -> tuple[float, np.ndarr
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from orchestrator.engine.master import LoadedFmu
+    from orchestrator.engine.master import start_values_by_type
 
     h = spec.step_size
     n_steps = round(stop / h)
@@ -333,9 +333,10 @@ def fmpy_loop_once(spec: Any, system: Any, stop: float) -> tuple[float, np.ndarr
         s.instantiate()
         s.setupExperiment(startTime=0.0, stopTime=stop)
         s.enterInitializationMode()
-        loaded = system.fmus[n]
-        shim = type("Start", (), {"slave": s, "variables": loaded.variables})()
-        LoadedFmu.set_start_values(shim, c.parameters)  # type: ignore[arg-type]
+        for kind, (vrs, vals) in start_values_by_type(
+            system.fmus[n].variables, c.parameters
+        ).items():
+            getattr(s, f"set{kind}")(vrs, vals)
         s.exitInitializationMode()
         slaves[n] = s
     out_vrs = {n: [vr[n][v] for v in needed[n]] for n in fmus}

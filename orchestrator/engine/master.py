@@ -196,6 +196,25 @@ def fast_library(dll: ctypes.CDLL, *, gil: bool) -> ctypes.CDLL:
     return cls(dll._name, handle=dll._handle)
 
 
+def start_values_by_type(
+    variables: dict[str, Any], values: dict[str, Any]
+) -> dict[str, tuple[list[int], list[Any]]]:
+    """Start values by FMI type: ``{"Real": (vrs, floats), "Integer": ..., "Boolean": ...,
+    "String": ...}``, each in the order given (an Enumeration is an Integer).
+
+    ``variables`` maps names to fmpy's model-description variables.
+    """
+    convert = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
+    out: dict[str, tuple[list[int], list[Any]]] = {}
+    for name, value in values.items():
+        var = variables[name]
+        kind = "Integer" if var.type == "Enumeration" else var.type
+        vrs, vals = out.setdefault(kind, ([], []))
+        vrs.append(var.valueReference)
+        vals.append(convert[kind](value))
+    return out
+
+
 #: The FMI functions of a (re)initialization that :meth:`LoadedFmu.fmi` calls directly.
 _INIT_CALLS = (
     "fmi2Reset",
@@ -404,27 +423,19 @@ class LoadedFmu:
     def set_start_values(self, values: dict[str, Any]) -> None:
         """Set parameters by name with the right FMI type (before initialization).
 
-        One ``fmi2SetX`` call per FMI type, the variables in the order given.
+        One ``fmi2SetX`` call per FMI type (:func:`start_values_by_type`).
         """
-        s = self.slave
-        by_type: dict[str, tuple[list[int], list[Any]]] = {}
-        for name, value in values.items():
-            var = self.variables[name]
-            kind = "Integer" if var.type == "Enumeration" else var.type
-            vrs, vals = by_type.setdefault(kind, ([], []))
-            vrs.append(var.valueReference)
-            vals.append(value)
-        for kind, (vrs, vals) in by_type.items():
+        for kind, (vrs, vals) in start_values_by_type(self.variables, values).items():
             n = len(vrs)
             refs = (ctypes.c_uint * n)(*vrs)
             if kind == "Real":
-                self.fmi("fmi2SetReal", refs, n, (ctypes.c_double * n)(*map(float, vals)))
+                self.fmi("fmi2SetReal", refs, n, (ctypes.c_double * n)(*vals))
             elif kind == "Integer":
-                self.fmi("fmi2SetInteger", refs, n, (ctypes.c_int * n)(*map(int, vals)))
+                self.fmi("fmi2SetInteger", refs, n, (ctypes.c_int * n)(*vals))
             elif kind == "Boolean":
-                self.fmi("fmi2SetBoolean", refs, n, (ctypes.c_int * n)(*map(bool, vals)))
+                self.fmi("fmi2SetBoolean", refs, n, (ctypes.c_int * n)(*vals))
             else:
-                s.setString(vrs, [str(v) for v in vals])
+                self.slave.setString(vrs, vals)
 
     def real_array(self, names: Sequence[str]) -> tuple[Any, Any, int]:
         n = len(names)
