@@ -93,6 +93,46 @@ def _log_execution(run_id: str, path: str | None = None) -> None:
             os.fsync(fh.fileno())
 
 
+#: Modules a worker imports for its first run (numpy, fmpy, pydantic and the engine:
+#: ~0.3 s), imported ahead by :func:`_warm_workers`.
+_RUN_MODULES = (
+    "orchestrator.studies.experiments",
+    "orchestrator.studies.runs",
+    "orchestrator.studies.metrics",
+    "orchestrator.engine.master",
+    "fmpy",
+)
+
+
+def _import_run_modules() -> None:
+    """On a worker: import :data:`_RUN_MODULES`."""
+    import importlib
+
+    for name in _RUN_MODULES:
+        importlib.import_module(name)
+
+
+def _warm_workers(client: Any) -> list[Any]:
+    """A task on every worker that imports what its first run needs; nothing waits for it.
+
+    The driver validates, resolves and opens the results meanwhile; otherwise
+    the workers' imports come after that, when the run table is scattered and
+    the first batches arrive.  Returns the futures (keep them until the runs
+    are submitted: a released future's task may be cancelled).
+    """
+    try:
+        workers = list(client.scheduler_info()["workers"])
+        stamp = time.time_ns()
+        return [
+            client.submit(
+                _import_run_modules, workers=[w], pure=False, key=f"vargain-warm-{w}-{stamp}"
+            )
+            for w in workers
+        ]
+    except Exception:  # noqa: BLE001 - an optimisation only: the runs import anyway
+        return []
+
+
 def _evict(key: tuple[str, str, float]) -> None:
     system = _WORKER_SYSTEMS.pop(key, None)
     if system is not None:
@@ -672,6 +712,7 @@ def run_sweep(
         After the batches finished so far are written.
     """
     out_dir = Path(out_dir)
+    warm = _warm_workers(client) if client is not None else []
     spec = validate_targets(spec, Path(fmu_dir))  # builds the FMUs here, once
     exp = resolved_experiment(spec, Path(fmu_dir), fmu_kind)
     # Worker cache key: the experiment with its FMU files (a rebuilt FMU is a new system).
@@ -693,6 +734,7 @@ def run_sweep(
     # An external scheduler is checked before anything is written.
     if own and scheduler is not None:
         client, cluster = connect(scheduler, n_workers)
+        warm = _warm_workers(client)
     try:
         _prepare_dir(spec, out_dir, len(table), {"fmu_kind": fmu_kind, "fmu_files": fmu_files})
         writer = PartWriter(out_dir, spec.targets)
@@ -702,6 +744,7 @@ def run_sweep(
             if n_todo:
                 if own and client is None:
                     client, cluster = connect(None, n_workers, dashboard=dashboard)
+                    warm = _warm_workers(client)
                 if traces:
                     (out_dir / "traces").mkdir(exist_ok=True)
                 _Execution(
@@ -724,6 +767,8 @@ def run_sweep(
                 write_csv(out_dir, read_results(out_dir), spec.targets)
         return read_results(out_dir) if return_table else None
     finally:
+        for fut in warm:
+            fut.release()
         if own:
             close(client, cluster)
 
