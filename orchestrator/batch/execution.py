@@ -22,6 +22,7 @@ import itertools
 import json
 import math
 import os
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -112,25 +113,25 @@ def _import_run_modules() -> None:
         importlib.import_module(name)
 
 
-def _warm_workers(client: Any) -> list[Any]:
-    """A task on every worker that imports what its first run needs; nothing waits for it.
+def _warm_workers(client: Any) -> threading.Thread:
+    """Have every worker import what its first run needs; nothing waits for it.
 
     The driver validates, resolves and opens the results meanwhile; otherwise
     the workers' imports come after that, when the run table is scattered and
-    the first batches arrive.  Returns the futures (keep them until the runs
-    are submitted: a released future's task may be cancelled).
+    the first batches arrive.  ``Client.run`` (in a thread of the driver's: it
+    returns when the workers have imported) runs outside the task queue, so
+    the batches still start in the order they are submitted.
     """
-    try:
-        workers = list(client.scheduler_info()["workers"])
-        stamp = time.time_ns()
-        return [
-            client.submit(
-                _import_run_modules, workers=[w], pure=False, key=f"vargain-warm-{w}-{stamp}"
-            )
-            for w in workers
-        ]
-    except Exception:  # noqa: BLE001 - an optimisation only: the runs import anyway
-        return []
+
+    def warm() -> None:
+        try:
+            client.run(_import_run_modules)
+        except Exception:  # noqa: BLE001, S110 - an optimisation only: the runs import anyway
+            pass
+
+    thread = threading.Thread(target=warm, name="vargain-warm-workers", daemon=True)
+    thread.start()
+    return thread
 
 
 def _evict(key: tuple[str, str, float]) -> None:
@@ -712,7 +713,8 @@ def run_sweep(
         After the batches finished so far are written.
     """
     out_dir = Path(out_dir)
-    warm = _warm_workers(client) if client is not None else []
+    if client is not None:
+        _warm_workers(client)
     spec = validate_targets(spec, Path(fmu_dir))  # builds the FMUs here, once
     exp = resolved_experiment(spec, Path(fmu_dir), fmu_kind)
     # Worker cache key: the experiment with its FMU files (a rebuilt FMU is a new system).
@@ -734,7 +736,7 @@ def run_sweep(
     # An external scheduler is checked before anything is written.
     if own and scheduler is not None:
         client, cluster = connect(scheduler, n_workers)
-        warm = _warm_workers(client)
+        _warm_workers(client)
     try:
         _prepare_dir(spec, out_dir, len(table), {"fmu_kind": fmu_kind, "fmu_files": fmu_files})
         writer = PartWriter(out_dir, spec.targets)
@@ -744,7 +746,7 @@ def run_sweep(
             if n_todo:
                 if own and client is None:
                     client, cluster = connect(None, n_workers, dashboard=dashboard)
-                    warm = _warm_workers(client)
+                    _warm_workers(client)
                 if traces:
                     (out_dir / "traces").mkdir(exist_ok=True)
                 _Execution(
@@ -767,8 +769,6 @@ def run_sweep(
                 write_csv(out_dir, read_results(out_dir), spec.targets)
         return read_results(out_dir) if return_table else None
     finally:
-        for fut in warm:
-            fut.release()
         if own:
             close(client, cluster)
 
