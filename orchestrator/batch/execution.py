@@ -72,6 +72,10 @@ EXEC_LOG_ENV = "VARGAIN_SWEEP_EXEC_LOG"
 #: Target worker time of one task (s): batches are sized from the measured
 #: per-run cost so that a task does about this much work.
 BATCH_SECONDS = 2.0
+#: Most runs in one batch, however cheap they are: the driver holds a finished
+#: batch's rows as dicts (~4 KB each) until its part is written, so this bounds
+#: its memory (~10 MB per batch in flight) when runs take a fraction of a ms.
+MAX_BATCH_RUNS = 2500
 #: Tasks in flight per worker thread (one running, one queued behind it).
 TASKS_PER_WORKER = 2
 #: Per-run costs the batch size is estimated from (the median of the last ones).
@@ -787,13 +791,14 @@ class _CostEstimate:
 
     def size(self, unsubmitted: int, window: int) -> int:
         """Runs in the next batch: ~``batch_seconds`` of work, 1 until a run was
-        measured, and at most 1/``window`` of what is left (a balanced tail)."""
+        measured, at most :data:`MAX_BATCH_RUNS` and at most 1/``window`` of what
+        is left (a balanced tail)."""
         if not self.times:
             return 1
         per_run = max(float(np.median(self.times)), 1e-6)
         want = max(1, int(self.batch_seconds / per_run))
         tail = max(1, -(-unsubmitted // window))
-        return min(want, tail)
+        return min(want, tail, MAX_BATCH_RUNS)
 
 
 class _Execution:

@@ -10,7 +10,13 @@ from typing import Any
 
 import pytest
 
-from orchestrator.batch.execution import RunTable, _CostEstimate, done_mask, index_ranges
+from orchestrator.batch.execution import (
+    MAX_BATCH_RUNS,
+    RunTable,
+    _CostEstimate,
+    done_mask,
+    index_ranges,
+)
 from orchestrator.batch.results import (
     RESULTS,
     PartWriter,
@@ -210,6 +216,9 @@ def test_batch_sizes_follow_the_measured_cost_and_shrink_at_the_end() -> None:
     assert cost.size(unsubmitted=3, window=4) == 1
     cost.add([{"task_time_s": 5.0}] * 20)  # runs got long: one per task
     assert cost.size(unsubmitted=10_000, window=4) == 1
+    cheap = _CostEstimate(batch_seconds=2.0)
+    cheap.add([{"task_time_s": 1e-4}] * 50)  # 20 000 runs would be 2 s: the cap holds
+    assert cheap.size(unsubmitted=10**6, window=4) == MAX_BATCH_RUNS
 
 
 def test_a_task_carries_index_ranges_whose_runs_are_the_tables() -> None:
