@@ -13,9 +13,7 @@ This module has no FMI dependency; the adapter and the orchestrator share it.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
-import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,41 +42,8 @@ def _kind(value: Any) -> str:
     raise TypeError(f"unsupported record field value {value!r}")
 
 
-def flatten_record(record: Any, *, skip: tuple[str, ...] = ("n",)) -> tuple[FlatVariable, ...]:
-    """The scalar variables of ``record`` (a frozen dataclass instance).
-
-    Computed once per record object (a pythonfmu ``fmi2Reset`` rebuilds its
-    slave from the same template record): see :func:`_by_name`.
-    """
-    return tuple(_by_name(record, skip).values())
-
-
-#: The last records flattened, by identity: id -> (record, skip, variables by name).
-#: The record is held, so its id is not reused while the entry lives.  Identity,
-#: not equality: equal records can differ in their values' types (1 == 1.0 == True).
-_FLATTENED: collections.OrderedDict[int, tuple[Any, tuple[str, ...], dict[str, FlatVariable]]] = (
-    collections.OrderedDict()
-)
-_FLATTENED_MAX = 64
-_FLATTENED_LOCK = threading.Lock()
-
-
-def _by_name(record: Any, skip: tuple[str, ...]) -> dict[str, FlatVariable]:
-    """``{name: variable}`` of ``record`` (shared: read only)."""
-    with _FLATTENED_LOCK:
-        hit = _FLATTENED.get(id(record))
-        if hit is not None and hit[0] is record and hit[1] == skip:
-            _FLATTENED.move_to_end(id(record))
-            return hit[2]
-    variables = {v.name: v for v in _flatten(record, skip)}
-    with _FLATTENED_LOCK:
-        _FLATTENED[id(record)] = (record, skip, variables)
-        if len(_FLATTENED) > _FLATTENED_MAX:
-            _FLATTENED.popitem(last=False)
-    return variables
-
-
-def _flatten(record: Any, skip: tuple[str, ...]) -> tuple[FlatVariable, ...]:
+def flatten_record(record: Any, *, skip: tuple[str, ...] = ("n",)) -> list[FlatVariable]:
+    """List the scalar variables of ``record`` (a frozen dataclass instance)."""
     out: list[FlatVariable] = []
     for f in dataclasses.fields(record):
         if f.name in skip:
@@ -113,7 +78,7 @@ def _flatten(record: Any, skip: tuple[str, ...]) -> tuple[FlatVariable, ...]:
             continue
         else:
             out.append(FlatVariable(f.name, f.name, (), _kind(value), unit, desc))
-    return tuple(out)
+    return out
 
 
 def renamed(flat_name: str, rename: dict[str, str]) -> str:
@@ -138,7 +103,7 @@ def flat_to_record(template: Any, flat: dict[str, Any], *, skip: tuple[str, ...]
 
     Unknown names raise ``KeyError`` listing them.
     """
-    variables = _by_name(template, skip)
+    variables = {v.name: v for v in flatten_record(template, skip=skip)}
     unknown = sorted(set(flat) - set(variables))
     if unknown:
         raise KeyError(f"unknown parameter(s) {', '.join(unknown)}")
