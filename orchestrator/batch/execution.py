@@ -117,7 +117,7 @@ def _import_run_modules() -> None:
         importlib.import_module(name)
 
 
-def _warm_workers(client: Any) -> threading.Thread:
+def _warm_workers(client: Any) -> None:
     """Have every worker import what its first run needs; nothing waits for it.
 
     The driver validates, resolves and opens the results meanwhile; otherwise
@@ -133,9 +133,7 @@ def _warm_workers(client: Any) -> threading.Thread:
         except Exception:  # noqa: BLE001, S110 - an optimisation only: the runs import anyway
             pass
 
-    thread = threading.Thread(target=warm, name="vargain-warm-workers", daemon=True)
-    thread.start()
-    return thread
+    threading.Thread(target=warm, name="vargain-warm-workers", daemon=True).start()
 
 
 def _evict(key: tuple[str, str, float]) -> None:
@@ -170,9 +168,8 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
         The result row; with ``traces`` a ``_trace`` entry holding the
         recorded arrays.
     """
-    return _with_metrics(task["experiment"], [execute_run(task)], traces=bool(task.get("traces")))[
-        0
-    ]
+    (row,) = _with_metrics(task["experiment"], [execute_run(task)], traces=bool(task.get("traces")))
+    return row
 
 
 def execute_run(task: dict[str, Any]) -> tuple[dict[str, Any], SimulationResult | None]:

@@ -59,12 +59,8 @@ def l2_norms(
     squares are laid out joint by joint first, so the sums (and the result, to
     the bit) do not depend on the memory layout of ``error``.
     """
-    return _l2_of_segments(_segments(t, error), t, window)
-
-
-def _segments(t: np.ndarray, error: np.ndarray) -> np.ndarray:
-    """The trapezoids of an (N, n) error trace, see :func:`_trapezoids`."""
-    return _trapezoids(t, np.ascontiguousarray((error * error).T))
+    seg = _trapezoids(t, np.ascontiguousarray((error * error).T))
+    return _l2_of_stack(seg[None], t, window)[0]
 
 
 def _trapezoids(t: np.ndarray, sq: np.ndarray) -> np.ndarray:
@@ -76,12 +72,6 @@ def _trapezoids(t: np.ndarray, sq: np.ndarray) -> np.ndarray:
     window's samples alone (and the same for a run alone or in a stack of runs).
     """
     return 0.5 * (sq[..., 1:] + sq[..., :-1]) * np.diff(t)
-
-
-def _l2_of_segments(
-    seg: np.ndarray, t: np.ndarray, window: tuple[float, float] | None
-) -> tuple[float, list[float]]:
-    return _l2_of_stack(seg[None], t, window)[0]
 
 
 def _l2_of_stack(
