@@ -234,9 +234,25 @@ def _sweep(args: argparse.Namespace) -> dict[str, Any]:
                 tally["timed"] += 1
                 over.append(row["task_time_s"] - stepping)
 
+        def on_batch(table: Any) -> None:  # the same sums from the columns
+            if not first:
+                first.append(time.perf_counter())
+            cols = table.select(["status", "wall_time_s", "task_time_s"]).to_pydict()
+            for status, stepping, task in zip(*cols.values(), strict=True):
+                tally["runs"] += 1
+                tally["failed"] += status != "ok"
+                tally["stepping"] += stepping or 0.0
+                tally["timed"] += 1
+                over.append(task - (stepping or 0.0))
+
         peak = _Peak({"driver": os.getpid(), "scheduler": scheduler_pid})
-        kwargs: dict[str, Any] = {"client": client, "progress": False, "on_row": on_row}
-        if "return_table" in inspect.signature(execution.run_sweep).parameters:
+        kwargs: dict[str, Any] = {"client": client, "progress": False}
+        params = inspect.signature(execution.run_sweep).parameters
+        if "on_batch" in params:  # this branch: the rows of a batch as an Arrow table
+            kwargs["on_batch"] = on_batch
+        else:
+            kwargs["on_row"] = on_row
+        if "return_table" in params:
             kwargs["return_table"] = False
         if args.fmu_kind != "pythonfmu":
             kwargs["fmu_kind"] = args.fmu_kind

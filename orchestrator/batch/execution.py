@@ -17,6 +17,7 @@ Parquet part (:class:`~orchestrator.batch.results.PartWriter`).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import hashlib
 import itertools
 import json
@@ -36,9 +37,10 @@ from orchestrator.batch.results import (
     flatten_metrics,
     migrate_rows,
     read_results,
+    rows_table,
     write_csv,
 )
-from orchestrator.batch.spec import SweepSpec, resolved_experiment, validate_targets
+from orchestrator.batch.spec import SweepSpec, resolved_experiment, typed_targets
 from orchestrator.studies.experiments import Experiment, experiment_to_dict
 from orchestrator.studies.parameters import complete
 from vargain.errors import ConfigurationError, SimulationError
@@ -98,8 +100,8 @@ def _log_execution(run_id: str, path: str | None = None) -> None:
             os.fsync(fh.fileno())
 
 
-#: Modules a worker imports for its first run (numpy, fmpy, pydantic and the engine:
-#: ~0.3 s), imported ahead by :func:`_warm_workers`.
+#: Modules a worker imports for its first batch (numpy, fmpy, pydantic and the
+#: engine: ~0.3 s), imported ahead by :func:`_warm_workers`.
 _RUN_MODULES = (
     "orchestrator.studies.experiments",
     "orchestrator.studies.runs",
@@ -110,11 +112,13 @@ _RUN_MODULES = (
 
 
 def _import_run_modules() -> None:
-    """On a worker: import :data:`_RUN_MODULES`."""
+    """On a worker: import :data:`_RUN_MODULES` and make a table of one row
+    (pyarrow imports pandas on its first conversion: ~0.4 s)."""
     import importlib
 
     for name in _RUN_MODULES:
         importlib.import_module(name)
+    rows_table([{"run_id": "", "x": 0.0}])
 
 
 def _warm_workers(client: Any) -> None:
@@ -168,15 +172,23 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
         The result row; with ``traces`` a ``_trace`` entry holding the
         recorded arrays.
     """
-    (row,) = _with_metrics(task["experiment"], [execute_run(task)], traces=bool(task.get("traces")))
+    row, result = execute_run(task)
+    row.pop(_LOAD_TIME, None)
+    (row,) = _with_metrics(task["experiment"], [(row, result)], traces=bool(task.get("traces")))
     return row
+
+
+#: Key of a row :func:`execute_run` returns: the seconds it spent loading the
+#: system (only where it loaded one; not a column of the results).
+_LOAD_TIME = "_load_time_s"
 
 
 def execute_run(task: dict[str, Any]) -> tuple[dict[str, Any], SimulationResult | None]:
     """Run one sweep run: its row without the metrics, and its result.
 
     The row of a run that raised is complete (``status="failed"``, the error)
-    and comes with no result.  See :func:`run_task`.
+    and comes with no result.  A run that loaded its system has the loading
+    time under :data:`_LOAD_TIME`.  See :func:`run_task`.
     """
     from orchestrator.engine.master import System
     from orchestrator.studies.runs import system_spec
@@ -195,6 +207,7 @@ def execute_run(task: dict[str, Any]) -> tuple[dict[str, Any], SimulationResult 
         if system is None:
             system = System(system_spec(exp, run, Path(".")))
             _WORKER_SYSTEMS[key] = system
+            row[_LOAD_TIME] = time.perf_counter() - t0
         result = system.run(stop, parameters=task["overrides"])
     except Exception as exc:  # noqa: BLE001 - a failed run is a row, never a lost task
         if not isinstance(exc, (SimulationError, ConfigurationError)):
@@ -253,12 +266,27 @@ def _with_metrics(
     return [row for row, _ in done]
 
 
-def run_batch(batch: dict[str, Any], exp: Experiment, table: RunTable) -> list[dict[str, Any]]:
+@dataclasses.dataclass
+class Batch:
+    """What a worker sends back for a batch of runs (:func:`run_batch`)."""
+
+    #: The rows, one per run in order, as an Arrow table (:func:`~orchestrator.batch.results.rows_table`).
+    table: Any
+    #: Per run, its worker time without the loading of a system (s): what the
+    #: driver sizes the next batches from.
+    costs: list[float]
+    #: Recorded arrays by run id (with ``traces``).
+    traces: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+
+
+def run_batch(batch: dict[str, Any], exp: Experiment, table: RunTable) -> Batch:
     """Execute a batch of sweep runs one after the other (on a Dask worker).
 
     The metrics of every :data:`~orchestrator.studies.metrics.STACK_RUNS`
     runs are computed together (one stack of arrays), then their results are
     dropped: the memory is that of those runs, whatever the batch's size.
+    The rows go back as one Arrow table: the driver writes it as it is, with
+    no conversion per row.
 
     Parameters
     ----------
@@ -276,7 +304,7 @@ def run_batch(batch: dict[str, Any], exp: Experiment, table: RunTable) -> list[d
 
     Returns
     -------
-    list of dict
+    Batch
         One row per run, in order; ``task_time_s`` is the worker's wall time
         for the run (``wall_time_s`` of it is stepping, the rest is overhead,
         a share of the metrics of its stack included).
@@ -287,18 +315,21 @@ def run_batch(batch: dict[str, Any], exp: Experiment, table: RunTable) -> list[d
     common["experiment"] = exp
     traces = bool(batch.get("traces"))
     rows: list[dict[str, Any]] = []
+    costs: list[float] = []
     done: list[tuple[dict[str, Any], SimulationResult | None]] = []
     for start, stop in batch["ranges"]:
         for i in range(start, stop):
             t0 = time.perf_counter()
             row, result = execute_run({**common, **table[i]})
             row["task_time_s"] = time.perf_counter() - t0
+            costs.append(row["task_time_s"] - row.pop(_LOAD_TIME, 0.0))
             done.append((row, result))
             if len(done) == STACK_RUNS:
                 rows += _with_metrics(exp, done, traces=traces)
                 done = []
     rows += _with_metrics(exp, done, traces=traces)
-    return rows
+    recorded = {row["run_id"]: row.pop("_trace") for row in rows if "_trace" in row}
+    return Batch(rows_table(rows), costs, recorded)
 
 
 def index_ranges(indices: list[int]) -> list[tuple[int, int]]:
@@ -643,7 +674,7 @@ def run_sweep(
     csv: bool = False,
     retry_failed: bool = False,
     client: Any = None,
-    on_row: Callable[[dict[str, Any]], None] | None = None,
+    on_batch: Callable[[Any], None] | None = None,
     exec_log: Path | None = None,
     batch_seconds: float | None = None,
     tasks_per_worker: int = TASKS_PER_WORKER,
@@ -680,8 +711,10 @@ def run_sweep(
     client : distributed.Client, optional
         Use this client (its workers must be single-threaded processes)
         instead of ``scheduler``/``n_workers``; it is not closed.
-    on_row : callable, optional
-        Called with each finished row (in this process).
+    on_batch : callable, optional
+        Called in this process with the rows of each batch as soon as they are
+        written: a ``pyarrow.Table`` as the worker made it (one row per run;
+        ``table.to_pylist()`` gives them as dicts).
     exec_log : Path, optional
         Every worker appends ``run_id pid`` to this file when it starts a run
         (default: the ``VARGAIN_SWEEP_EXEC_LOG`` environment variable, if set).
@@ -716,8 +749,8 @@ def run_sweep(
     out_dir = Path(out_dir)
     if client is not None:
         _warm_workers(client)
-    spec = validate_targets(spec, Path(fmu_dir))  # builds the FMUs here, once
-    exp = resolved_experiment(spec, Path(fmu_dir), fmu_kind)
+    exp = resolved_experiment(spec, Path(fmu_dir), fmu_kind)  # builds the FMUs here, once
+    spec = typed_targets(spec, exp)
     # Worker cache key: the experiment with its FMU files (a rebuilt FMU is a new system).
     assert exp.reference is not None and exp.plant is not None
     fmu_files = sorted(
@@ -760,7 +793,7 @@ def run_sweep(
                     out_dir,
                     writer,
                     traces=traces,
-                    on_row=on_row,
+                    on_batch=on_batch,
                     exec_log=exec_log,
                     batch_seconds=batch_seconds,
                     tasks_per_worker=tasks_per_worker,
@@ -781,10 +814,8 @@ class _CostEstimate:
         self.batch_seconds = batch_seconds
         self.times: collections.deque[float] = collections.deque(maxlen=_COST_WINDOW)
 
-    def add(self, rows: list[dict[str, Any]]) -> None:
-        self.times.extend(
-            float(r["task_time_s"]) for r in rows if isinstance(r.get("task_time_s"), float)
-        )
+    def add(self, costs: list[float]) -> None:
+        self.times.extend(costs)
 
     def size(self, unsubmitted: int, window: int) -> int:
         """Runs in the next batch: ~``batch_seconds`` of work, 1 until a run was
@@ -813,7 +844,7 @@ class _Execution:
         writer: PartWriter,
         *,
         traces: bool,
-        on_row: Callable[[dict[str, Any]], None] | None,
+        on_batch: Callable[[Any], None] | None,
         exec_log: Path | None,
         batch_seconds: float,
         tasks_per_worker: int,
@@ -825,7 +856,7 @@ class _Execution:
         self.out_dir = out_dir
         self.writer = writer
         self.traces = traces
-        self.on_row = on_row
+        self.on_batch = on_batch
         self.common = {
             "exp_key": exp_key,
             "stop_time": spec.stop_time,
@@ -886,25 +917,21 @@ class _Execution:
         while len(self.in_flight) < self.window and self._submit(ac):
             pass
 
-    def _record(self, rows: list[dict[str, Any]], idxs: list[int]) -> None:
-        for row in rows:
-            trace = row.pop("_trace", None)
-            if trace is not None:
-                np.savez_compressed(self.out_dir / "traces" / f"{row['run_id']}.npz", **trace)
-        self.writer.write(rows)  # durable from here on
+    def _record(self, batch: Batch, idxs: list[int]) -> None:
+        for run_id, trace in batch.traces.items():
+            np.savez_compressed(self.out_dir / "traces" / f"{run_id}.npz", **trace)
+        self.writer.write_table(batch.table)  # durable from here on
         for i in idxs:
             self.done[i] = 1
-        self.cost.add(rows)
-        for row in rows:
-            if row.get("status") != "ok":
-                self.n_failed += 1
-            if self.on_row is not None:
-                self.on_row(row)
+        self.cost.add(batch.costs)
+        self.n_failed += sum(s != "ok" for s in batch.table.column("status").to_pylist())
+        if self.on_batch is not None:
+            self.on_batch(batch.table)
         if self.bar is not None:
             self.bar.set_postfix(failed=self.n_failed)
-            self.bar.update(len(rows))
+            self.bar.update(batch.table.num_rows)
 
-    def _failed_rows(self, idxs: list[int], exc: BaseException) -> list[dict[str, Any]]:
+    def _failed_batch(self, idxs: list[int], exc: BaseException) -> Batch:
         rows = []
         for i in idxs:
             r = self.table[i]
@@ -919,7 +946,7 @@ class _Execution:
                     "error": f"{type(exc).__name__}: {exc}",
                 }
             )
-        return rows
+        return Batch(rows_table(rows), [])
 
     def run(self, *, progress: bool, n_skipped: int) -> None:
         from distributed import as_completed
@@ -937,17 +964,18 @@ class _Execution:
             self._fill(ac)
             for fut in ac:
                 idxs = self.in_flight.pop(fut)
+                batch: Batch | None
                 try:
-                    rows = fut.result()
+                    batch = fut.result()
                 except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after retries
                     if len(idxs) > 1:  # find the run that kills its worker: one by one
                         self.singles.extend(idxs)
-                        rows = None
+                        batch = None
                     else:
-                        rows = self._failed_rows(idxs, exc)
+                        batch = self._failed_batch(idxs, exc)
                 fut.release()
-                if rows is not None:
-                    self._record(rows, idxs)
+                if batch is not None:
+                    self._record(batch, idxs)
                 self._fill(ac)
         finally:
             if self.bar is not None:

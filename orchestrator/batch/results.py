@@ -132,15 +132,56 @@ def _arrow_type(value: Any) -> Any:
     return pa.string()
 
 
+def _array(values: Sequence[Any], typ: Any) -> Any:
+    """``values`` as an Arrow array of type ``typ``; those that do not convert are null
+    (a string column keeps their text)."""
+    import pyarrow as pa
+
+    if not (pa.types.is_integer(typ) and any(isinstance(v, float) for v in values)):
+        try:
+            return pa.array(values, type=typ)
+        except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError):
+            pass
+    # (pyarrow would truncate a float into an integer column)
+    return pa.array([_convert(v, typ) for v in values], type=typ)
+
+
+def rows_table(rows: Sequence[dict[str, Any]]) -> Any:
+    """Result rows as an Arrow table (what a worker sends back for a batch).
+
+    One column per key, in the order the keys first appear; the identity and
+    status columns have their fixed types, every other column the type of its
+    first non-null value (bool, int64, float64, else string), and a column of
+    nulls only Arrow's null type (its type is fixed by a later part).  A value
+    that does not convert to its column's type is null (a string column keeps
+    its text).
+    """
+    import pyarrow as pa
+
+    fixed = dict(_IDENTITY + _STATUS)
+    names = list(dict.fromkeys(k for r in rows for k in r))
+    arrays = []
+    for name in names:
+        values = [r.get(name) for r in rows]
+        if name in fixed:
+            typ = pa.type_for_alias(fixed[name])
+        else:
+            first = next((v for v in values if v is not None), None)
+            typ = pa.null() if first is None else _arrow_type(first)
+        arrays.append(_array(values, typ))
+    return pa.Table.from_arrays(arrays, names=names)
+
+
 class PartWriter:
     """Appends one Parquet part file per batch to ``DIR/results.parquet/``.
 
     Nothing written is rewritten.  Each part is written to a hidden temporary
     name, fsynced, renamed into place and the folder fsynced: a part is either
     complete or absent after a crash.  The schema grows as new columns appear
-    (a column's type is fixed by its first non-null value; values that do not
-    convert to it are stored as null); every part carries the whole schema
-    so far, and the newest part sorts first (see :data:`PART_PREFIX`).
+    (a column's type is fixed by the first part with a non-null value in it,
+    see :func:`rows_table`; values that do not convert to it are stored as
+    null); every part carries the whole schema so far, and the newest part
+    sorts first (see :data:`PART_PREFIX`).
 
     Parameters
     ----------
@@ -162,47 +203,58 @@ class PartWriter:
         self._targets = list(targets)
         self.bytes_written = 0
 
-    def _grow(self, rows: Sequence[dict[str, Any]]) -> None:
+    def _grow(self, batch: Any) -> None:
         import pyarrow as pa
 
         fixed = dict(_IDENTITY + _STATUS)
         names = set(self.schema.names)
         order = [c for c, _ in _IDENTITY] + self._targets + [c for c, _ in _STATUS]
         fields = list(self.schema)
-        wanted = order + [k for r in rows for k in r if k not in order]
-        for col in dict.fromkeys(wanted):
+        have = set(batch.column_names)
+        for col in dict.fromkeys(order + batch.column_names):
             if col in names:
                 continue
             if col in fixed:
                 typ = pa.type_for_alias(fixed[col])
+            elif col in have and not pa.types.is_null(batch.schema.field(col).type):
+                typ = batch.schema.field(col).type
             else:
-                value = next((r[col] for r in rows if r.get(col) is not None), None)
-                if value is None:
-                    continue  # no type yet: stored as null until a value shows one
-                typ = _arrow_type(value)
+                continue  # no type yet: stored as null until a value shows one
             fields.append(pa.field(col, typ))
             names.add(col)
         self.schema = pa.schema(fields)
 
-    def table(self, rows: Sequence[dict[str, Any]]) -> Any:
-        """The rows as an Arrow table of the (grown) schema."""
+    def conform(self, batch: Any) -> Any:
+        """A batch's table (:func:`rows_table`) in the (grown) schema: every column so
+        far, in order, each of its type (a column the batch lacks is null)."""
         import pyarrow as pa
 
-        self._grow(rows)
+        self._grow(batch)
+        have = set(batch.column_names)
         arrays = []
         for field in self.schema:
-            vals = [r.get(field.name) for r in rows]
-            try:
-                arrays.append(pa.array(vals, type=field.type))
-            except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError):
-                arrays.append(pa.array([_convert(v, field.type) for v in vals], type=field.type))
+            if field.name not in have:
+                arrays.append(pa.nulls(batch.num_rows, field.type))
+                continue
+            col = batch.column(field.name).combine_chunks()
+            if col.type != field.type:
+                try:
+                    col = col.cast(field.type)
+                except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError):
+                    col = _array(col.to_pylist(), field.type)
+            arrays.append(col)
         return pa.Table.from_arrays(arrays, schema=self.schema)
 
     def write(self, rows: Sequence[dict[str, Any]]) -> Path:
         """Write the rows as the next part file (durable when this returns)."""
+        return self.write_table(rows_table(rows))
+
+    def write_table(self, batch: Any) -> Path:
+        """Write a batch's table (:func:`rows_table`) as the next part file (durable
+        when this returns)."""
         import pyarrow.parquet as pq
 
-        table = self.table(rows)
+        table = self.conform(batch)
         n = self.n_parts + 1
         path = self.root / f"{PART_PREFIX}{_PART_TOP - n:08d}.parquet"
         tmp = self.root / f".{path.name}.tmp"
@@ -227,6 +279,8 @@ class PartWriter:
 def _convert(value: Any, typ: Any) -> Any:
     import pyarrow as pa
 
+    if isinstance(value, float) and pa.types.is_integer(typ):
+        return int(value) if value.is_integer() else None
     try:
         return pa.scalar(value, type=typ).as_py()
     except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError, TypeError, ValueError):

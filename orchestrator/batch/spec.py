@@ -522,7 +522,7 @@ def validate_targets(spec: SweepSpec, fmu_dir: Path, fmu_kind: str = "pythonfmu"
     A ``controller.*`` target must be a parameter of every selected run's
     controller FMU.  Values are converted to the variable's type (Real →
     float, Integer → int, Boolean → bool); a value that does not fit is an
-    error.
+    error.  :func:`typed_targets` of :func:`resolved_experiment`.
 
     Returns
     -------
@@ -535,9 +535,13 @@ def validate_targets(spec: SweepSpec, fmu_dir: Path, fmu_kind: str = "pythonfmu"
         Unknown target (the message lists close names), a target that is not
         a parameter/input, or a value of the wrong type.
     """
+    return typed_targets(spec, resolved_experiment(spec, fmu_dir, fmu_kind))
+
+
+def typed_targets(spec: SweepSpec, exp: Experiment) -> SweepSpec:
+    """:func:`validate_targets` against the FMUs of ``exp`` (from :func:`resolved_experiment`)."""
     from fmpy import read_model_description
 
-    exp = resolved_experiment(spec, fmu_dir, fmu_kind)
     assert exp.reference is not None and exp.plant is not None
     files = {
         "reference": [("reference", exp.reference.fmu)],

@@ -24,6 +24,7 @@ from orchestrator.batch.results import (
     part_files,
     read_columns,
     read_results,
+    rows_table,
 )
 from orchestrator.batch.spec import expand, sweep_from_dict
 
@@ -119,6 +120,30 @@ def test_a_value_of_another_type_than_its_column_does_not_break_the_part(tmp_pat
     assert rows[1]["l2"] is None and rows[1]["note"] == "3"
 
 
+def test_a_workers_batch_table_is_written_in_the_folders_schema(tmp_path: Path) -> None:
+    """A batch comes as the worker typed it (rows_table: each column by its first
+    non-null value); the part takes the folder's types and order."""
+    first = rows_table([_row(0, steps=200, gain=None)])
+    assert str(first.schema.field("gain").type) == "null"  # no value: no type yet
+    w = PartWriter(tmp_path, TARGETS)
+    w.write_table(first)
+    assert "gain" not in w.schema.names
+    # int steps in the folder: 2.5 does not fit (null); gain gets its type here;
+    # an int in the float column is a float; a column the batch lacks is null
+    w.write_table(rows_table([_row(1, steps=2.5, gain=3, **{"plant.payload": 1})]))
+    w.write_table(rows_table([{"run_id": "r00002-sofpd", "point": 2, "run": "sofpd"}]))
+    rows = read_results(tmp_path)
+    assert [r["steps"] for r in rows] == [200, None, None]
+    assert [r["gain"] for r in rows] == [None, 3, None]
+    assert rows[1]["plant.payload"] == 1.0 and isinstance(rows[1]["plant.payload"], float)
+    assert rows[2]["status"] is None
+    import pyarrow.parquet as pq
+
+    types = {f.name: str(f.type) for f in pq.read_schema(part_files(tmp_path)[0])}
+    assert types["steps"] == "int64" and types["gain"] == "int64"
+    assert types["plant.payload"] == "double" and types["completed"] == "bool"
+
+
 def test_read_keeps_the_newest_row_of_a_run_and_reads_only_the_columns_asked(
     tmp_path: Path,
 ) -> None:
@@ -210,14 +235,14 @@ def test_run_table_equals_expand(over: dict[str, Any]) -> None:
 def test_batch_sizes_follow_the_measured_cost_and_shrink_at_the_end() -> None:
     cost = _CostEstimate(batch_seconds=2.0)
     assert cost.size(unsubmitted=10_000, window=4) == 1  # nothing measured yet
-    cost.add([{"task_time_s": 0.05}] * 9 + [{"task_time_s": 3.0}])  # one cold run
+    cost.add([0.05] * 9 + [3.0])  # one slow run
     assert cost.size(unsubmitted=10_000, window=4) == 40  # 2 s / median 50 ms
     assert cost.size(unsubmitted=100, window=4) == 25  # a quarter of what is left
     assert cost.size(unsubmitted=3, window=4) == 1
-    cost.add([{"task_time_s": 5.0}] * 20)  # runs got long: one per task
+    cost.add([5.0] * 20)  # runs got long: one per task
     assert cost.size(unsubmitted=10_000, window=4) == 1
     cheap = _CostEstimate(batch_seconds=2.0)
-    cheap.add([{"task_time_s": 1e-4}] * 50)  # 20 000 runs would be 2 s: the cap holds
+    cheap.add([1e-4] * 50)  # 20 000 runs would be 2 s: the cap holds
     assert cheap.size(unsubmitted=10**6, window=4) == MAX_BATCH_RUNS
 
 

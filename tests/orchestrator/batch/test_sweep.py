@@ -614,23 +614,24 @@ def test_interrupt_right_after_a_part_is_written_keeps_it_in_the_results(
         tmp_path,
         _spec(parameters=[{"target": "plant.payload", "values": [0.0, 0.5, 1.0, 1.5]}]),
     )
-    real_write = PartWriter.write
+    real_write = PartWriter.write_table
     written: list[str] = []
 
-    def write_then_interrupt(self: PartWriter, rows: list[dict[str, Any]]) -> Path:
-        path = real_write(self, rows)
-        written.extend(r["run_id"] for r in rows)
-        if len(written) == len(rows):  # the first part only
+    def write_then_interrupt(self: PartWriter, batch: Any) -> Path:
+        path = real_write(self, batch)
+        ids = batch.column("run_id").to_pylist()
+        written.extend(ids)
+        if len(written) == len(ids):  # the first part only
             raise KeyboardInterrupt
         return path
 
-    monkeypatch.setattr(PartWriter, "write", write_then_interrupt)
+    monkeypatch.setattr(PartWriter, "write_table", write_then_interrupt)
     out = tmp_path / "out"
     with pytest.raises(KeyboardInterrupt):
         run_sweep(spec, out, fmu_dir=fmu_dir, client=cluster_client, progress=False)
     on_disk = sorted(r["run_id"] for r in read_results(out))
     assert on_disk == sorted(written) and len(on_disk) >= 1
-    monkeypatch.setattr(PartWriter, "write", real_write)
+    monkeypatch.setattr(PartWriter, "write_table", real_write)
     log = tmp_path / "exec.log"
     table = run_sweep(
         spec, out, fmu_dir=fmu_dir, client=cluster_client, progress=False, exec_log=log
