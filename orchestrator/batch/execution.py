@@ -552,7 +552,9 @@ def local_cluster(n_workers: int | None = None, *, dashboard: str | None = None)
     -------
     (Client, LocalCluster)
         Started with :data:`LOCAL_CLUSTER_CONFIG`; the nannies hand that
-        configuration to their worker processes.
+        configuration to their worker processes, and the lean plugins
+        (:func:`orchestrator.batch.workers.register_lean_plugins`) set the
+        workers' allocator.
 
     Raises
     ------
@@ -565,6 +567,8 @@ def local_cluster(n_workers: int | None = None, *, dashboard: str | None = None)
     n = int(n_workers or os.cpu_count() or 1)
     if n < 1:
         raise ConfigurationError(f"--workers must be >= 1; got {n_workers}")
+    from orchestrator.batch.workers import register_lean_plugins
+
     http = {} if dashboard is not None else {"dashboard_address": "127.0.0.1:0"}
     with dask.config.set(LOCAL_CLUSTER_CONFIG):
         cluster = LocalCluster(
@@ -575,7 +579,9 @@ def local_cluster(n_workers: int | None = None, *, dashboard: str | None = None)
             scheduler_kwargs=http,
             silence_logs=40,
         )
-        return Client(cluster), cluster
+        client = Client(cluster)
+    register_lean_plugins(client, LOCAL_CLUSTER_CONFIG)  # the worker's allocator
+    return client, cluster
 
 
 def connect(
@@ -645,9 +651,10 @@ def connect(
             f"Dask scheduler {scheduler}: {why}; pythonfmu FMUs need one worker process per "
             "thread (start them with `dask worker --nthreads 1 --nworkers N ...`)"
         )
-    from orchestrator.batch.workers import register_lean_plugins
+    if cluster is None:
+        from orchestrator.batch.workers import register_lean_plugins
 
-    register_lean_plugins(client, LOCAL_CLUSTER_CONFIG)
+        register_lean_plugins(client, LOCAL_CLUSTER_CONFIG)
     return client, cluster
 
 

@@ -9,10 +9,13 @@ values in every worker (and nanny) process, already running or joining
 later, and re-time the periodic callbacks those settings drive (they were
 created at start-up): the event-loop watchdog (``admin.tick``), the psutil
 system monitor, the memory monitor; the statistical profiler is stopped.
+The worker plugin also sets the worker's allocator (:func:`tune_allocator`).
 """
 
 from __future__ import annotations
 
+import ctypes
+import sys
 from typing import Any
 
 from distributed.diagnostics.plugin import NannyPlugin, WorkerPlugin
@@ -50,8 +53,31 @@ def apply_lean(server: Any, config: dict[str, Any], *, set_config: bool = True) 
                 pc.stop()
 
 
+#: glibc ``mallopt`` parameters of a worker (``M_MMAP_THRESHOLD``, ``M_TRIM_THRESHOLD``
+#: in ``malloc.h``) and their values (bytes).  Dask's nannies start a worker with
+#: ``MALLOC_TRIM_THRESHOLD_=65536`` (``distributed.nanny.pre-spawn-environ``); setting
+#: it also fixes glibc's mmap threshold at 128 KiB, so every array above that (a
+#: stack of 64 runs' traces for their metrics: ~4 MB) is a fresh mapping whose
+#: pages fault in one by one: 28 page faults per 1 s sofpd-vs-pd run instead of
+#: 2.7.  With these values arrays up to 32 MiB come from the heap, and a worker
+#: gives memory back once 64 MiB are free at its top.
+ALLOCATOR: dict[int, int] = {-3: 32 << 20, -1: 64 << 20}
+
+
+def tune_allocator() -> bool:
+    """Set :data:`ALLOCATOR` in this process (glibc only); True if it was set."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # another C library (musl)
+        return False
+    return all(mallopt(param, value) == 1 for param, value in ALLOCATOR.items())
+
+
 class LeanWorkerPlugin(WorkerPlugin):
-    """Applies the lean settings inside a worker process."""
+    """Applies the lean settings and :func:`tune_allocator` inside a worker process."""
 
     name = "vargain-lean-worker"
 
@@ -60,6 +86,7 @@ class LeanWorkerPlugin(WorkerPlugin):
 
     def setup(self, worker: Any) -> None:
         apply_lean(worker, self.config)
+        tune_allocator()
 
 
 class LeanNannyPlugin(NannyPlugin):

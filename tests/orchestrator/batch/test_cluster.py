@@ -78,6 +78,27 @@ def _lean_state(dask_worker: Any) -> dict[str, Any]:
     }
 
 
+def _reused_array_faults() -> float:
+    """Page faults per reuse of a freed 4 MiB array, one write per 4 KiB page (~1000 if
+    every such array is a fresh mapping: Dask's MALLOC_TRIM_THRESHOLD_)."""
+    import resource
+
+    import numpy as np
+
+    np.empty(1 << 19)[::512] = 1.0
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(20):
+        np.empty(1 << 19)[::512] = 1.0
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / 20
+
+
+def _huge_pages_always() -> bool:
+    try:
+        return "[always]" in Path("/sys/kernel/mm/transparent_hugepage/enabled").read_text()
+    except OSError:
+        return False
+
+
 def _nanny_memory_ms(dask_worker: Any) -> float | None:
     pc = dask_worker.periodic_callbacks.get("memory_monitor")
     return None if pc is None else pc.callback_time
@@ -87,8 +108,9 @@ def _nanny_memory_ms(dask_worker: Any) -> float | None:
 def test_external_workers_get_the_lean_settings(tmp_path: Path) -> None:
     """``dask scheduler`` + ``dask worker --nworkers 2 --nthreads 1`` with Dask's
     defaults: after ``connect``, both workers (already running) run with
-    LOCAL_CLUSTER_CONFIG, their periodic callbacks re-timed and the profiler off,
-    and their nannies check memory every second instead of every 0.1 s."""
+    LOCAL_CLUSTER_CONFIG, their periodic callbacks re-timed, the profiler off and
+    big arrays reused without page faults, and their nannies check memory every
+    second instead of every 0.1 s."""
     dask_bin = Path(sys.executable).with_name("dask")
     sched_file = tmp_path / "scheduler.json"
     env = {k: v for k, v in _env().items() if not k.startswith("DASK_")}
@@ -139,13 +161,18 @@ def test_external_workers_get_the_lean_settings(tmp_path: Path) -> None:
         with Client(address, timeout=30) as probe:
             probe.wait_for_workers(2, timeout=60)
             before = list(probe.run(_lean_state).values())
+            faults_before = list(probe.run(_reused_array_faults).values())
         assert before[0]["profiling"] and before[0]["tick_ms"] == 20  # Dask's defaults
+        if not _huge_pages_always():  # (with 2 MiB pages a fresh mapping faults twice)
+            assert min(faults_before) > 256
         client, _ = connect(address, None)
         after = list(client.run(_lean_state).values())
         assert [a["config"] for a in after] == [LOCAL_CLUSTER_CONFIG] * 2
         assert all(a["tick_ms"] == 1000 and a["monitor_ms"] == 5000 for a in after)
         assert not any(a["profiling"] for a in after)
         assert set(client.run(_nanny_memory_ms, nanny=True).values()) == {1000}
+        # the allocator keeps freed arrays up to 32 MiB for reuse (tune_allocator)
+        assert max(client.run(_reused_array_faults).values()) < 16
     finally:
         import cloudpickle
 

@@ -651,10 +651,22 @@ def settings():
     return {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
 
 
+def reused_array_faults():
+    import resource
+    import numpy as np
+
+    np.empty(1 << 19)[::512] = 1.0
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(20):
+        np.empty(1 << 19)[::512] = 1.0
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / 20
+
+
 if __name__ == "__main__":
     client, cluster = connect(None, 2)
     try:
         workers = client.run(settings)
+        faults = list(client.run(reused_array_faults).values())
         time.sleep(0.5)
         c0 = cpu()
         time.sleep(3.0)
@@ -662,7 +674,8 @@ if __name__ == "__main__":
         caller = dask.config.get("distributed.admin.tick.interval")
     finally:
         close(client, cluster)
-    print(json.dumps({"workers": list(workers.values()), "ms_per_s": ms, "caller": caller}))
+    print(json.dumps({"workers": list(workers.values()), "ms_per_s": ms, "caller": caller,
+                      "faults": faults}))
 """
 
 
@@ -670,9 +683,10 @@ if __name__ == "__main__":
 def test_embedded_cluster_runs_with_the_lean_dask_settings_in_every_worker(
     tmp_path: Path,
 ) -> None:
-    """The workers (other processes) get LOCAL_CLUSTER_CONFIG, and the idle cluster's
-    background CPU (driver with its scheduler, two workers; a fresh process, so no
-    other test's threads count) stays far below Dask's defaults (~100 ms/s measured)."""
+    """The workers (other processes) get LOCAL_CLUSTER_CONFIG and the tuned allocator,
+    and the idle cluster's background CPU (driver with its scheduler, two workers; a
+    fresh process, so no other test's threads count) stays far below Dask's defaults
+    (~100 ms/s measured)."""
     script = tmp_path / "probe.py"
     script.write_text(_CLUSTER_PROBE)
     root = Path(__file__).resolve().parents[3]
@@ -688,4 +702,6 @@ def test_embedded_cluster_runs_with_the_lean_dask_settings_in_every_worker(
     res = json.loads(p.stdout.strip().splitlines()[-1])
     assert res["workers"] == [LOCAL_CLUSTER_CONFIG] * 2
     assert res["caller"] != "1s"  # the driver's own configuration is left as it was
+    # a freed 4 MiB array is reused without page faults (~1000 with Dask's allocator setting)
+    assert max(res["faults"]) < 16
     assert res["ms_per_s"] < 60.0, f"idle cluster used {res['ms_per_s']:.0f} ms CPU per second"
