@@ -75,8 +75,8 @@ EXEC_LOG_ENV = "VARGAIN_SWEEP_EXEC_LOG"
 #: per-run cost so that a task does about this much work.
 BATCH_SECONDS = 2.0
 #: Most runs in one batch, however cheap they are: the driver holds a finished
-#: batch's rows as dicts (~4 KB each) until its part is written, so this bounds
-#: its memory (~10 MB per batch in flight) when runs take a fraction of a ms.
+#: batch's rows until its part is written, so this bounds its memory when runs
+#: take a fraction of a ms.
 MAX_BATCH_RUNS = 2500
 #: Tasks in flight per worker thread (one running, one queued behind it).
 TASKS_PER_WORKER = 2

@@ -269,6 +269,9 @@ class LoadedFmu:
         self.can_snapshot = bool(cs is not None and cs.canGetAndSetFMUstate)
         self.snapshot: tuple[Any, Any] | None = None
         self.last_setup: Any = None
+        # A pythonfmu FMU's state right after fmi2Instantiate (or the last fmi2Reset):
+        # restored instead of fmi2Reset while the instance has not failed (reset()).
+        self.pristine: Any = None
 
     # ---------------------------------------------------------------- lifecycle
     def instantiate(self) -> None:
@@ -380,6 +383,7 @@ class LoadedFmu:
         if self.slave is None:
             return
         self.drop_snapshot()
+        self.drop_pristine()
         try:
             if self.alive and not self.failed:
                 self.slave.terminate()
@@ -410,11 +414,50 @@ class LoadedFmu:
     def drop_snapshot(self) -> None:
         """Free the kept state, if any (``fmi2FreeFMUstate``)."""
         snapshot, self.snapshot = self.snapshot, None
-        if snapshot is not None and self.slave is not None and not self.fatal:
+        if snapshot is not None:
+            self._free_state(snapshot[1])
+
+    def _free_state(self, state: Any) -> None:
+        if self.slave is not None and not self.fatal:
             try:
-                self.slave.freeFMUstate(snapshot[1])
+                self.slave.freeFMUstate(state)
             except Exception:  # noqa: BLE001, S110 - best effort
                 pass
+
+    def take_pristine(self) -> None:
+        """Keep the state of a pythonfmu instance as it is now, just instantiated or reset."""
+        self.drop_pristine()
+        if self.can_snapshot and self.python_fmu:
+            try:
+                self.pristine = self.slave.getFMUstate()
+            except Exception:  # noqa: BLE001 - then reset() calls fmi2Reset
+                self.pristine = None
+
+    def drop_pristine(self) -> None:
+        pristine, self.pristine = self.pristine, None
+        if pristine is not None:
+            self._free_state(pristine)
+
+    def reset(self) -> None:
+        """Back to the instantiated state, as ``fmi2Reset``.
+
+        A pythonfmu instance that has not failed since it was instantiated (or
+        reset) restores the state it had then (``fmi2SetFMUstate``: FMI 2.0
+        restores the call sequence's state with the rest, so initialization
+        follows) and keeps its slave object, whose construction pythonfmu's
+        ``fmi2Reset`` repeats (a plant: 0.84 -> 0.13 ms).  Otherwise, or if the
+        restore fails, ``fmi2Reset`` (a compiled FMU resets faster than it
+        restores a state).
+        """
+        if self.pristine is not None and not self.failed:
+            try:
+                self.fmi("fmi2SetFMUstate", self.pristine)
+                return
+            except Exception:  # noqa: BLE001 - fmpy's FMICallException: reset instead
+                self.log.clear()
+        self.drop_pristine()  # a state of the slave object fmi2Reset replaces
+        self.fmi("fmi2Reset")
+        self.take_pristine()
 
     # ---------------------------------------------------------------- values
     def vr(self, name: str) -> int:
@@ -799,13 +842,14 @@ class System:
                 if f.slave is None:
                     f.log.clear()
                     f.instantiate()
+                    f.take_pristine()
                 else:
                     f.log.clear()
                     # a kept state belongs to the instance it was taken from: pythonfmu's
                     # fmi2Reset builds a new slave object, into which an old state does
                     # not restore everything
                     f.drop_snapshot()
-                    f.fmi("fmi2Reset")
+                    f.reset()
                 f.failed = False
                 f.fatal = False
                 f.setup_experiment(start_time, stop_time)

@@ -360,6 +360,7 @@ static const char* state_name(int s) {
 typedef struct front_state { /* an FMU state handed out by the stock library */
   fmi2FMUstate state;
   struct front_instance* owner;
+  int phase; /* the call-sequence state it was taken in (0: read from bytes, unknown) */
   struct front_state* next;
 } front_state;
 
@@ -520,11 +521,12 @@ static fmi2Status refuse(front_instance* inst, const char* fmt, ...) {
 }
 
 /* ---------------------------------------------------------------- FMU states */
-static void add_state(front_instance* inst, fmi2FMUstate s) {
+static void add_state(front_instance* inst, fmi2FMUstate s, int phase) {
   front_state* rec = (front_state*)calloc(1, sizeof *rec);
   if (!rec) return;
   rec->state = s;
   rec->owner = inst;
+  rec->phase = phase;
   pthread_mutex_lock(&registry_lock);
   rec->next = states;
   states = rec;
@@ -539,6 +541,16 @@ static int known_state(fmi2FMUstate s) {
   while (it && it->state != s) it = it->next;
   pthread_mutex_unlock(&registry_lock);
   return it != NULL;
+}
+
+/* The call-sequence state a live state `s` was taken in (0 if unknown). */
+static int state_phase(fmi2FMUstate s) {
+  pthread_mutex_lock(&registry_lock);
+  front_state* it = states;
+  while (it && it->state != s) it = it->next;
+  int phase = it ? it->phase : 0;
+  pthread_mutex_unlock(&registry_lock);
+  return phase;
 }
 
 static void remove_state(fmi2FMUstate s) {
@@ -803,12 +815,16 @@ static void got_state(front_instance* inst, fmi2Component c, fmi2Status s, fmi2F
     *FMUstate = old;
     return;
   }
-  if (old == *FMUstate) return;
+  if (old == *FMUstate) { /* overwritten in place: now a state of the current phase */
+    remove_state(old);
+    add_state(inst, old, inst->state);
+    return;
+  }
   if (old) {
     remove_state(old);
     p_fmi2FreeFMUstate(c, &old);
   }
-  add_state(inst, *FMUstate);
+  add_state(inst, *FMUstate, inst->state);
 }
 
 /* fmi2SerializeFMUstate: the state's size in *needed; a smaller buffer is refused (pythonfmu
@@ -899,8 +915,12 @@ VARGAIN_FORWARD(fmi2SetString, SETTERS,
 VARGAIN_FORWARD(fmi2GetFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate* FMUstate),
                 (c, FMUstate), POINTER(FMUstate) fmi2FMUstate old = *FMUstate;
                 if (old) KNOWN_STATE(old), got_state(inst, c, s, old, FMUstate))
+/* A state restores the call-sequence state it was taken in (as the Reference FMUs' copy of
+ * the whole instance does): a state taken before initialization initializes again.  The
+ * phase of a state read from bytes is not known here: the current one stays. */
 VARGAIN_FORWARD(fmi2SetFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate FMUstate),
-                (c, FMUstate), KNOWN_STATE(FMUstate), NONE)
+                (c, FMUstate), KNOWN_STATE(FMUstate) int phase = state_phase(FMUstate),
+                if (phase) MOVE_TO(phase))
 VARGAIN_FORWARD(fmi2FreeFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate* FMUstate),
                 (c, FMUstate),
                 POINTER(FMUstate) if (!*FMUstate) return fmi2OK; /* FMI: freeing NULL: nothing */
@@ -921,7 +941,7 @@ VARGAIN_FORWARD(fmi2DeSerializeFMUstate, ST_ANY,
                  fmi2FMUstate* FMUstate),
                 (c, serializedState, size, FMUstate),
                 POINTER(serializedState) POINTER(FMUstate) NONZERO(size) *FMUstate = NULL,
-                if (s <= fmi2Warning && *FMUstate) add_state(inst, *FMUstate);
+                if (s <= fmi2Warning && *FMUstate) add_state(inst, *FMUstate, 0);
                 else *FMUstate = NULL)
 VARGAIN_FORWARD(fmi2GetDirectionalDerivative, GETTERS,
                 (fmi2Component c, const fmi2ValueReference u[], size_t nu,

@@ -1,6 +1,8 @@
 """A System reused run after run, as a sweep worker does, gives every run's numbers
 bit for bit as a freshly loaded System, whatever the sequence of start values
-(reset, or restored from a kept fmi2FMUstate when a component's values repeat)."""
+(reset, or restored from a kept fmi2FMUstate when a component's values repeat;
+a pythonfmu component is reset by restoring its state of right after
+instantiation, with fmi2Reset only after it failed)."""
 
 from __future__ import annotations
 
@@ -38,8 +40,24 @@ def test_reused_system_equals_a_fresh_one_for_every_run(fmu_dir: Path) -> None:
     rng = random.Random(1)
     sequence = [rng.choice(POINTS) for _ in range(40)]
     restored = 0
+    calls: list[tuple[str, str, bool]] = []  # (component, reset call, failed before)
+
+    def recorded(f: object, name: str) -> object:
+        real = f.fmi  # type: ignore[attr-defined]
+
+        def fmi(function: str, *args: object) -> None:
+            if function == "fmi2Reset" or (function == "fmi2SetFMUstate" and args[0] is f.pristine):  # type: ignore[attr-defined]
+                calls.append((name, function, f.failed))  # type: ignore[attr-defined]
+            real(function, *args)
+
+        return fmi
+
     with System(spec) as reused:
         for j, point in enumerate(sequence):
+            if j == 0:
+                reused.run(0.25, parameters=overrides(sequence[1]))  # instantiate
+                for n, f in reused.fmus.items():
+                    f.fmi = recorded(f, n)  # type: ignore[method-assign]
             if point[1] < 150.0:
                 with pytest.raises(SimulationError, match="k_pl must be < k_pu"):
                     reused.run(0.25, parameters=overrides(point))
@@ -52,3 +70,8 @@ def test_reused_system_equals_a_fresh_one_for_every_run(fmu_dir: Path) -> None:
             assert got.completed
             assert np.array_equal(got.values, fresh[point]), (j, point, sequence[max(0, j - 4) : j])
     assert restored > 0  # some components were restored, not reset
+    # back to the instantiated state: the kept state, fmi2Reset only after a failure
+    assert all(fn == "fmi2SetFMUstate" for _, fn, failed in calls if not failed)
+    assert {n for n, _, failed in calls if not failed} >= {"plant", "controller"}
+    assert all(fn == "fmi2Reset" for _, fn, failed in calls if failed)
+    assert any(failed for _, _, failed in calls)

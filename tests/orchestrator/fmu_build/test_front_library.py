@@ -273,6 +273,31 @@ def test_calls_out_of_sequence_and_bad_arguments_are_errors_in_the_front(
     assert p.stderr.count("fmi2SetFMUstate: FMUstate (nil)") == 2  # NULL; freed (set to NULL)
 
 
+def test_a_state_restores_the_call_sequence_state_it_was_taken_in(
+    front_host: Path, probe_fmu: Path, tmp_path: Path
+) -> None:
+    """FMI 2.0: fmi2SetFMUstate restores the whole state, so a state taken right after
+    fmi2Instantiate initializes again (what vargain's master does instead of
+    fmi2Reset), and one taken after initialization steps in a reset instance."""
+    before_init = ["inst", "gst", "setup", "enter", "exit", "step:0:0.1", "gr:{y}", "sst",
+                   "gr:{y}", "setup", "enter", "exit", "step:0:0.1", "gr:{y}", "fst", "free"]  # fmt: skip
+    p = _run(front_host, probe_fmu, tmp_path / "x", before_init)
+    _ok(p)
+    got = [line.split(" -> ")[1] for line in _results(p)]
+    assert got == ["instance"] + ["0"] * 7 + ["3"] + ["0"] * 7, list(zip(before_init, got, strict=False))
+    assert (
+        "fmi2GetReal is not allowed in state Instantiated" in p.stderr
+    )  # restored: not initialized
+    assert p.stdout.count(" = 0.10000000000000001\n") == 2  # the same first step again
+    after_init = ["inst", "setup", "enter", "exit", "gst", "reset", "step:0:0.1", "sst",
+                  "step:0:0.1", "gr:{y}", "fst", "free"]  # fmt: skip
+    p = _run(front_host, probe_fmu, tmp_path / "y", after_init)
+    _ok(p)
+    got = [line.split(" -> ")[1] for line in _results(p)]
+    assert got == ["instance", "0", "0", "0", "0", "0", "3", "0", "0", "0", "0", "0"], got
+    assert "fmi2DoStep is not allowed in state Instantiated" in p.stderr
+
+
 # ---------------------------------------------------------------- status and lost instances
 _CYCLE = ["inst", "setup", "enter", "exit", "step:0:0.1", "gr:{y}", "term", "free"]
 
