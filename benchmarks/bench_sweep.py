@@ -40,7 +40,8 @@ one invocation.  For every sweep it reports
 ``output_mb``
     bytes in the output folder.
 
-Cluster start-up is not timed; loading the FMUs in the workers is.
+Cluster start-up is not timed; loading the FMUs in the workers is.  A relative
+``--fmus`` folder is each tree's own (its FMUs are built from its sources).
 ``--external`` runs the sweeps on ``dask scheduler`` + ``dask worker --nworkers N
 --nthreads 1`` processes instead of the embedded cluster.  The machine is
 shared: the load average is printed, compare ratios from one invocation.
@@ -320,7 +321,7 @@ def _children(tree: Path, mode: str, args: argparse.Namespace, n: int) -> list[d
     """``n`` children running ``mode`` at the same time."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     cmd = [sys.executable, str(Path(__file__).resolve()), "--child", mode,
-           "--fmus", str(Path(args.fmus).resolve()), "--runs", str(args.runs),
+           "--fmus", str((tree / args.fmus).resolve()), "--runs", str(args.runs),
            "--stop-time", str(args.stop_time), "--workers", str(args.workers),
            "--ideal-sample", str(args.ideal_sample)]  # fmt: skip
     if args.external:
@@ -345,7 +346,9 @@ def _children(tree: Path, mode: str, args: argparse.Namespace, n: int) -> list[d
 def main(argv: list[str] | None = None) -> int:
     """Run the sweep once per tree (each after its ideal sample) and print the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--fmus", default="fmus", help="FMU folder (built if missing)")
+    parser.add_argument(
+        "--fmus", default="fmus", help="FMU folder (built if missing; relative: in each tree)"
+    )
     parser.add_argument("--runs", type=int, default=1000, help="runs (sofpd + pd, payload grid)")
     parser.add_argument("--stop-time", type=float, default=1.0)
     parser.add_argument("--workers", type=int, default=2)

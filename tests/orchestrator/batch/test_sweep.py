@@ -332,6 +332,7 @@ def test_sweep_end_to_end_on_dask_with_a_failing_run(
     )
     out = tmp_path / "out"
     log = tmp_path / "exec.log"
+    handed: list[dict[str, Any]] = []
     table = run_sweep(
         spec,
         out,
@@ -341,8 +342,13 @@ def test_sweep_end_to_end_on_dask_with_a_failing_run(
         csv=True,
         traces=True,
         exec_log=log,
+        on_batch=lambda batch: handed.extend(batch.to_pylist()),
     )
     assert [r["run_id"] for r in table] == [f"r{i:05d}-sofpd" for i in range(6)]
+    # every batch handed over as it was written: the same rows, once each
+    assert sorted(r["run_id"] for r in handed) == [r["run_id"] for r in table]
+    by_id = {r["run_id"]: r for r in table}
+    assert all(_same_rows(by_id[r["run_id"]], r) for r in handed)
     assert sorted(_exec_log(log)) == [r["run_id"] for r in table]  # each run exactly once
     assert len({r["worker_pid"] for r in table}) == 2  # both worker processes took runs
     failed = [r for r in table if r["status"] == "failed"]

@@ -284,7 +284,9 @@ def test_a_state_restores_the_call_sequence_state_it_was_taken_in(
     p = _run(front_host, probe_fmu, tmp_path / "x", before_init)
     _ok(p)
     got = [line.split(" -> ")[1] for line in _results(p)]
-    assert got == ["instance"] + ["0"] * 7 + ["3"] + ["0"] * 7, list(zip(before_init, got, strict=False))
+    assert got == ["instance"] + ["0"] * 7 + ["3"] + ["0"] * 7, list(
+        zip(before_init, got, strict=False)
+    )
     assert (
         "fmi2GetReal is not allowed in state Instantiated" in p.stderr
     )  # restored: not initialized
