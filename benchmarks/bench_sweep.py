@@ -40,7 +40,10 @@ one invocation.  For every sweep it reports
 ``output_mb``
     bytes in the output folder.
 
-Cluster start-up is not timed; loading the FMUs in the workers is.  A relative
+Cluster start-up is not timed (the embedded cluster's workers import the
+engine when it starts; with ``--external`` the workers are started with
+``--preload orchestrator.batch.preload`` where the tree has it); loading the
+FMUs in the workers is.  A relative
 ``--fmus`` folder is each tree's own (its FMUs are built from its sources).
 ``--external`` runs the sweeps on ``dask scheduler`` + ``dask worker --nworkers N
 --nthreads 1`` processes instead of the embedded cluster.  The machine is
@@ -186,9 +189,10 @@ def _external(args: argparse.Namespace, tmp: Path) -> tuple[str, list[Any], int]
     while not sched_file.is_file() and time.monotonic() < deadline:
         time.sleep(0.1)
     address = json.loads(sched_file.read_text())["address"]
+    preload = ["--preload", "orchestrator.batch.preload"] if _has_preload() else []
     workers = subprocess.Popen(
         [str(dask_bin), "worker", address, "--nworkers", str(args.workers), "--nthreads", "1",
-         "--no-dashboard"],
+         "--no-dashboard", *preload],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )  # fmt: skip
     return address, [workers, sched], sched.pid
@@ -302,6 +306,12 @@ def _sweep(args: argparse.Namespace) -> dict[str, Any]:
         "tree_cpu_s": tree_cpu,
         **mem,
     }
+
+
+def _has_preload() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("orchestrator.batch.preload") is not None
 
 
 def _has_plugins() -> bool:

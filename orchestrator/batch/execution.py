@@ -92,7 +92,9 @@ _WORKER_SYSTEMS: dict[tuple[str, str, float], Any] = {}
 
 
 def _log_execution(run_id: str, path: str | None = None) -> None:
-    path = path or os.environ.get(EXEC_LOG_ENV)
+    """Append ``run_id pid`` to ``path`` (None: :data:`EXEC_LOG_ENV`'s file; "": none)."""
+    if path is None:
+        path = os.environ.get(EXEC_LOG_ENV)
     if path:
         with open(path, "a") as fh:
             fh.write(f"{run_id} {os.getpid()}\n")
@@ -101,7 +103,7 @@ def _log_execution(run_id: str, path: str | None = None) -> None:
 
 
 #: Modules a worker imports for its first batch (numpy, fmpy, pydantic and the
-#: engine: ~0.3 s), imported ahead by :func:`_warm_workers`.
+#: engine: ~0.3 s), imported ahead by :func:`import_run_modules`.
 _RUN_MODULES = (
     "orchestrator.studies.experiments",
     "orchestrator.studies.runs",
@@ -111,9 +113,15 @@ _RUN_MODULES = (
 )
 
 
-def _import_run_modules() -> None:
+def import_run_modules() -> None:
     """On a worker: import :data:`_RUN_MODULES` and make a table of one row
-    (pyarrow imports pandas on its first conversion: ~0.4 s)."""
+    (pyarrow imports pandas on its first conversion: ~0.4 s).
+
+    The embedded cluster's workers do it when the cluster starts
+    (:func:`local_cluster`); ``dask worker --preload orchestrator.batch.preload``
+    does it in the workers of an external cluster; in workers that did neither,
+    :func:`run_sweep` has it done while the driver prepares the sweep.
+    """
     import importlib
 
     for name in _RUN_MODULES:
@@ -133,7 +141,7 @@ def _warm_workers(client: Any) -> None:
 
     def warm() -> None:
         try:
-            client.run(_import_run_modules)
+            client.run(import_run_modules)
         except Exception:  # noqa: BLE001, S110 - an optimisation only: the runs import anyway
             pass
 
@@ -313,6 +321,7 @@ def run_batch(batch: dict[str, Any], exp: Experiment, table: RunTable) -> Batch:
 
     common = {k: v for k, v in batch.items() if k != "ranges"}
     common["experiment"] = exp
+    common["exec_log"] = batch.get("exec_log") or os.environ.get(EXEC_LOG_ENV, "")
     traces = bool(batch.get("traces"))
     rows: list[dict[str, Any]] = []
     costs: list[float] = []
@@ -554,7 +563,8 @@ def local_cluster(n_workers: int | None = None, *, dashboard: str | None = None)
         Started with :data:`LOCAL_CLUSTER_CONFIG`; the nannies hand that
         configuration to their worker processes, and the lean plugins
         (:func:`orchestrator.batch.workers.register_lean_plugins`) set the
-        workers' allocator.
+        workers' allocator.  The workers have imported what runs need
+        (:func:`import_run_modules`).
 
     Raises
     ------
@@ -581,6 +591,7 @@ def local_cluster(n_workers: int | None = None, *, dashboard: str | None = None)
         )
         client = Client(cluster)
     register_lean_plugins(client, LOCAL_CLUSTER_CONFIG)  # the worker's allocator
+    client.run(import_run_modules)  # ready for runs, as a preloaded external worker
     return client, cluster
 
 
@@ -787,7 +798,6 @@ def run_sweep(
             if n_todo:
                 if own and client is None:
                     client, cluster = connect(None, n_workers, dashboard=dashboard)
-                    _warm_workers(client)
                 if traces:
                     (out_dir / "traces").mkdir(exist_ok=True)
                 _Execution(

@@ -79,17 +79,22 @@ def _lean_state(dask_worker: Any) -> dict[str, Any]:
 
 
 def _reused_array_faults() -> float:
-    """Page faults per reuse of a freed 4 MiB array, one write per 4 KiB page (~1000 if
-    every such array is a fresh mapping: Dask's MALLOC_TRIM_THRESHOLD_)."""
+    """Page faults per reuse of a freed 3 MiB array, one write per 4 KiB page (768 if
+    every such array is a fresh mapping: Dask's MALLOC_TRIM_THRESHOLD_).  Below 4 MiB,
+    where numpy advises huge pages (then a fresh mapping may fault only twice)."""
     import resource
 
     import numpy as np
 
-    np.empty(1 << 19)[::512] = 1.0
+    np.empty(3 << 17)[::512] = 1.0
     f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(20):
-        np.empty(1 << 19)[::512] = 1.0
+        np.empty(3 << 17)[::512] = 1.0
     return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / 20
+
+
+def _engine_imported() -> bool:
+    return "orchestrator.engine.master" in sys.modules and "pandas" in sys.modules
 
 
 def _huge_pages_always() -> bool:
@@ -110,7 +115,8 @@ def test_external_workers_get_the_lean_settings(tmp_path: Path) -> None:
     defaults: after ``connect``, both workers (already running) run with
     LOCAL_CLUSTER_CONFIG, their periodic callbacks re-timed, the profiler off and
     big arrays reused without page faults, and their nannies check memory every
-    second instead of every 0.1 s."""
+    second instead of every 0.1 s.  Started with the vargain preload, they have
+    imported what runs need."""
     dask_bin = Path(sys.executable).with_name("dask")
     sched_file = tmp_path / "scheduler.json"
     env = {k: v for k, v in _env().items() if not k.startswith("DASK_")}
@@ -147,6 +153,8 @@ def test_external_workers_get_the_lean_settings(tmp_path: Path) -> None:
                     "--nthreads",
                     "1",
                     "--no-dashboard",
+                    "--preload",
+                    "orchestrator.batch.preload",
                 ],
                 env=env,
                 stdout=subprocess.DEVNULL,
@@ -162,6 +170,8 @@ def test_external_workers_get_the_lean_settings(tmp_path: Path) -> None:
             probe.wait_for_workers(2, timeout=60)
             before = list(probe.run(_lean_state).values())
             faults_before = list(probe.run(_reused_array_faults).values())
+            preloaded = list(probe.run(_engine_imported).values())
+        assert preloaded == [True, True]  # --preload orchestrator.batch.preload
         assert before[0]["profiling"] and before[0]["tick_ms"] == 20  # Dask's defaults
         if not _huge_pages_always():  # (with 2 MiB pages a fresh mapping faults twice)
             assert min(faults_before) > 256

@@ -657,14 +657,18 @@ def settings():
     return {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
 
 
+def engine_imported():
+    return "orchestrator.engine.master" in sys.modules and "pandas" in sys.modules
+
+
 def reused_array_faults():
     import resource
     import numpy as np
 
-    np.empty(1 << 19)[::512] = 1.0
+    np.empty(3 << 17)[::512] = 1.0
     f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     for _ in range(20):
-        np.empty(1 << 19)[::512] = 1.0
+        np.empty(3 << 17)[::512] = 1.0
     return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / 20
 
 
@@ -673,6 +677,7 @@ if __name__ == "__main__":
     try:
         workers = client.run(settings)
         faults = list(client.run(reused_array_faults).values())
+        imported = list(client.run(engine_imported).values())
         time.sleep(0.5)
         c0 = cpu()
         time.sleep(3.0)
@@ -681,7 +686,7 @@ if __name__ == "__main__":
     finally:
         close(client, cluster)
     print(json.dumps({"workers": list(workers.values()), "ms_per_s": ms, "caller": caller,
-                      "faults": faults}))
+                      "faults": faults, "imported": imported}))
 """
 
 
@@ -708,6 +713,7 @@ def test_embedded_cluster_runs_with_the_lean_dask_settings_in_every_worker(
     res = json.loads(p.stdout.strip().splitlines()[-1])
     assert res["workers"] == [LOCAL_CLUSTER_CONFIG] * 2
     assert res["caller"] != "1s"  # the driver's own configuration is left as it was
-    # a freed 4 MiB array is reused without page faults (~1000 with Dask's allocator setting)
+    # a freed 3 MiB array is reused without page faults (768 with Dask's allocator setting)
     assert max(res["faults"]) < 16
+    assert res["imported"] == [True, True]  # ready for runs when the cluster is up
     assert res["ms_per_s"] < 60.0, f"idle cluster used {res['ms_per_s']:.0f} ms CPU per second"
