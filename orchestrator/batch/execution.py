@@ -180,23 +180,17 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
         The result row; with ``traces`` a ``_trace`` entry holding the
         recorded arrays.
     """
-    row, result = execute_run(task)
-    row.pop(_LOAD_TIME, None)
+    row, result, _ = execute_run(task)
     (row,) = _with_metrics(task["experiment"], [(row, result)], traces=bool(task.get("traces")))
     return row
 
 
-#: Key of a row :func:`execute_run` returns: the seconds it spent loading the
-#: system (only where it loaded one; not a column of the results).
-_LOAD_TIME = "_load_time_s"
-
-
-def execute_run(task: dict[str, Any]) -> tuple[dict[str, Any], SimulationResult | None]:
-    """Run one sweep run: its row without the metrics, and its result.
+def execute_run(task: dict[str, Any]) -> tuple[dict[str, Any], SimulationResult | None, float]:
+    """Run one sweep run: its row without the metrics, its result, and the seconds
+    spent loading the system (0 if the worker had it).
 
     The row of a run that raised is complete (``status="failed"``, the error)
-    and comes with no result.  A run that loaded its system has the loading
-    time under :data:`_LOAD_TIME`.  See :func:`run_task`.
+    and comes with no result.  See :func:`run_task`.
     """
     from orchestrator.engine.master import System
     from orchestrator.studies.runs import system_spec
@@ -210,12 +204,13 @@ def execute_run(task: dict[str, Any]) -> tuple[dict[str, Any], SimulationResult 
     row.update(task["values"])
     t0 = time.perf_counter()
     c0 = time.process_time()
+    loading = 0.0
     try:
         system = _WORKER_SYSTEMS.get(key)
         if system is None:
             system = System(system_spec(exp, run, Path(".")))
             _WORKER_SYSTEMS[key] = system
-            row[_LOAD_TIME] = time.perf_counter() - t0
+            loading = time.perf_counter() - t0
         result = system.run(stop, parameters=task["overrides"])
     except Exception as exc:  # noqa: BLE001 - a failed run is a row, never a lost task
         if not isinstance(exc, (SimulationError, ConfigurationError)):
@@ -231,11 +226,11 @@ def execute_run(task: dict[str, Any]) -> tuple[dict[str, Any], SimulationResult 
                 "worker_pid": os.getpid(),
             }
         )
-        return row, None
+        return row, None, loading
     row["status"] = "ok" if result.completed else "failed"
     row["cpu_time_s"] = time.process_time() - c0  # worker CPU time, incl. loading
     row["worker_pid"] = os.getpid()
-    return row, result
+    return row, result, loading
 
 
 def _with_metrics(
@@ -329,9 +324,9 @@ def run_batch(batch: dict[str, Any], exp: Experiment, table: RunTable) -> Batch:
     for start, stop in batch["ranges"]:
         for i in range(start, stop):
             t0 = time.perf_counter()
-            row, result = execute_run({**common, **table[i]})
+            row, result, loading = execute_run({**common, **table[i]})
             row["task_time_s"] = time.perf_counter() - t0
-            costs.append(row["task_time_s"] - row.pop(_LOAD_TIME, 0.0))
+            costs.append(row["task_time_s"] - loading)
             done.append((row, result))
             if len(done) == STACK_RUNS:
                 rows += _with_metrics(exp, done, traces=traces)

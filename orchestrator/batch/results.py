@@ -69,6 +69,7 @@ _IDENTITY = (
     ("run", "string"),
 )
 _STATUS = (("status", "string"), ("error", "string"), ("completed", "bool"))
+_FIXED_TYPES = dict(_IDENTITY + _STATUS)
 
 
 def read_rows(path: Path) -> list[dict[str, Any]]:
@@ -158,13 +159,12 @@ def rows_table(rows: Sequence[dict[str, Any]]) -> Any:
     """
     import pyarrow as pa
 
-    fixed = dict(_IDENTITY + _STATUS)
     names = list(dict.fromkeys(k for r in rows for k in r))
     arrays = []
     for name in names:
         values = [r.get(name) for r in rows]
-        if name in fixed:
-            typ = pa.type_for_alias(fixed[name])
+        if name in _FIXED_TYPES:
+            typ = pa.type_for_alias(_FIXED_TYPES[name])
         else:
             first = next((v for v in values if v is not None), None)
             typ = pa.null() if first is None else _arrow_type(first)
@@ -206,7 +206,6 @@ class PartWriter:
     def _grow(self, batch: Any) -> None:
         import pyarrow as pa
 
-        fixed = dict(_IDENTITY + _STATUS)
         names = set(self.schema.names)
         order = [c for c, _ in _IDENTITY] + self._targets + [c for c, _ in _STATUS]
         fields = list(self.schema)
@@ -214,8 +213,8 @@ class PartWriter:
         for col in dict.fromkeys(order + batch.column_names):
             if col in names:
                 continue
-            if col in fixed:
-                typ = pa.type_for_alias(fixed[col])
+            if col in _FIXED_TYPES:
+                typ = pa.type_for_alias(_FIXED_TYPES[col])
             elif col in have and not pa.types.is_null(batch.schema.field(col).type):
                 typ = batch.schema.field(col).type
             else:

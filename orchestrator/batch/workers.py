@@ -53,15 +53,16 @@ def apply_lean(server: Any, config: dict[str, Any], *, set_config: bool = True) 
                 pc.stop()
 
 
-#: glibc ``mallopt`` parameters of a worker (``M_MMAP_THRESHOLD``, ``M_TRIM_THRESHOLD``
-#: in ``malloc.h``) and their values (bytes).  Dask's nannies start a worker with
+#: ``mallopt`` parameter numbers of glibc's ``malloc.h``.
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+#: glibc ``mallopt`` settings of a worker (bytes).  Dask's nannies start a worker with
 #: ``MALLOC_TRIM_THRESHOLD_=65536`` (``distributed.nanny.pre-spawn-environ``); setting
 #: it also fixes glibc's mmap threshold at 128 KiB, so every array above that (a
 #: stack of 64 runs' traces for their metrics: ~4 MB) is a fresh mapping whose
 #: pages fault in one by one: 28 page faults per 1 s sofpd-vs-pd run instead of
 #: 2.7.  With these values arrays up to 32 MiB come from the heap, and a worker
 #: gives memory back once 64 MiB are free at its top.
-ALLOCATOR: dict[int, int] = {-3: 32 << 20, -1: 64 << 20}
+ALLOCATOR: dict[int, int] = {M_MMAP_THRESHOLD: 32 << 20, M_TRIM_THRESHOLD: 64 << 20}
 
 
 def tune_allocator() -> bool:

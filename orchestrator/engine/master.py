@@ -846,8 +846,8 @@ class System:
                 else:
                     f.log.clear()
                     # a kept state belongs to the instance it was taken from: pythonfmu's
-                    # fmi2Reset builds a new slave object, into which an old state does
-                    # not restore everything
+                    # fmi2Reset (reset() falls back to it) builds a new slave object, into
+                    # which an old state does not restore everything
                     f.drop_snapshot()
                     f.reset()
                 f.failed = False

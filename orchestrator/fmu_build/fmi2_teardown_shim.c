@@ -533,25 +533,19 @@ static void add_state(front_instance* inst, fmi2FMUstate s, int phase) {
   pthread_mutex_unlock(&registry_lock);
 }
 
-/* Is `s` a live state of an instance of this FMU (this library)? */
-static int known_state(fmi2FMUstate s) {
-  if (!s) return 0;
-  pthread_mutex_lock(&registry_lock);
-  front_state* it = states;
-  while (it && it->state != s) it = it->next;
-  pthread_mutex_unlock(&registry_lock);
-  return it != NULL;
-}
-
-/* The call-sequence state a live state `s` was taken in (0 if unknown). */
+/* The call-sequence state a live state `s` of this FMU (this library) was taken in: 0 if
+ * unknown (read from bytes), -1 if `s` is not such a state. */
 static int state_phase(fmi2FMUstate s) {
+  if (!s) return -1;
   pthread_mutex_lock(&registry_lock);
   front_state* it = states;
   while (it && it->state != s) it = it->next;
-  int phase = it ? it->phase : 0;
+  int phase = it ? it->phase : -1;
   pthread_mutex_unlock(&registry_lock);
   return phase;
 }
+
+static int known_state(fmi2FMUstate s) { return state_phase(s) >= 0; }
 
 static void remove_state(fmi2FMUstate s) {
   pthread_mutex_lock(&registry_lock);
@@ -920,7 +914,7 @@ VARGAIN_FORWARD(fmi2GetFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate* FMUstat
  * phase of a state read from bytes is not known here: the current one stays. */
 VARGAIN_FORWARD(fmi2SetFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate FMUstate),
                 (c, FMUstate), KNOWN_STATE(FMUstate) int phase = state_phase(FMUstate),
-                if (phase) MOVE_TO(phase))
+                if (phase > 0) MOVE_TO(phase))
 VARGAIN_FORWARD(fmi2FreeFMUstate, ST_ANY, (fmi2Component c, fmi2FMUstate* FMUstate),
                 (c, FMUstate),
                 POINTER(FMUstate) if (!*FMUstate) return fmi2OK; /* FMI: freeing NULL: nothing */
