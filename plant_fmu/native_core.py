@@ -114,6 +114,9 @@ class VgPlantParams(ctypes.Structure):
 _SIGNATURES: dict[str, tuple[Any, list[Any]]] = {
     "vg_plant_create": (_P, [ctypes.POINTER(VgPlantModel), ctypes.POINTER(VgPlantParams),
                              ctypes.c_char_p, ctypes.c_size_t]),
+    "vg_plant_configure": (ctypes.c_int, [_P, ctypes.POINTER(VgPlantModel),
+                                          ctypes.POINTER(VgPlantParams), ctypes.c_char_p,
+                                          ctypes.c_size_t]),
     "vg_plant_free": (None, [_P]),
     "vg_plant_reset": (None, [_P]),
     "vg_plant_step": (ctypes.c_int, [_P, _PD, _D]),
@@ -364,12 +367,15 @@ class NativePlantCore:
     def __init__(self, lib: ctypes.CDLL, handle: int, n: int) -> None:
         self._lib = lib
         self._handle = handle
-        self.n = n
         self._step = lib.vg_plant_step
         self._set = lib.vg_plant_set_joint_state
         self._free = lib.vg_plant_free
+        self._bind(n)
+
+    def _bind(self, n: int) -> None:
+        self.n = n
         # live view of q, dq, tau_applied (contiguous, plant_core.h)
-        self._live = np.ctypeslib.as_array(lib.vg_plant_q(handle), shape=(3 * n,))
+        self._live = np.ctypeslib.as_array(self._lib.vg_plant_q(self._handle), shape=(3 * n,))
         self._tau, self._q_in, self._dq_in = np.zeros(n), np.zeros(n), np.zeros(n)
         self._tau_p, self._q_p, self._dq_p = _ptr(self._tau), _ptr(self._q_in), _ptr(self._dq_in)
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # the arrays step returned
@@ -399,6 +405,33 @@ class NativePlantCore:
         if not handle:
             raise ParameterError(msg.value.decode(errors="replace"))
         return cls(lib, handle, n)
+
+    def configure(self, params: PlantParams) -> None:
+        """``vg_plant_configure``: this core as :meth:`create` makes one for ``params``.
+
+        pinocchio's model and data are kept for the same robot (its inertias
+        follow the payload); the core is reset to ``params.q0``, ``params.dq0``.
+
+        Raises
+        ------
+        ParameterError
+            If the core refuses the parameters (with its message; nothing changed).
+        SimulationError
+            If the core failed otherwise (it can only be configured again).
+        """
+        model = _model_struct(params.robot)
+        if model is None:
+            raise ParameterError(f"no compiled model of robot={params.robot!r}")
+        cparams = _params_struct(params, model.n)
+        msg = ctypes.create_string_buffer(_MESSAGE_SIZE)
+        status = self._lib.vg_plant_configure(
+            self._handle, ctypes.byref(model), ctypes.byref(cparams), msg, _MESSAGE_SIZE
+        )
+        if status == _BAD_ARGUMENT:
+            raise ParameterError(msg.value.decode(errors="replace"))
+        if status != _OK:
+            raise SimulationError(msg.value.decode(errors="replace"))
+        self._bind(model.n)
 
     def __reduce__(self) -> Any:
         # copy.copy / deepcopy / pickle would share (and free twice) the C++ object

@@ -45,6 +45,7 @@ import orchestrator.fmu_build.fmu_loader as fmu_loader
 import orchestrator.fmu_build.native as native
 from vargain import __version__
 from vargain import native as runtime_native
+from vargain.errors import ConfigurationError
 
 #: (law, joint count) of every controller FMU.
 CONTROLLER_FMUS = (
@@ -607,6 +608,21 @@ def front_library(tmpdir: Path) -> Path | None:
         return None
 
 
+def _refuse_standalone_target(path: Path) -> None:
+    """Raise if ``path`` is a standalone FMU (a pythonfmu build would replace it)."""
+    try:
+        with zipfile.ZipFile(path) as zf:
+            standalone = "resources/vargain_standalone.json" in zf.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return
+    if standalone:
+        raise ConfigurationError(
+            f"{path} is a standalone FMU; pythonfmu FMUs are built into the FMU folder and "
+            f"the standalone ones into its standalone/ subfolder: pass that FMU folder "
+            f"({path.parent.parent}) with fmu_kind='standalone' to use it"
+        )
+
+
 def build_all(
     out_dir: Path,
     names: list[str] | None = None,
@@ -614,7 +630,14 @@ def build_all(
     force: bool = False,
     progress: bool = False,
 ) -> list[Path]:
-    """Build the named FMUs (default: all) into ``out_dir``; skip current ones unless ``force``."""
+    """Build the named FMUs (default: all) into ``out_dir``; skip current ones unless ``force``.
+
+    Raises
+    ------
+    ConfigurationError
+        If a build would replace a standalone FMU (``out_dir`` is a standalone
+        folder, :mod:`orchestrator.fmu_build.standalone`).
+    """
     specs = fmu_specs() if not names else [spec_by_name(n) for n in names]
     # The compiled cores, once for all FMUs, into the cache where the source tree's
     # unit tests and plain-loop runs find them too (vargain.native.cache_dir).
@@ -637,6 +660,8 @@ def build_all(
         for source, lib in cores.items():
             print(f"compiled core {source.name}: {lib}", file=sys.stderr, flush=True)
     todo = [s for s in specs if force or not fmu_is_current(out_dir / f"{s.name}.fmu", s)]
+    for spec in todo:
+        _refuse_standalone_target(out_dir / f"{spec.name}.fmu")
     if todo:
         with tempfile.TemporaryDirectory(prefix="vargain_native_") as tmp:
             shim = front_library(Path(tmp)) if sys.platform.startswith("linux") else None

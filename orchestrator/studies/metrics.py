@@ -158,7 +158,9 @@ def run_metrics_many(exp: Experiment, results: Sequence[SimulationResult]) -> li
         groups.setdefault(key, []).append(i)
     for members in groups.values():
         first = results[members[0]].time
-        same = [i for i in members if np.array_equal(results[i].time, first)]
+        # bytewise (3 kB of a 1 s run: faster than array_equal, and stricter)
+        times = first.tobytes()
+        same = [i for i in members if results[i].time.tobytes() == times]
         stacked = set(same)
         rest = [[i] for i in members if i not in stacked]
         for chunk in [same[k : k + STACK_RUNS] for k in range(0, len(same), STACK_RUNS)] + rest:
@@ -183,18 +185,19 @@ def _stack_metrics(exp: Experiment, results: Sequence[SimulationResult]) -> list
     n = exp.n
     t = results[0].time
     names = results[0].names
-    values = np.stack([r.values for r in results])  # (runs, N+1, signals)
+    # one signal per row, (runs, signals, N+1) in C order: the reductions over time
+    # run along contiguous rows (one transposing copy per run)
+    signals = np.empty((len(results), len(names), len(t)))
+    for k, r in enumerate(results):
+        signals[k] = r.values.T
 
     def rows(component: str, variable: str) -> np.ndarray:
-        """``component.variable[1..n]`` one joint per row: (runs, n, N+1), C order (the
-        reductions over time then run along contiguous rows)."""
+        """``component.variable[1..n]`` one joint per row: (runs, n, N+1)."""
         wanted = [f"{component}.{variable}[{i + 1}]" for i in range(n)]
         first = names.index(wanted[0])
         if names[first : first + n] == wanted:
-            block = values[:, :, first : first + n]
-        else:
-            block = values[:, :, [names.index(w) for w in wanted]]
-        return np.ascontiguousarray(block.transpose(0, 2, 1))
+            return signals[:, first : first + n, :]
+        return signals[:, [names.index(w) for w in wanted], :]
 
     entries = [_header(r) for r in results]
     # q̃ = qd − q: the same numbers as tracking_error

@@ -37,10 +37,12 @@
 #include <cmath>
 #include <cstdarg>
 #include <cstdio>
+#include <cstring>
 #include <exception>
 #include <limits>
 #include <new>
 #include <string>
+#include <utility>
 
 #include <Eigen/Core>
 
@@ -124,7 +126,8 @@ struct vg_plant
 {
   Model model;
   Data data;
-  int n = 0;
+  int n = 0;                // 0: not configured (no model yet, or a configuration failed)
+  vg_plant_model robot{};   // the numbers the model was built from
   vg_plant_params params{};
   Vec fv{}, fc{}, tau_max{}, resolution{};
   int refine = 1;
@@ -709,6 +712,8 @@ struct vg_plant
     }
     t = 0.0;
     held = false;
+    held_q = Vec{}; // as a new plant's: the flat state of a reset plant is a new one's
+    held_tau = Vec{};
   }
 };
 
@@ -832,6 +837,25 @@ namespace
   }
 
   // The pinocchio model of a vg_plant_model with the payload at the tip (load_robot).
+  // The bodies' inertias of pinocchio's model: the robot's, the payload a point mass at
+  // the tip (load_robot(payload=...)).  Joint j is pinocchio joint j + 1.
+  void set_inertias(const vg_plant_model & m, double payload, Model & model)
+  {
+    for (int j = 0; j < m.n; ++j)
+    {
+      const double * in = m.inertia[j];
+      model.inertias[static_cast<pinocchio::JointIndex>(j + 1)] = pinocchio::Inertia(
+        in[0], Eigen::Vector3d(in[1], in[2], in[3]), pinocchio::Symmetric3(mat3(in + 4)));
+    }
+    if (payload > 0.0)
+    {
+      const pinocchio::Inertia point(
+        payload, Eigen::Vector3d(m.tip[0], m.tip[1], m.tip[2]), pinocchio::Symmetric3::Zero());
+      const auto jid = static_cast<pinocchio::JointIndex>(m.tip_joint);
+      model.inertias[jid] = model.inertias[jid] + point;
+    }
+  }
+
   void build_model(const vg_plant_model & m, double payload, Model & model)
   {
     for (int j = 0; j < m.n; ++j)
@@ -840,39 +864,78 @@ namespace
       const pinocchio::SE3 placement(mat3(pl), Eigen::Vector3d(pl[9], pl[10], pl[11]));
       const std::string name = "joint" + std::to_string(j + 1);
       const pinocchio::JointIndex parent = static_cast<pinocchio::JointIndex>(m.parent[j]);
-      pinocchio::JointIndex id = 0;
       switch (m.joint_type[j])
       {
       case VG_PLANT_JOINT_RX:
-        id = model.addJoint(parent, Joints::JointModelRX(), placement, name);
+        model.addJoint(parent, Joints::JointModelRX(), placement, name);
         break;
       case VG_PLANT_JOINT_RY:
-        id = model.addJoint(parent, Joints::JointModelRY(), placement, name);
+        model.addJoint(parent, Joints::JointModelRY(), placement, name);
         break;
       case VG_PLANT_JOINT_RZ:
-        id = model.addJoint(parent, Joints::JointModelRZ(), placement, name);
+        model.addJoint(parent, Joints::JointModelRZ(), placement, name);
         break;
       default:
-        id = model.addJoint(
+        model.addJoint(
           parent, Joints::JointModelRevoluteUnaligned(m.axis[j][0], m.axis[j][1], m.axis[j][2]),
           placement, name);
       }
-      const double * in = m.inertia[j];
-      model.inertias[id] = pinocchio::Inertia(
-        in[0], Eigen::Vector3d(in[1], in[2], in[3]), pinocchio::Symmetric3(mat3(in + 4)));
     }
     for (int j = 0; j < m.n; ++j)
       model.armature[j] = m.armature[j];
     model.gravity = pinocchio::Motion(
       Eigen::Vector3d(m.gravity[0], m.gravity[1], m.gravity[2]),
       Eigen::Vector3d(m.gravity[3], m.gravity[4], m.gravity[5]));
-    if (payload > 0.0)
+    set_inertias(m, payload, model);
+  }
+
+  // vg_plant_configure after vg_plant_check.  pinocchio's model and data are built
+  // only for another robot than the plant's; for the same one the parameters change
+  // nothing of the model but the inertias (the payload), which are set in place.
+  int configure(vg_plant & plant, const vg_plant_model & m, const vg_plant_params & p, char * msg,
+                size_t len)
+  {
+    const int n = m.n;
+    if (plant.n == 0 || std::memcmp(&plant.robot, &m, sizeof m) != 0)
     {
-      const pinocchio::Inertia point(
-        payload, Eigen::Vector3d(m.tip[0], m.tip[1], m.tip[2]), pinocchio::Symmetric3::Zero());
-      const auto jid = static_cast<pinocchio::JointIndex>(m.tip_joint);
-      model.inertias[jid] = model.inertias[jid] + point;
+      Model model;
+      build_model(m, p.payload, model);
+      if (model.nv != n || model.nq != n)
+      {
+        format(msg, len, "the model must have %d one-DOF joints; got nq=%d, nv=%d", n,
+               static_cast<int>(model.nq), static_cast<int>(model.nv));
+        return VG_PLANT_BAD_ARGUMENT;
+      }
+      plant.n = 0; // a failure from here on leaves a plant that configure builds again
+      plant.model = std::move(model);
+      plant.data = Data(plant.model);
+      plant.bq = Eigen::VectorXd::Zero(n);
+      plant.bv = Eigen::VectorXd::Zero(n);
+      plant.bt = Eigen::VectorXd::Zero(n);
+      plant.robot = m;
     }
+    else
+      set_inertias(m, p.payload, plant.model);
+    plant.aba_memo.valid = plant.crba_memo.valid = plant.nle_memo.valid = false;
+    plant.n = n;
+    plant.params = p;
+    bool any_fc = false, any_fv = false;
+    for (int i = 0; i < n; ++i)
+    {
+      // load_robot(friction_scale=...) then PlantCore (friction off: zeros)
+      plant.fv[i] = p.friction ? m.viscous[i] * p.friction_scale : 0.0;
+      plant.fc[i] = p.friction ? m.coulomb[i] * p.friction_scale : 0.0;
+      plant.tau_max[i] = m.tau_max[i];
+      plant.resolution[i] = 2.0 * kPi / p.encoder_counts_per_rev[i];
+      any_fc = any_fc || plant.fc[i] > 0.0;
+      any_fv = any_fv || plant.fv[i] > 0.0;
+    }
+    plant.coulomb = p.friction && any_fc;
+    plant.viscous = p.friction && any_fv;
+    plant.refine = (kStickSubsteps + p.substeps - 1) / p.substeps;
+    plant.message[0] = '\0';
+    plant.reset();
+    return VG_PLANT_OK;
   }
 } // namespace
 
@@ -906,37 +969,8 @@ VG_PLANT_API vg_plant * vg_plant_create(
   try
   {
     plant = new vg_plant();
-    build_model(*m, p->payload, plant->model);
-    const int n = m->n;
-    if (plant->model.nv != n || plant->model.nq != n)
-    {
-      format(msg, len, "the model must have %d one-DOF joints; got nq=%d, nv=%d", n,
-             static_cast<int>(plant->model.nq), static_cast<int>(plant->model.nv));
-      delete plant;
-      return nullptr;
-    }
-    plant->data = Data(plant->model);
-    plant->n = n;
-    plant->params = *p;
-    bool any_fc = false, any_fv = false;
-    for (int i = 0; i < n; ++i)
-    {
-      // load_robot(friction_scale=...) then PlantCore (friction off: zeros)
-      plant->fv[i] = p->friction ? m->viscous[i] * p->friction_scale : 0.0;
-      plant->fc[i] = p->friction ? m->coulomb[i] * p->friction_scale : 0.0;
-      plant->tau_max[i] = m->tau_max[i];
-      plant->resolution[i] = 2.0 * kPi / p->encoder_counts_per_rev[i];
-      any_fc = any_fc || plant->fc[i] > 0.0;
-      any_fv = any_fv || plant->fv[i] > 0.0;
-    }
-    plant->coulomb = p->friction && any_fc;
-    plant->viscous = p->friction && any_fv;
-    plant->refine = (kStickSubsteps + p->substeps - 1) / p->substeps;
-    plant->bq = Eigen::VectorXd::Zero(n);
-    plant->bv = Eigen::VectorXd::Zero(n);
-    plant->bt = Eigen::VectorXd::Zero(n);
-    plant->reset();
-    return plant;
+    if (configure(*plant, *m, *p, msg, len) == VG_PLANT_OK)
+      return plant;
   }
   catch (const std::exception & e)
   {
@@ -948,6 +982,33 @@ VG_PLANT_API vg_plant * vg_plant_create(
   }
   delete plant;
   return nullptr;
+}
+
+VG_PLANT_API int vg_plant_configure(
+  vg_plant * plant, const vg_plant_model * m, const vg_plant_params * p, char * msg, size_t len)
+{
+  if (plant == nullptr)
+  {
+    format(msg, len, "plant must not be NULL");
+    return VG_PLANT_BAD_ARGUMENT;
+  }
+  const int status = check(m, p, msg, len);
+  if (status != VG_PLANT_OK)
+    return status;
+  try
+  {
+    return configure(*plant, *m, *p, msg, len);
+  }
+  catch (const std::exception & e)
+  {
+    format(msg, len, "cannot configure the plant: %s", e.what());
+  }
+  catch (...)
+  {
+    format(msg, len, "cannot configure the plant: unknown C++ exception");
+  }
+  plant->n = 0;
+  return VG_PLANT_FAILED;
 }
 
 VG_PLANT_API void vg_plant_free(vg_plant * plant)

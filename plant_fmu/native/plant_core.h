@@ -109,6 +109,17 @@ VG_PLANT_API vg_plant * vg_plant_create(
 
 VG_PLANT_API void vg_plant_free(vg_plant * plant); /* NULL is fine */
 
+/* The plant made again for other parameters (vg_plant_check first): afterwards it
+ * is what vg_plant_create(model, params) returns, to the bit, reset to q0, dq0.
+ * pinocchio's model and data are reused when model holds the numbers the plant
+ * was made from (the payload only changes the tip body's inertia in place), so
+ * a sweep over the parameters allocates nothing.  VG_PLANT_BAD_ARGUMENT (message
+ * in msg): nothing changed.  VG_PLANT_FAILED: the plant may only be configured
+ * again or freed. */
+VG_PLANT_API int vg_plant_configure(
+  vg_plant * plant, const vg_plant_model * model, const vg_plant_params * params, char * msg,
+  size_t len);
+
 /* Back to q0, dq0, t = 0, tau_applied = 0 (PlantCore.reset). */
 VG_PLANT_API void vg_plant_reset(vg_plant * plant);
 

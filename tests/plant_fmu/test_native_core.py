@@ -493,3 +493,62 @@ def test_a_library_of_other_sources_is_never_loaded(tmp_path: Path, monkeypatch)
     assert runtime.find_library(src) is None
     runtime.declaration_path(src).write_text('std = "c11"\n')  # the declaration counts too
     assert runtime.library_name(src) != old
+
+
+def test_a_configured_core_is_the_core_create_makes(compiled: Path) -> None:
+    """vg_plant_configure to other parameters (payload, friction scale, initial state,
+    substeps, friction off) gives, step after step, bit for bit the states and the
+    dynamics of a core created with them; the first step after it starts from q0,
+    where the core just evaluated M(q) for the old payload (the memo must not serve)."""
+    rng = np.random.default_rng(5)
+    old = PlantParams(robot="rotradi3", q0=[0.1, 0.4, -0.2])
+    for new in (
+        PlantParams(robot="rotradi3", payload=1.3, q0=[0.1, 0.4, -0.2]),
+        PlantParams(robot="rotradi3", payload=0.7, friction_scale=0.5, dq0=[0.0, 0.3, 0.0]),
+        PlantParams(robot="rotradi3", substeps=3, friction=False, payload=2.0),
+    ):
+        model = PlantCore(new)  # the torques: around its gravity, over its Coulomb levels
+        reused, fresh = PlantCore(old)._native, model._native
+        assert reused is not None and fresh is not None
+        q0 = np.array(old.q0)
+        reused.step(q0, np.zeros(3), model.robot.gravity(q0), H)  # memos: the old model at q0
+        reused.configure(new)
+        assert np.array_equal(reused.get_state(), fresh.get_state())
+        states = {id(reused): None, id(fresh): None}
+        for tau in list(_torques(rng, model, 300)):
+            for core in (reused, fresh):
+                last = states[id(core)]
+                q, dq = (model.q, model.dq) if last is None else last
+                out = core.step(q, dq, tau, H)
+                assert out is not None
+                states[id(core)] = out[:2]
+            assert np.array_equal(reused.get_state(), fresh.get_state())
+        q, v, tau = rng.uniform(-2, 2, 3), rng.uniform(-3, 3, 3), rng.uniform(-50, 50, 3)
+        assert np.array_equal(reused.aba(q, v, tau), fresh.aba(q, v, tau))
+        assert np.array_equal(reused.crba(q), fresh.crba(q))
+
+
+def test_configure_for_another_robot_builds_its_model_and_refuses_bad_parameters(
+    compiled: Path,
+) -> None:
+    nat = PlantCore(PlantParams(robot="cicese2"))._native
+    other = PlantCore(PlantParams(robot="rotradi3", payload=0.5))._native
+    assert nat is not None and other is not None
+    nat.configure(PlantParams(robot="rotradi3", payload=0.5))
+    assert nat.n == 3
+    q, v, tau = np.array([0.3, -0.2, 0.9]), np.array([0.5, 0.0, -1.0]), np.array([1.0, 2.0, 3.0])
+    assert np.array_equal(nat.aba(q, v, tau), other.aba(q, v, tau))
+    state = nat.get_state()
+    lib, model = native_core.library(), native_core._model_struct("rotradi3")
+    params = native_core._params_struct(PlantParams(robot="rotradi3"), 3)
+    params.payload = -1.0
+    msg = ctypes.create_string_buffer(512)
+    assert (
+        lib.vg_plant_configure(nat._handle, ctypes.byref(model), ctypes.byref(params), msg, 512)
+        == 1
+    )
+    assert msg.value.decode() == "payload must be >= 0; got payload=-1"
+    assert lib.vg_plant_configure(None, ctypes.byref(model), ctypes.byref(params), msg, 512) == 1
+    assert msg.value.decode() == "plant must not be NULL"
+    assert np.array_equal(nat.get_state(), state)  # nothing changed
+    assert np.array_equal(nat.aba(q, v, tau), other.aba(q, v, tau))

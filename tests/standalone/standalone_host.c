@@ -7,9 +7,11 @@
  * -> fmi2ExitInitializationMode -> STEPS x fmi2DoStep(H) -> fmi2GetReal(vr 0)
  * -> FMU state: get, size, serialize, deserialize, set, free both
  * -> calls the FMU must refuse (NULL arrays, an unknown vr, a NaN step: fmi2Error)
- * -> fmi2Reset -> fmi2FreeInstance.  Then prints "libpython mapped: yes|no" from
+ * -> fmi2Reset -> (every second cycle) initialized and stepped again, vr 0 the same
+ * to the bit, fmi2Reset -> fmi2FreeInstance.  Then prints "libpython mapped: yes|no" from
  * /proc/self/maps, "done" and exits 0.  Exit status 2: dlopen/dlsym, 3: instantiate,
- * 4: a call that must succeed failed, 5: a call that must fail succeeded.
+ * 4: a call that must succeed failed, 5: a call that must fail succeeded, 6: the run
+ * after a reset differed.
  */
 #include <dlfcn.h>
 #include <math.h>
@@ -120,6 +122,21 @@ int main(int argc, char **argv)
         OK(fmi2Reset_(c));
         if (k % 2)
             FAILS(fmi2Terminate_(c)); /* not allowed after a reset (state: instantiated) */
+        else {
+            /* initialized again after the reset (a plant reuses its core): the same run */
+            fmi2Real again = 0.0;
+            OK(fmi2SetupExperiment_(c, fmi2False, 0.0, 0.0, fmi2False, 0.0));
+            OK(fmi2EnterInitializationMode_(c));
+            OK(fmi2ExitInitializationMode_(c));
+            for (long i = 0; i < steps; i++)
+                OK(fmi2DoStep_(c, i * step, step, fmi2True));
+            OK(fmi2GetReal_(c, &vr0, 1, &again));
+            if (memcmp(&again, &value, sizeof value) != 0) {
+                fprintf(stderr, "after fmi2Reset: vr 0 = %.17g, first run %.17g\n", again, value);
+                return 6;
+            }
+            OK(fmi2Reset_(c));
+        }
         fmi2FreeInstance_(c);
     }
     printf("value %.17g\n", value);

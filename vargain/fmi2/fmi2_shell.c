@@ -105,6 +105,7 @@ typedef struct {
     size_t size;
     unsigned char *data; /* header | values | ctx | committed */
     void *live;          /* the model's object outside the block (vg_model.open), or NULL */
+    void *spare;         /* a reset's object for the next initialization (vg_model.reopen) */
     double step;         /* the step size of the fmi2DoStep under way (for its messages) */
     char msg[VG_MSG_MAX];
 } vg_instance;
@@ -215,6 +216,37 @@ static void close_live(vg_instance *I)
     if (I->live && vg_model.close)
         vg_model.close(I->live);
     I->live = NULL;
+}
+
+/* The object is no longer the instance's: kept for the next initialization where
+ * the model can reopen it, else closed. */
+static void retire_live(vg_instance *I)
+{
+    if (!vg_model.reopen) {
+        close_live(I);
+        return;
+    }
+    if (I->live) {
+        if (I->spare && vg_model.close)
+            vg_model.close(I->spare);
+        I->spare = I->live;
+        I->live = NULL;
+    }
+}
+
+/* The object of a new initialization from the context: the kept one reopened,
+ * else a new one (NULL: failed, reason in I->msg). */
+static void *open_live(vg_instance *I)
+{
+    void *spare = I->spare;
+    I->spare = NULL;
+    if (spare) {
+        if (vg_model.reopen(CTX(I), spare, I->msg, sizeof I->msg))
+            return spare;
+        vg_model.close(spare);
+        I->msg[0] = '\0';
+    }
+    return vg_model.open(CTX(I), I->msg, sizeof I->msg);
 }
 
 static void reset_data(vg_instance *I)
@@ -594,6 +626,8 @@ void fmi2FreeInstance(fmi2Component c)
     if (!I)
         return;
     close_live(I);
+    if (I->spare && vg_model.close)
+        vg_model.close(I->spare);
     free(I->data);
     free(I->name);
     free(I);
@@ -666,8 +700,8 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
     memset(CTX(I), 0, ctx_bytes());
     vg_result r = vg_model.init(CTX(I), VALUES(I), I->msg, sizeof I->msg);
     if (r == VG_OK && vg_model.open) {
-        close_live(I);
-        I->live = vg_model.open(CTX(I), I->msg, sizeof I->msg);
+        retire_live(I);
+        I->live = open_live(I);
         if (!I->live)
             r = VG_BAD_PARAMETER;
     }
@@ -713,7 +747,7 @@ fmi2Status fmi2Terminate(fmi2Component c)
 fmi2Status fmi2Reset(fmi2Component c)
 {
     BEGIN(Reset)
-    close_live(I);
+    retire_live(I);
     reset_data(I);
     return fmi2OK;
 }
@@ -979,7 +1013,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
             close_live(I);
         I->live = live;
     } else if (vg_model.open)
-        close_live(I);
+        retire_live(I);
     memcpy(I->data, FMUstate, I->size);
     return fmi2OK;
 }

@@ -100,6 +100,11 @@ typedef struct {
      * b as well (the same parameters), so fmi2SetFMUstate may keep it; without
      * it every restore opens a new object from the state's context. */
     int (*same_core)(const void *a, const void *b);
+    /* Optional (with open): make an object that open made before serve ctx, as
+     * open(ctx) would (1), or refuse (0, the shell closes it and opens a new one).
+     * With it the shell keeps its object over fmi2Reset and reuses it at the next
+     * initialization: a sweep over parameters allocates no new core per run. */
+    int (*reopen)(const void *ctx, void *live, char *msg, size_t len);
 } vg_model_impl;
 
 extern const vg_model_vars vg_vars;

@@ -20,14 +20,19 @@ POINTS = [(p, k) for p in (0.0, 1.5) for k in (1100.0, 900.0, 100.0)]
 
 
 @pytest.mark.fmu
-def test_reused_system_equals_a_fresh_one_for_every_run(fmu_dir: Path) -> None:
+@pytest.mark.parametrize("kind", ["pythonfmu", "standalone"])
+def test_reused_system_equals_a_fresh_one_for_every_run(fmu_dir: Path, kind: str) -> None:
     """40 runs in a seeded random order of the points: values repeat, alternate and
-    fail; every completed run equals the fresh run of its point."""
+    fail; every completed run equals the fresh run of its point (the standalone
+    plant reconfigures the core it kept over fmi2Reset for each new payload)."""
     from orchestrator.engine.master import System
+    from orchestrator.fmu_build.standalone import SUBDIR
     from orchestrator.studies.runs import system_spec
 
+    if kind == "standalone" and not (fmu_dir / SUBDIR / "plant_cicese2.fmu").is_file():
+        pytest.skip("no standalone FMUs (they need gcc on Linux)")
     exp = load_experiment("sofpd-vs-pd")
-    spec = system_spec(exp, "sofpd", fmu_dir)
+    spec = system_spec(exp, "sofpd", fmu_dir, fmu_kind=kind)
 
     def overrides(point: tuple[float, float]) -> dict[str, dict[str, float]]:
         return {"plant": {"payload": point[0]}, "controller": {"k_pu": point[1]}}
@@ -70,6 +75,10 @@ def test_reused_system_equals_a_fresh_one_for_every_run(fmu_dir: Path) -> None:
             assert got.completed
             assert np.array_equal(got.values, fresh[point]), (j, point, sequence[max(0, j - 4) : j])
     assert restored > 0  # some components were restored, not reset
+    if kind == "standalone":  # compiled FMUs: fmi2Reset (faster than a state restore)
+        assert {n for n, fn, _ in calls if fn == "fmi2Reset"} >= {"plant", "controller"}
+        assert all(fn == "fmi2Reset" for _, fn, _ in calls)
+        return
     # back to the instantiated state: the kept state, fmi2Reset only after a failure
     assert all(fn == "fmi2SetFMUstate" for _, fn, failed in calls if not failed)
     assert {n for n, _, failed in calls if not failed} >= {"plant", "controller"}

@@ -155,3 +155,20 @@ def test_two_runs_sharing_an_empty_fmu_folder_both_succeed(tmp_path: Path) -> No
         if path.exists():
             assert build.fmu_is_current(path, spec), spec.name
     assert not list(fmus.glob(".*.part"))
+
+
+def test_a_pythonfmu_build_never_replaces_a_standalone_fmu(tmp_path: Path) -> None:
+    """A standalone folder passed as the pythonfmu FMU folder is refused, the
+    standalone FMU left as it was (resolve_fmu builds missing or stale FMUs)."""
+    from orchestrator.studies.runs import resolve_fmu
+    from vargain.errors import ConfigurationError
+
+    folder = tmp_path / "standalone"
+    folder.mkdir()
+    target = folder / f"{NAME}.fmu"
+    with zipfile.ZipFile(target, "w") as zf:
+        zf.writestr("resources/vargain_standalone.json", "{}")
+    before = target.read_bytes()
+    with pytest.raises(ConfigurationError, match=r"is a standalone FMU.*fmu_kind='standalone'"):
+        resolve_fmu(NAME, folder)
+    assert target.read_bytes() == before

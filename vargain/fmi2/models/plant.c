@@ -84,6 +84,15 @@ static int plant_same_core(const void *a, const void *b)
     return x->n == y->n && memcmp(&x->params, &y->params, sizeof x->params) == 0;
 }
 
+/* A core of the previous initialization (kept over fmi2Reset) for ctx's parameters:
+ * pinocchio's model and data are reused, only the payload's inertia changes. */
+static int plant_reopen(const void *c, void *live, char *msg, size_t len)
+{
+    const plant_ctx *ctx = (const plant_ctx *)c;
+    return vg_plant_configure((vg_plant *)live, &VG_PLANT_MODEL, &ctx->params, msg, len) ==
+           VG_PLANT_OK;
+}
+
 static void plant_close(void *live) { vg_plant_free((vg_plant *)live); }
 
 static void plant_store(void *c, const void *live)
@@ -148,4 +157,5 @@ static int plant_ctx_ok(const void *c)
 
 const vg_model_impl vg_model = {sizeof(plant_ctx), 0,          plant_init,  plant_evaluate,
                                 plant_ctx_ok,      NULL,       plant_open,  plant_close,
-                                plant_store,       plant_load, plant_same_core};
+                                plant_store,       plant_load, plant_same_core,
+                                plant_reopen};
