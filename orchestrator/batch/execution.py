@@ -34,7 +34,6 @@ import numpy as np
 from orchestrator.batch.results import (
     PartWriter,
     dataset,
-    flatten_metrics,
     migrate_rows,
     read_results,
     rows_table,
@@ -239,8 +238,9 @@ def _with_metrics(
     *,
     traces: bool,
 ) -> list[dict[str, Any]]:
-    """The rows of runs :func:`execute_run` did, with their metrics (one stack of arrays,
-    :func:`~orchestrator.studies.metrics.run_metrics_many`), in order.
+    """The rows of runs :func:`execute_run` did, with their metrics as columns (one
+    stack of arrays, :func:`~orchestrator.studies.metrics.run_metrics_many` with
+    ``flat=True``), in order.
 
     The time the metrics took is shared equally among the rows' ``cpu_time_s``
     and ``task_time_s`` (where present).
@@ -249,12 +249,12 @@ def _with_metrics(
 
     ran = [(row, result) for row, result in done if result is not None]
     w0, c0 = time.perf_counter(), time.process_time()
-    metrics = run_metrics_many(exp, [result for _, result in ran])
+    metrics = run_metrics_many(exp, [result for _, result in ran], flat=True)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     for (row, result), entry in zip(ran, metrics, strict=True):
         # the metrics go between the status and the worker's figures (the columns' order)
         tail = {k: row.pop(k) for k in ("cpu_time_s", "worker_pid", "task_time_s") if k in row}
-        row.update(flatten_metrics(entry))
+        row.update(entry)  # the columns of flatten_metrics
         tail["cpu_time_s"] += cpu / len(ran)
         if "task_time_s" in tail:
             tail["task_time_s"] += wall / len(ran)

@@ -60,7 +60,8 @@ def l2_norms(
     the bit) do not depend on the memory layout of ``error``.
     """
     seg = _trapezoids(t, np.ascontiguousarray((error * error).T))
-    return _l2_of_stack(seg[None], t, window)[0]
+    total, per_joint = _l2_of_stack(seg[None], t, window)
+    return total[0], per_joint[0]
 
 
 def _trapezoids(t: np.ndarray, sq: np.ndarray) -> np.ndarray:
@@ -76,17 +77,19 @@ def _trapezoids(t: np.ndarray, sq: np.ndarray) -> np.ndarray:
 
 def _l2_of_stack(
     seg: np.ndarray, t: np.ndarray, window: tuple[float, float] | None
-) -> list[tuple[float, list[float]]]:
-    """``(total, per joint)`` L2 norms over ``window`` of each run's trapezoids ``seg[r]``."""
-    a, b = _window_slice(t, window)
+) -> tuple[list[float], list[list[float]]]:
+    """The L2 norms over ``window`` of each run's trapezoids ``seg[r]`` (runs, n, N):
+    ``(totals, per joint)`` as lists over the runs."""
     runs, n = seg.shape[0], seg.shape[1]
-    if b - a < 2:
-        return [(float("nan"), [float("nan")] * n) for _ in range(runs)]
+    a, b = _window_slice(t, window)
+    if b - a < 2:  # no two samples inside: undefined
+        return [math.nan] * runs, [[math.nan] * n for _ in range(runs)]
     span = float(t[b - 1] - t[a])
-    out = []
-    for integrals in np.sum(seg[..., a : b - 1], axis=-1).tolist():
-        out.append((math.sqrt(sum(integrals) / span), [math.sqrt(x / span) for x in integrals]))
-    return out
+    integrals = np.sum(seg[..., a : b - 1], axis=-1)  # (runs, n)
+    total = integrals[:, 0].copy()
+    for i in range(1, n):  # the joints left to right, as sum() adds them
+        total += integrals[:, i]
+    return np.sqrt(total / span).tolist(), np.sqrt(integrals / span).tolist()
 
 
 #: Samples within this distance (s) of a window's ends belong to the window.
@@ -138,21 +141,31 @@ def run_metrics(exp: Experiment, result: SimulationResult) -> dict[str, Any]:
 STACK_RUNS = 64
 
 
-def run_metrics_many(exp: Experiment, results: Sequence[SimulationResult]) -> list[dict[str, Any]]:
+def run_metrics_many(
+    exp: Experiment,
+    results: Sequence[SimulationResult],
+    *,
+    flat: bool = False,
+) -> list[dict[str, Any]]:
     """The summary.json entries of several runs of ``exp``, in order.
 
     Runs recorded at the same times with the same signals (a sweep's runs of
-    one controller) are stacked, up to :data:`STACK_RUNS` at a time, and
-    every metric is one array operation over the stack: per run, the numbers
-    are those of the run alone (the same elementwise operations and the same
-    pairwise sums along each run's rows).
+    one controller) are stacked, up to :data:`STACK_RUNS` at a time: every
+    metric is one array operation over the stack (:class:`_Stack`).  Per run, the numbers are those of the run alone (the same
+    elementwise operations and the same pairwise sums along each run's rows).
+
+    Parameters
+    ----------
+    flat : bool
+        Each entry as :func:`orchestrator.batch.results.flatten_metrics` gives
+        it (a sweep row's columns), built without the nested entry.
     """
     out: list[dict[str, Any]] = [{} for _ in results]
     groups: dict[tuple[Any, ...], list[int]] = {}
     for i, r in enumerate(results):
         t = r.time
         if len(t) < 2:
-            out[i] = _header(r)
+            out[i] = _header(r)  # flat as it is
             continue
         key = (len(t), float(t[0]), float(t[-1]), tuple(r.names))
         groups.setdefault(key, []).append(i)
@@ -164,9 +177,8 @@ def run_metrics_many(exp: Experiment, results: Sequence[SimulationResult]) -> li
         stacked = set(same)
         rest = [[i] for i in members if i not in stacked]
         for chunk in [same[k : k + STACK_RUNS] for k in range(0, len(same), STACK_RUNS)] + rest:
-            for i, entry in zip(
-                chunk, _stack_metrics(exp, [results[i] for i in chunk]), strict=True
-            ):
+            stack = _Stack(exp, [results[i] for i in chunk])
+            for i, entry in zip(chunk, stack.flat() if flat else stack.entries(), strict=True):
                 out[i] = entry
     return out
 
@@ -180,66 +192,126 @@ def _header(result: SimulationResult) -> dict[str, Any]:
     }
 
 
-def _stack_metrics(exp: Experiment, results: Sequence[SimulationResult]) -> list[dict[str, Any]]:
-    """:func:`run_metrics_many` of runs with the same times and signals (>= 2 samples)."""
-    n = exp.n
-    t = results[0].time
-    names = results[0].names
-    # one signal per row, (runs, signals, N+1) in C order: the reductions over time
-    # run along contiguous rows (one transposing copy per run)
-    signals = np.empty((len(results), len(names), len(t)))
-    for k, r in enumerate(results):
-        signals[k] = r.values.T
+class _Stack:
+    """The metrics of runs recorded at the same times with the same signals (>= 2
+    samples), as lists over the runs: each computed once for the whole stack."""
 
-    def rows(component: str, variable: str) -> np.ndarray:
-        """``component.variable[1..n]`` one joint per row: (runs, n, N+1)."""
-        wanted = [f"{component}.{variable}[{i + 1}]" for i in range(n)]
-        first = names.index(wanted[0])
-        if names[first : first + n] == wanted:
-            return signals[:, first : first + n, :]
-        return signals[:, [names.index(w) for w in wanted], :]
+    def __init__(self, exp: Experiment, results: Sequence[SimulationResult]) -> None:
+        n = self.n = exp.n
+        self.exp, self.results = exp, results
+        t = self.t = results[0].time
+        names = results[0].names
+        # one signal per row, (runs, signals, N+1) in C order: the reductions over
+        # time run along contiguous rows (one transposing copy per run)
+        signals = np.empty((len(results), len(names), len(t)))
+        for k, r in enumerate(results):
+            signals[k] = r.values.T
 
-    entries = [_header(r) for r in results]
-    # q̃ = qd − q: the same numbers as tracking_error
-    e = rows("reference", "qd") - rows("plant", "q")
-    seg = _trapezoids(t, e * e)  # once: every window sums a slice of it
-    for entry, (total, per_joint) in zip(entries, _l2_of_stack(seg, t, None), strict=True):
-        entry["l2"], entry["l2_per_joint"] = total, per_joint
-        entry["l2_windows"] = {}
-    for name, w in exp.windows.items():
-        for entry, (total, per_joint) in zip(entries, _l2_of_stack(seg, t, w), strict=True):
-            entry["l2_windows"][name] = {"l2": total, "l2_per_joint": per_joint, "window": list(w)}
-    abs_tau = np.abs(rows("controller", "tau"))
-    limits = np.asarray(torque_limits(exp.robot), dtype=float) + 1e-12
-    over = np.logical_or.reduce(abs_tau > limits[:, None], axis=1)  # (runs, N+1)
-    n_over = np.count_nonzero(over, axis=1).tolist()
-    samples = over.shape[1]
-    for entry, peak, k in zip(entries, abs_tau.max(axis=2).tolist(), n_over, strict=True):
-        entry["max_abs_tau"] = peak
-        entry["saturated"] = k > 0
-        entry["saturated_fraction"] = k / samples
-    for gain in ("kp", "kv"):
-        if f"controller.{gain}[1]" in names:
-            g = rows("controller", gain)
-            columns = zip(
-                g.min(axis=2).tolist(),
-                g.max(axis=2).tolist(),
-                g[:, :, 0].tolist(),  # gain at t0 (first sample)
-                g[:, :, -1].tolist(),  # gain at the stop time
-                strict=True,
-            )
-            for entry, (lo, hi, initial, final) in zip(entries, columns, strict=True):
-                entry[f"{gain}_range"] = [[a, b] for a, b in zip(lo, hi, strict=True)]
-                entry[f"{gain}_initial"] = initial
-                entry[f"{gain}_final"] = final
-    for entry, final in zip(entries, e[:, :, -1].tolist(), strict=True):
-        entry["final_error"] = final
-    if exp.cartesian:
-        for entry, result in zip(entries, results, strict=True):
-            ce = cartesian_error(exp, result)
-            entry["cartesian_l2"] = l2_norm(t, ce)
-            entry["cartesian_l2_windows"] = {
-                name: l2_norm(t, ce, w) for name, w in exp.windows.items()
+        def rows(component: str, variable: str) -> np.ndarray:
+            """``component.variable[1..n]`` one joint per row: (runs, n, N+1)."""
+            wanted = [f"{component}.{variable}[{i + 1}]" for i in range(n)]
+            first = names.index(wanted[0])
+            if names[first : first + n] == wanted:
+                return signals[:, first : first + n, :]
+            return signals[:, [names.index(w) for w in wanted], :]
+
+        e = rows("reference", "qd") - rows("plant", "q")  # q̃ = qd − q, as tracking_error
+        seg = _trapezoids(t, e * e)  # once: every window sums a slice of it
+        self.l2 = _l2_of_stack(seg, t, None)
+        self.windows = {name: _l2_of_stack(seg, t, w) for name, w in exp.windows.items()}
+        abs_tau = np.abs(rows("controller", "tau"))
+        self.max_abs_tau = abs_tau.max(axis=2).tolist()
+        limits = np.asarray(torque_limits(exp.robot), dtype=float) + 1e-12
+        over = np.logical_or.reduce(abs_tau > limits[:, None], axis=1)  # (runs, N+1)
+        self.samples_over = np.count_nonzero(over, axis=1).tolist()
+        self.gains = {}
+        for gain in ("kp", "kv"):
+            if f"controller.{gain}[1]" in names:
+                g = rows("controller", gain)
+                # min, max, at t0 (first sample), at the stop time
+                self.gains[gain] = [
+                    x.tolist() for x in (g.min(axis=2), g.max(axis=2), g[:, :, 0], g[:, :, -1])
+                ]
+        self.final_error = e[:, :, -1].tolist()
+        self.cartesian = []
+        if exp.cartesian:
+            for result in results:
+                ce = cartesian_error(exp, result)
+                self.cartesian.append(
+                    (
+                        l2_norm(t, ce),
+                        {name: l2_norm(t, ce, w) for name, w in exp.windows.items()},
+                        float(np.max(np.linalg.norm(ce, axis=1))),
+                    )
+                )
+
+    def entries(self) -> list[dict[str, Any]]:
+        """The summary.json entries."""
+        samples = len(self.t)
+        entries = [_header(r) for r in self.results]
+        for k, entry in enumerate(entries):
+            entry["l2"], entry["l2_per_joint"] = self.l2[0][k], self.l2[1][k]
+            entry["l2_windows"] = {
+                name: {"l2": total[k], "l2_per_joint": per_joint[k], "window": list(w)}
+                for (name, (total, per_joint)), w in zip(
+                    self.windows.items(), self.exp.windows.values(), strict=True
+                )
             }
-            entry["cartesian_max_error"] = float(np.max(np.linalg.norm(ce, axis=1)))
-    return entries
+            entry["max_abs_tau"] = self.max_abs_tau[k]
+            entry["saturated"] = self.samples_over[k] > 0
+            entry["saturated_fraction"] = self.samples_over[k] / samples
+            for gain, (lo, hi, first, last) in self.gains.items():
+                entry[f"{gain}_range"] = [[a, b] for a, b in zip(lo[k], hi[k], strict=True)]
+                entry[f"{gain}_initial"] = first[k]
+                entry[f"{gain}_final"] = last[k]
+            entry["final_error"] = self.final_error[k]
+            if self.cartesian:
+                total, windows, peak = self.cartesian[k]
+                entry["cartesian_l2"] = total
+                entry["cartesian_l2_windows"] = windows
+                entry["cartesian_max_error"] = peak
+        return entries
+
+    def flat(self) -> list[dict[str, Any]]:
+        """The entries as :func:`orchestrator.batch.results.flatten_metrics` lays them
+        out (a sweep's columns), built column by column."""
+        results, samples = self.results, len(self.t)
+        joints = range(1, self.n + 1)
+        keys: list[str] = ["completed", "error", "steps", "wall_time_s"]
+        columns: list[Any] = [
+            [r.completed for r in results],
+            [r.error for r in results],
+            [max(len(r.time) - 1, 0) for r in results],
+            [r.wall_time for r in results],
+        ]
+
+        def per_joint(key: str, rows: list[list[float]]) -> None:
+            keys.extend(key.format(i) for i in joints)
+            columns.extend(zip(*rows, strict=True))
+
+        keys.append("l2")
+        columns.append(self.l2[0])
+        per_joint("l2_per_joint_{}", self.l2[1])
+        for name, (total, rows) in self.windows.items():
+            keys.append(f"l2_{name}")
+            columns.append(total)
+            per_joint(f"l2_{name}_joint_{{}}", rows)
+        per_joint("max_abs_tau_{}", self.max_abs_tau)
+        keys += ["saturated", "saturated_fraction"]
+        columns += [[k > 0 for k in self.samples_over], [k / samples for k in self.samples_over]]
+        for gain, (lo, hi, first, last) in self.gains.items():
+            for i in joints:
+                keys += [f"{gain}_range_min_{i}", f"{gain}_range_max_{i}"]
+                columns += [[row[i - 1] for row in lo], [row[i - 1] for row in hi]]
+            per_joint(f"{gain}_initial_{{}}", first)
+            per_joint(f"{gain}_final_{{}}", last)
+        per_joint("final_error_{}", self.final_error)
+        if self.cartesian:
+            keys.append("cartesian_l2")
+            columns.append([c[0] for c in self.cartesian])
+            for name in self.exp.windows:
+                keys.append(f"cartesian_l2_{name}")
+                columns.append([c[1][name] for c in self.cartesian])
+            keys.append("cartesian_max_error")
+            columns.append([c[2] for c in self.cartesian])
+        return [dict(zip(keys, row, strict=True)) for row in zip(*columns, strict=True)]

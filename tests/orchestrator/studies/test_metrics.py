@@ -37,13 +37,14 @@ def test_one_pass_l2_does_not_depend_on_the_memory_layout() -> None:
     assert l2_norms(t, e) == l2_norms(t, np.hstack([e, e])[:, :2])  # a strided view
 
 
-def _result(rng, n_samples: int, *, gains: bool, completed: bool = True):
+def _result(rng, n_samples: int, *, gains: bool, completed: bool = True, n: int = 2):
     from orchestrator.engine.master import SimulationResult
 
-    names = [f"reference.qd[{i}]" for i in (1, 2)] + [f"plant.q[{i}]" for i in (1, 2)]
-    names += [f"controller.tau[{i}]" for i in (1, 2)]
+    joints = range(1, n + 1)
+    names = [f"reference.qd[{i}]" for i in joints] + [f"plant.q[{i}]" for i in joints]
+    names += [f"controller.tau[{i}]" for i in joints]
     if gains:
-        names += [f"controller.{g}[{i}]" for g in ("kp", "kv") for i in (1, 2)]
+        names += [f"controller.{g}[{i}]" for g in ("kp", "kv") for i in joints]
     values = rng.normal(size=(n_samples, len(names))) * 50.0  # some torques saturate
     return SimulationResult(
         time=np.arange(n_samples) * 0.0025,
@@ -94,3 +95,22 @@ def test_metrics_of_a_stack_of_runs_are_those_of_each_run_alone() -> None:
             assert entry["kp_initial"] == kp[0].tolist()
         else:
             assert "kp_range" not in entry
+
+
+@pytest.mark.parametrize("name", ["sofpd-vs-pd", "circle"])
+def test_flat_entries_are_the_flattened_entries(name: str) -> None:
+    """``flat=True`` (a sweep row's columns, built column by column) gives exactly
+    flatten_metrics of each nested entry, keys in the same order, for a mixed batch."""
+    from orchestrator.batch.results import flatten_metrics
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.metrics import run_metrics_many
+
+    exp = load_experiment(name)
+    rng = np.random.default_rng(2)
+    results = [_result(rng, 801, gains=i % 3 != 0, n=exp.n) for i in range(9)]
+    results.insert(4, _result(rng, 120, gains=True, completed=False, n=exp.n))
+    results.insert(2, _result(rng, 1, gains=True, n=exp.n))
+    nested = run_metrics_many(exp, results)
+    flat = run_metrics_many(exp, results, flat=True)
+    assert repr(flat) == repr([flatten_metrics(e) for e in nested])
+    assert [list(f) for f in flat] == [list(flatten_metrics(e)) for e in nested]
