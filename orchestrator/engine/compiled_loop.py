@@ -97,11 +97,16 @@ class CompiledPlan:
         self._ops = [self._pack(ops) for ops in self.lists]
         self.stop = Stop()
         self.j = ctypes.c_longlong(0)
+        # the arguments that stay the same from call to call, converted once
+        self._fixed = tuple(ctypes.byref(x) for x in self._ops)
+        self._results = (ctypes.byref(self.j), ctypes.byref(self.stop))
+        self._buffers: tuple[Any, ...] | None = None
 
     def restart(self) -> None:
         """Before another run: no row recorded, no stop."""
         self.j.value = 0
-        self.stop = Stop()
+        stop = self.stop  # the object the loop writes to (by reference)
+        stop.k, stop.which, stop.op, stop.status = 0, 0, 0, 0
 
     def _pack(self, ops: list[Any]) -> _Ops:
         arr = (_Op * max(1, len(ops)))()
@@ -135,11 +140,15 @@ class CompiledPlan:
         values: Any,
     ) -> int:
         """Points ``k0 .. k1 - 1``; a return code (``self.stop``, ``self.j`` updated)."""
-        rec, skip, steps = self._ops
+        buffers = self._buffers
+        if buffers is None or buffers[0] is not out or buffers[1] is not values:
+            # a run's arrays: their addresses once per run, not once per chunk
+            buffers = self._buffers = (
+                out, values, out.ctypes.data, out.shape[0], values.ctypes.data, values.shape[0]
+            )  # fmt: skip
         return self._fn(
-            ctypes.byref(rec), ctypes.byref(skip), ctypes.byref(steps), start, h, k0, k1,
-            n_steps, every, out.ctypes.data, out.shape[0], limit, values.ctypes.data,
-            values.shape[0], ctypes.byref(self.j), ctypes.byref(self.stop),
+            *self._fixed, start, h, k0, k1, n_steps, every, buffers[2], buffers[3], limit,
+            buffers[4], buffers[5], *self._results,
         )  # fmt: skip
 
     def failed_op(self) -> Any:

@@ -196,23 +196,37 @@ def fast_library(dll: ctypes.CDLL, *, gil: bool) -> ctypes.CDLL:
     return cls(dll._name, handle=dll._handle)
 
 
+def names_by_type(
+    variables: dict[str, Any], names: Sequence[str]
+) -> dict[str, tuple[list[int], list[int]]]:
+    """Variables by FMI type: ``{"Real": (vrs, positions in names), "Integer": ...,
+    "Boolean": ..., "String": ...}`` in the order of first appearance (an
+    Enumeration is an Integer).  ``variables`` maps names to fmpy's
+    model-description variables."""
+    out: dict[str, tuple[list[int], list[int]]] = {}
+    for i, name in enumerate(names):
+        var = variables[name]
+        kind = "Integer" if var.type == "Enumeration" else var.type
+        vrs, picks = out.setdefault(kind, ([], []))
+        vrs.append(var.valueReference)
+        picks.append(i)
+    return out
+
+
+#: Python type of the values of each FMI type.
+_CONVERT = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
+
+
 def start_values_by_type(
     variables: dict[str, Any], values: dict[str, Any]
 ) -> dict[str, tuple[list[int], list[Any]]]:
     """Start values by FMI type: ``{"Real": (vrs, floats), "Integer": ..., "Boolean": ...,
-    "String": ...}``, each in the order given (an Enumeration is an Integer).
-
-    ``variables`` maps names to fmpy's model-description variables.
-    """
-    convert = {"Real": float, "Integer": int, "Boolean": bool, "String": str}
-    out: dict[str, tuple[list[int], list[Any]]] = {}
-    for name, value in values.items():
-        var = variables[name]
-        kind = "Integer" if var.type == "Enumeration" else var.type
-        vrs, vals = out.setdefault(kind, ([], []))
-        vrs.append(var.valueReference)
-        vals.append(convert[kind](value))
-    return out
+    "String": ...}``, each in the order given (:func:`names_by_type`)."""
+    given = list(values.values())
+    return {
+        kind: (vrs, [_CONVERT[kind](given[i]) for i in picks])
+        for kind, (vrs, picks) in names_by_type(variables, list(values)).items()
+    }
 
 
 #: The FMI functions of a (re)initialization that :meth:`LoadedFmu.fmi` calls directly.
@@ -226,6 +240,10 @@ _INIT_CALLS = (
     "fmi2SetInteger",
     "fmi2SetBoolean",
 )
+
+
+#: Sets of start-value names whose call plan a :class:`LoadedFmu` keeps.
+_MAX_START_PLANS = 64
 
 
 class LoadedFmu:
@@ -243,6 +261,7 @@ class LoadedFmu:
         self._owns_unzipdir = unzipdir is None
         self.unzipdir = unzipdir if unzipdir is not None else extraction.acquire(self.path)
         self.variables = {v.name: v for v in self.md.modelVariables}
+        self._start_plans: dict[tuple[str, ...], list[tuple[Any, ...]]] = {}
         self.index = {v.name: i + 1 for i, v in enumerate(self.md.modelVariables)}
         self.feedthrough: dict[str, set[str]] = {}
         by_index = {i + 1: v for i, v in enumerate(self.md.modelVariables)}
@@ -466,19 +485,40 @@ class LoadedFmu:
     def set_start_values(self, values: dict[str, Any]) -> None:
         """Set parameters by name with the right FMI type (before initialization).
 
-        One ``fmi2SetX`` call per FMI type (:func:`start_values_by_type`).
+        One ``fmi2SetX`` call per FMI type; the value references and C array
+        types of a set of names are worked out once (:meth:`_start_plan`: a sweep
+        sets the same names every run).
         """
-        for kind, (vrs, vals) in start_values_by_type(self.variables, values).items():
-            n = len(vrs)
-            refs = (ctypes.c_uint * n)(*vrs)
-            if kind == "Real":
-                self.fmi("fmi2SetReal", refs, n, (ctypes.c_double * n)(*vals))
-            elif kind == "Integer":
-                self.fmi("fmi2SetInteger", refs, n, (ctypes.c_int * n)(*vals))
-            elif kind == "Boolean":
-                self.fmi("fmi2SetBoolean", refs, n, (ctypes.c_int * n)(*vals))
+        names = tuple(values)
+        plan = self._start_plans.get(names)
+        if plan is None:
+            plan = self._start_plan(names)
+        given = list(values.values())
+        for function, refs, n, array, convert, picks in plan:
+            vals = [convert(given[i]) for i in picks]
+            if function is None:
+                self.slave.setString(list(refs), vals)
             else:
-                self.slave.setString(vrs, vals)
+                self.fmi(function, refs, n, array(*vals))
+
+    def _start_plan(self, names: tuple[str, ...]) -> list[tuple[Any, ...]]:
+        """Per FMI type (:func:`names_by_type`): (function, value references, count,
+        C array type, converter, positions in ``names``)."""
+        plan = []
+        for kind, (vrs, picks) in names_by_type(self.variables, names).items():
+            n = len(vrs)
+            if kind == "String":
+                plan.append((None, tuple(vrs), n, None, str, picks))
+                continue
+            c_type = ctypes.c_double if kind == "Real" else ctypes.c_int
+            array = c_type * n
+            plan.append(
+                (f"fmi2Set{kind}", (ctypes.c_uint * n)(*vrs), n, array, _CONVERT[kind], picks)
+            )
+        if len(self._start_plans) >= _MAX_START_PLANS:
+            self._start_plans.clear()
+        self._start_plans[names] = plan
+        return plan
 
     def real_array(self, names: Sequence[str]) -> tuple[Any, Any, int]:
         n = len(names)
@@ -659,6 +699,8 @@ class System:
             raise ConfigurationError("the system cannot run:\n  - " + "\n  - ".join(problems))
         self.order = _component_order(spec, self.fmus)
         self._prepare_transfers()
+        #: Per component, its spec's start values and their comparable key (_frozen).
+        self._parameter_keys: dict[str, tuple[dict[str, Any], tuple[Any, ...]]] = {}
         #: Step in the compiled loop where every FMU runs without Python
         #: (:mod:`orchestrator.engine.compiled_loop`); False: always the Python loop.
         self.compiled_loop = True
@@ -822,9 +864,17 @@ class System:
         parameters = parameters or {}
         for comp in self.spec.components:
             f = self.fmus[comp.name]
-            values = dict(comp.parameters)
-            values.update(parameters.get(comp.name, {}))
-            setup = (start_time, stop_time, _frozen(values))
+            swept = parameters.get(comp.name)
+            if swept:
+                values = {**comp.parameters, **swept}
+                key = _frozen(values)
+            else:  # the spec's own values (a sweep over other components' parameters)
+                values = comp.parameters
+                kept = self._parameter_keys.get(comp.name)
+                if kept is None or kept[0] != values:  # first time, or the spec was edited
+                    kept = self._parameter_keys[comp.name] = (dict(values), _frozen(values))
+                key = kept[1]
+            setup = (start_time, stop_time, key)
             try:
                 if f.slave is not None and f.fatal:
                     f.free()  # leaks the poisoned instance (see LoadedFmu.free)
