@@ -151,8 +151,9 @@ def run_metrics_many(
 
     Runs recorded at the same times with the same signals (a sweep's runs of
     one controller) are stacked, up to :data:`STACK_RUNS` at a time: every
-    metric is one array operation over the stack (:class:`_Stack`).  Per run, the numbers are those of the run alone (the same
-    elementwise operations and the same pairwise sums along each run's rows).
+    metric is one array operation over the stack (:class:`_Stack`).  Per run,
+    the numbers are those of the run alone (the same elementwise operations
+    and the same pairwise sums along each run's rows).
 
     Parameters
     ----------
@@ -224,7 +225,7 @@ class _Stack:
         limits = np.asarray(torque_limits(exp.robot), dtype=float) + 1e-12
         over = np.logical_or.reduce(abs_tau > limits[:, None], axis=1)  # (runs, N+1)
         self.samples_over = np.count_nonzero(over, axis=1).tolist()
-        self.gains = {}
+        self.gains: dict[str, list[list[list[float]]]] = {}
         for gain in ("kp", "kv"):
             if f"controller.{gain}[1]" in names:
                 g = rows("controller", gain)
@@ -233,7 +234,7 @@ class _Stack:
                     x.tolist() for x in (g.min(axis=2), g.max(axis=2), g[:, :, 0], g[:, :, -1])
                 ]
         self.final_error = e[:, :, -1].tolist()
-        self.cartesian = []
+        self.cartesian: list[tuple[float, dict[str, float], float]] = []
         if exp.cartesian:
             for result in results:
                 ce = cartesian_error(exp, result)
