@@ -119,17 +119,24 @@ def tracking_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
     return result.signal("reference", "qd", n) - result.signal("plant", "q", n)
 
 
+def tip_positions(exp: Experiment, q: np.ndarray) -> np.ndarray:
+    """Tip positions ``(x, z)`` (m) of the joint positions ``q`` (N, n), shape (N, 2):
+    :func:`reference_fmu.references.planar_fk` of every sample (joints 2 and 3,
+    the shoulder/elbow plane), as one array operation."""
+    from orchestrator.studies.robots import link_lengths
+
+    l1, l2 = link_lengths(exp.robot)
+    q2, q23 = q[:, 1], q[:, 1] + q[:, 2]
+    return np.column_stack(
+        [l1 * np.sin(q2) + l2 * np.sin(q23), -l1 * np.cos(q2) - l2 * np.cos(q23)]
+    )
+
+
 def cartesian_error(exp: Experiment, result: SimulationResult) -> np.ndarray:
     """Tip position error in the shoulder/elbow plane (m), shape (N+1, 2)."""
-    from orchestrator.studies.robots import link_lengths
-    from reference_fmu.references import planar_fk
-
     qd = result.signal("reference", "qd", exp.n)
     q = result.signal("plant", "q", exp.n)
-    l1, l2 = link_lengths(exp.robot)
-    pd = np.array([planar_fk(a[1], a[2], l1, l2) for a in qd])
-    pa = np.array([planar_fk(a[1], a[2], l1, l2) for a in q])
-    return pd - pa
+    return tip_positions(exp, qd) - tip_positions(exp, q)
 
 
 def run_metrics(exp: Experiment, result: SimulationResult) -> dict[str, Any]:

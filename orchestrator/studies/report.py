@@ -33,7 +33,12 @@ def write_figures_and_report(
     exp: Any, outcomes: list[Any], summary: dict[str, Any], out: Path
 ) -> list[str]:
     """Write every figure and ``report.md``; return the figure file names."""
-    from orchestrator.studies.metrics import cartesian_error, torque_limits, tracking_error
+    from orchestrator.studies.metrics import (
+        cartesian_error,
+        tip_positions,
+        torque_limits,
+        tracking_error,
+    )
 
     plt = _plt()
     figs: list[str] = []
@@ -132,14 +137,9 @@ def write_figures_and_report(
         plt.close(fig)
         figs.append("l2.png")
     if exp.cartesian and ok:
-        from orchestrator.studies.robots import link_lengths
-        from reference_fmu.references import planar_fk
-
         fig, ax = plt.subplots(figsize=(5, 5))
         first = ok[0].result
-        qd = first.signal("reference", "qd", n)
-        l1, l2 = link_lengths(exp.robot)
-        pd = np.array([planar_fk(a[1], a[2], l1, l2) for a in qd])
+        pd = tip_positions(exp, first.signal("reference", "qd", n))
         ax.plot(pd[:, 0], pd[:, 1], "k--", lw=1.2, label="desired")
         for o in ok:
             ce = cartesian_error(exp, o.result)

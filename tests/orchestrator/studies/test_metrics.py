@@ -114,3 +114,18 @@ def test_flat_entries_are_the_flattened_entries(name: str) -> None:
     flat = run_metrics_many(exp, results, flat=True)
     assert repr(flat) == repr([flatten_metrics(e) for e in nested])
     assert [list(f) for f in flat] == [list(flatten_metrics(e)) for e in nested]
+
+
+def test_tip_positions_are_the_planar_forward_kinematics_of_each_sample() -> None:
+    """The vectorized tip positions against reference_fmu.references.planar_fk, the
+    papers' planar arm, sample by sample (to rounding: NumPy's sin and cos)."""
+    from orchestrator.studies.experiments import load_experiment
+    from orchestrator.studies.metrics import tip_positions
+    from orchestrator.studies.robots import link_lengths
+    from reference_fmu.references import planar_fk
+
+    exp = load_experiment("circle")
+    l1, l2 = link_lengths(exp.robot)
+    q = np.random.default_rng(4).uniform(-4.0, 4.0, size=(500, 3))
+    want = np.array([planar_fk(a[1], a[2], l1, l2) for a in q])
+    np.testing.assert_allclose(tip_positions(exp, q), want, rtol=0, atol=1e-15)
