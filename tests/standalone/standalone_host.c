@@ -1,17 +1,21 @@
 /* A C host for the standalone FMUs: no Python anywhere in the process.
  *
- *   standalone_host SO GUID STEPS H CYCLES RESOURCES
+ *   standalone_host SO GUID STEPS H CYCLES RESOURCES OUT [IN=VALUE]
  *
- * RESOURCES is the file: URI of the FMU's extracted resources folder.  First an
- * fmi2Instantiate with an empty resource location (must give NULL), then CYCLES times: fmi2Instantiate -> fmi2SetupExperiment -> fmi2EnterInitializationMode
- * -> fmi2ExitInitializationMode -> STEPS x fmi2DoStep(H) -> fmi2GetReal(vr 0)
+ * RESOURCES is the file: URI of the FMU's extracted resources folder, OUT the value
+ * reference of a Real output, IN=VALUE a Real input held at VALUE from
+ * initialization on (so that OUT moves).  First an fmi2Instantiate with an empty resource
+ * location (must give NULL), then CYCLES times: fmi2Instantiate ->
+ * fmi2SetupExperiment -> fmi2EnterInitializationMode -> fmi2ExitInitializationMode
+ * -> fmi2SetReal(IN) -> STEPS x fmi2DoStep(H), fmi2GetReal(OUT) after the first and the last
  * -> FMU state: get, size, serialize, deserialize, set, free both
  * -> calls the FMU must refuse (NULL arrays, an unknown vr, a NaN step: fmi2Error)
- * -> fmi2Reset -> (every second cycle) initialized and stepped again, vr 0 the same
- * to the bit, fmi2Reset -> fmi2FreeInstance.  Then prints "libpython mapped: yes|no" from
- * /proc/self/maps, "done" and exits 0.  Exit status 2: dlopen/dlsym, 3: instantiate,
- * 4: a call that must succeed failed, 5: a call that must fail succeeded, 6: the run
- * after a reset differed.
+ * -> fmi2Reset -> (every second cycle) initialized and stepped again, both OUT values
+ * the same to the bit, fmi2Reset -> fmi2FreeInstance.  Then prints them ("value A after
+ * one step, B"),
+ * "libpython mapped: yes|no" from /proc/self/maps and "done", and exits 0.  Exit
+ * status 2: dlopen/dlsym, 3: instantiate, 4: a call that must succeed failed, 5: a
+ * call that must fail succeeded, 6: the run after a reset differed.
  */
 #include <dlfcn.h>
 #include <math.h>
@@ -65,8 +69,8 @@ static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2S
 
 int main(int argc, char **argv)
 {
-    if (argc != 7) {
-        fprintf(stderr, "usage: %s SO GUID STEPS H CYCLES RESOURCES\n", argv[0]);
+    if (argc != 8 && argc != 9) {
+        fprintf(stderr, "usage: %s SO GUID STEPS H CYCLES RESOURCES OUT [IN=VALUE]\n", argv[0]);
         return 1;
     }
     void *h = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
@@ -75,15 +79,19 @@ int main(int argc, char **argv)
         return 2;
     }
     SYM(fmi2Instantiate) SYM(fmi2SetupExperiment) SYM(fmi2EnterInitializationMode)
-    SYM(fmi2ExitInitializationMode) SYM(fmi2GetReal) SYM(fmi2DoStep) SYM(fmi2Terminate)
+    SYM(fmi2ExitInitializationMode) SYM(fmi2GetReal) SYM(fmi2SetReal) SYM(fmi2DoStep) SYM(fmi2Terminate)
     SYM(fmi2FreeInstance) SYM(fmi2Reset) SYM(fmi2GetFMUstate) SYM(fmi2SetFMUstate)
     SYM(fmi2FreeFMUstate) SYM(fmi2SerializedFMUstateSize) SYM(fmi2SerializeFMUstate)
     SYM(fmi2DeSerializeFMUstate)
     const long steps = atol(argv[3]);
     const double step = atof(argv[4]);
     const long cycles = atol(argv[5]);
+    const fmi2ValueReference out = (fmi2ValueReference)strtoul(argv[7], NULL, 10), bad = 1000000;
+    char *held = argc == 9 ? strchr(argv[8], '=') : NULL;
+    const fmi2ValueReference in = (fmi2ValueReference)strtoul(argc == 9 ? argv[8] : "0", NULL, 10);
+    const fmi2Real in_value = held ? atof(held + 1) : 0.0;
     fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
-    double value = 0.0;
+    double value = 0.0, first = 0.0;
     if (fmi2Instantiate_("host", fmi2CoSimulation, argv[2], "", &cb, fmi2False, fmi2False)) {
         printf("fmi2Instantiate accepted an empty resource location\n");
         return 5;
@@ -98,10 +106,14 @@ int main(int argc, char **argv)
         OK(fmi2SetupExperiment_(c, fmi2False, 0.0, 0.0, fmi2False, 0.0));
         OK(fmi2EnterInitializationMode_(c));
         OK(fmi2ExitInitializationMode_(c));
-        for (long i = 0; i < steps; i++)
+        if (held)
+            OK(fmi2SetReal_(c, &in, 1, &in_value));
+        for (long i = 0; i < steps; i++) {
             OK(fmi2DoStep_(c, i * step, step, fmi2True));
-        const fmi2ValueReference vr0 = 0, bad = 1000000;
-        OK(fmi2GetReal_(c, &vr0, 1, &value));
+            if (i == 0)
+                OK(fmi2GetReal_(c, &out, 1, &first));
+        }
+        OK(fmi2GetReal_(c, &out, 1, &value));
         fmi2FMUstate s = NULL, s2 = NULL;
         size_t size = 0;
         OK(fmi2GetFMUstate_(c, &s));
@@ -124,22 +136,29 @@ int main(int argc, char **argv)
             FAILS(fmi2Terminate_(c)); /* not allowed after a reset (state: instantiated) */
         else {
             /* initialized again after the reset (a plant reuses its core): the same run */
-            fmi2Real again = 0.0;
+            fmi2Real again = 0.0, first_again = 0.0;
             OK(fmi2SetupExperiment_(c, fmi2False, 0.0, 0.0, fmi2False, 0.0));
             OK(fmi2EnterInitializationMode_(c));
             OK(fmi2ExitInitializationMode_(c));
-            for (long i = 0; i < steps; i++)
+            if (held)
+                OK(fmi2SetReal_(c, &in, 1, &in_value));
+            for (long i = 0; i < steps; i++) {
                 OK(fmi2DoStep_(c, i * step, step, fmi2True));
-            OK(fmi2GetReal_(c, &vr0, 1, &again));
-            if (memcmp(&again, &value, sizeof value) != 0) {
-                fprintf(stderr, "after fmi2Reset: vr 0 = %.17g, first run %.17g\n", again, value);
+                if (i == 0)
+                    OK(fmi2GetReal_(c, &out, 1, &first_again));
+            }
+            OK(fmi2GetReal_(c, &out, 1, &again));
+            if (memcmp(&again, &value, sizeof value) != 0 ||
+                memcmp(&first_again, &first, sizeof first) != 0) {
+                fprintf(stderr, "after fmi2Reset: OUT = %.17g after one step, %.17g at the end; "
+                        "first run %.17g, %.17g\n", first_again, again, first, value);
                 return 6;
             }
             OK(fmi2Reset_(c));
         }
         fmi2FreeInstance_(c);
     }
-    printf("value %.17g\n", value);
+    printf("value %.17g after one step, %.17g\n", first, value);
     FILE *maps = fopen("/proc/self/maps", "r");
     char line[4096];
     int python = 0;

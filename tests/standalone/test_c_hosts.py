@@ -53,6 +53,23 @@ def _unpack(fmu: Path, where: Path) -> tuple[Path, str, str]:
     return binary, md.guid, (where / "resources").as_uri()
 
 
+def _host_args(fmu: Path, where: Path) -> list[str]:
+    """The host's SO GUID RESOURCES OUT [IN=VALUE]: OUT the first Real output, IN the
+    first Real input held at 20 (a plant's tau[1] = 20 N m: its q[1] leaves rest)."""
+    binary, guid, uri = _unpack(fmu, where)
+    md = fmpy.read_model_description(str(where))
+    reals = [v for v in md.modelVariables if v.type == "Real"]
+    out = next(v for v in reals if v.causality == "output")
+    held = [f"{v.valueReference}=20" for v in reals if v.causality == "input"][:1]
+    return [str(binary), guid, uri, str(out.valueReference), *held]
+
+
+def _host_values(stdout: str) -> tuple[float, float]:
+    """OUT after the first step and at the end ("value A after one step, B")."""
+    words = next(line for line in stdout.splitlines() if line.startswith("value ")).split()
+    return float(words[1]), float(words[-1])
+
+
 def _run_clean(cmd: list[str], cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run(
         ["env", "-i", "HOST_QUIET=1", *cmd],
@@ -65,11 +82,15 @@ def _run_clean(cmd: list[str], cwd: Path, timeout: float = 300) -> subprocess.Co
 def test_a_c_host_without_python_runs_every_fmu(
     name: str, host: Path, standalone_dir: Path, tmp_path: Path
 ) -> None:
-    binary, guid, uri = _unpack(standalone_dir / f"{name}.fmu", tmp_path / "fmu")
-    proc = _run_clean([str(host), str(binary), guid, "800", "0.0025", "3", uri], tmp_path)
+    binary, guid, uri, *io = _host_args(standalone_dir / f"{name}.fmu", tmp_path / "fmu")
+    proc = _run_clean([str(host), binary, guid, "800", "0.0025", "3", uri, *io], tmp_path)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "libpython mapped: no" in proc.stdout
     assert proc.stdout.rstrip().endswith("done")
+    if name.startswith("plant_"):  # q[1] moves under 20 N m, so the same outputs after
+        # fmi2Reset (the core kept and reconfigured, not a new one) say something
+        after_one, at_end = _host_values(proc.stdout)
+        assert 0.0 != after_one != at_end
     # nothing but libc and libm (and, for a plant, its core with libstdc++)
     deps = subprocess.run(["ldd", str(binary)], capture_output=True, text=True, check=True).stdout
     libs = {line.split()[0] for line in deps.splitlines() if "=>" in line}
@@ -91,11 +112,11 @@ def test_valgrind_sees_no_invalid_access_and_no_leak_over_500_cycles(
 ) -> None:
     if shutil.which("valgrind") is None:
         pytest.skip("needs valgrind")
-    binary, guid, uri = _unpack(standalone_dir / f"{name}.fmu", tmp_path / "fmu")
+    binary, guid, uri, *io = _host_args(standalone_dir / f"{name}.fmu", tmp_path / "fmu")
     proc = _run_clean(
         [shutil.which("valgrind"), "--leak-check=full", "--errors-for-leak-kinds=definite",
-         "--error-exitcode=9", f"--suppressions={SUPPRESSIONS}", str(host), str(binary), guid,
-         "10", "0.0025", "500", uri],
+         "--error-exitcode=9", f"--suppressions={SUPPRESSIONS}", str(host), binary, guid,
+         "10", "0.0025", "500", uri, *io],
         tmp_path, timeout=600,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
