@@ -699,8 +699,6 @@ class System:
             raise ConfigurationError("the system cannot run:\n  - " + "\n  - ".join(problems))
         self.order = _component_order(spec, self.fmus)
         self._prepare_transfers()
-        #: Per component, its spec's start values and their comparable key (_frozen).
-        self._parameter_keys: dict[str, tuple[dict[str, Any], tuple[Any, ...]]] = {}
         #: Step in the compiled loop where every FMU runs without Python
         #: (:mod:`orchestrator.engine.compiled_loop`); False: always the Python loop.
         self.compiled_loop = True
@@ -865,16 +863,8 @@ class System:
         for comp in self.spec.components:
             f = self.fmus[comp.name]
             swept = parameters.get(comp.name)
-            if swept:
-                values = {**comp.parameters, **swept}
-                key = _frozen(values)
-            else:  # the spec's own values (a sweep over other components' parameters)
-                values = comp.parameters
-                kept = self._parameter_keys.get(comp.name)
-                if kept is None or kept[0] != values:  # first time, or the spec was edited
-                    kept = self._parameter_keys[comp.name] = (dict(values), _frozen(values))
-                key = kept[1]
-            setup = (start_time, stop_time, key)
+            values = {**comp.parameters, **swept} if swept else comp.parameters
+            setup = (start_time, stop_time, _frozen(values))
             try:
                 if f.slave is not None and f.fatal:
                     f.free()  # leaks the poisoned instance (see LoadedFmu.free)

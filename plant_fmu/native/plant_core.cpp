@@ -836,7 +836,6 @@ namespace
     return VG_PLANT_OK;
   }
 
-  // The pinocchio model of a vg_plant_model with the payload at the tip (load_robot).
   // The bodies' inertias of pinocchio's model: the robot's, the payload a point mass at
   // the tip (load_robot(payload=...)).  Joint j is pinocchio joint j + 1.
   void set_inertias(const vg_plant_model & m, double payload, Model & model)
@@ -856,6 +855,7 @@ namespace
     }
   }
 
+  // The pinocchio model of a vg_plant_model with the payload at the tip (load_robot).
   void build_model(const vg_plant_model & m, double payload, Model & model)
   {
     for (int j = 0; j < m.n; ++j)

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import worker_probes
 
 from orchestrator.batch.execution import LOCAL_CLUSTER_CONFIG, close, connect
 
@@ -76,25 +77,6 @@ def _lean_state(dask_worker: Any) -> dict[str, Any]:
         "monitor_ms": pcs["monitor"].callback_time,
         "profiling": "profile" in pcs,
     }
-
-
-def _reused_array_faults() -> float:
-    """Page faults per reuse of a freed 3 MiB array, one write per 4 KiB page (768 if
-    every such array is a fresh mapping: Dask's MALLOC_TRIM_THRESHOLD_).  Below 4 MiB,
-    where numpy advises huge pages (then a fresh mapping may fault only twice)."""
-    import resource
-
-    import numpy as np
-
-    np.empty(3 << 17)[::512] = 1.0
-    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(20):
-        np.empty(3 << 17)[::512] = 1.0
-    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / 20
-
-
-def _engine_imported() -> bool:
-    return "orchestrator.engine.master" in sys.modules and "pandas" in sys.modules
 
 
 def _huge_pages_always() -> bool:
@@ -164,13 +146,14 @@ def test_external_workers_get_the_lean_settings(tmp_path: Path) -> None:
         import cloudpickle
         from distributed import Client
 
-        # the probes travel by value: the workers cannot import this test module
-        cloudpickle.register_pickle_by_value(sys.modules[__name__])
+        # the probes travel by value: the workers cannot import the test modules
+        for module in (sys.modules[__name__], worker_probes):
+            cloudpickle.register_pickle_by_value(module)
         with Client(address, timeout=30) as probe:
             probe.wait_for_workers(2, timeout=60)
             before = list(probe.run(_lean_state).values())
-            faults_before = list(probe.run(_reused_array_faults).values())
-            preloaded = list(probe.run(_engine_imported).values())
+            faults_before = list(probe.run(worker_probes.reused_array_faults).values())
+            preloaded = list(probe.run(worker_probes.engine_imported).values())
         assert preloaded == [True, True]  # --preload orchestrator.batch.preload
         assert before[0]["profiling"] and before[0]["tick_ms"] == 20  # Dask's defaults
         if not _huge_pages_always():  # (with 2 MiB pages a fresh mapping faults twice)
@@ -182,11 +165,12 @@ def test_external_workers_get_the_lean_settings(tmp_path: Path) -> None:
         assert not any(a["profiling"] for a in after)
         assert set(client.run(_nanny_memory_ms, nanny=True).values()) == {1000}
         # the allocator keeps freed arrays up to 32 MiB for reuse (tune_allocator)
-        assert max(client.run(_reused_array_faults).values()) < 16
+        assert max(client.run(worker_probes.reused_array_faults).values()) < 16
     finally:
         import cloudpickle
 
-        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+        for module in (sys.modules[__name__], worker_probes):
+            cloudpickle.unregister_pickle_by_value(module)
         if client is not None:
             close(client, None)
         for p in reversed(procs):

@@ -648,31 +648,20 @@ def test_interrupt_right_after_a_part_is_written_keeps_it_in_the_results(
 
 _CLUSTER_PROBE = """
 import json, sys, time
+import cloudpickle
 import dask
+import worker_probes
 from orchestrator.batch.execution import LOCAL_CLUSTER_CONFIG, close, connect
 from orchestrator.batch.execution import process_tree_cpu_s as cpu
+from worker_probes import engine_imported, reused_array_faults
 
 
 def settings():
     return {key: dask.config.get(key) for key in LOCAL_CLUSTER_CONFIG}
 
 
-def engine_imported():
-    return "orchestrator.engine.master" in sys.modules and "pandas" in sys.modules
-
-
-def reused_array_faults():
-    import resource
-    import numpy as np
-
-    np.empty(3 << 17)[::512] = 1.0
-    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(20):
-        np.empty(3 << 17)[::512] = 1.0
-    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0) / 20
-
-
 if __name__ == "__main__":
+    cloudpickle.register_pickle_by_value(worker_probes)
     client, cluster = connect(None, 2)
     try:
         workers = client.run(settings)
@@ -701,10 +690,8 @@ def test_embedded_cluster_runs_with_the_lean_dask_settings_in_every_worker(
     script = tmp_path / "probe.py"
     script.write_text(_CLUSTER_PROBE)
     root = Path(__file__).resolve().parents[3]
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]),
-    }
+    path = [str(root), str(root / "tests"), os.environ.get("PYTHONPATH", "")]  # worker_probes
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(path)}
     p = subprocess.run(
         [sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env,
         check=False,
